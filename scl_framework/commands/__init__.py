@@ -1,0 +1,1 @@
+"""One module per ``scl`` sub-command; each exposes ``register(subparsers)``."""

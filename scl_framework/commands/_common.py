@@ -1,0 +1,46 @@
+"""Argument groups and output helpers shared by several sub-commands."""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+
+def add_tracking_args(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--tracking-uri", default="sqlite:///mlflow.db",
+                        help="MLflow tracking URI (default: sqlite:///mlflow.db in the working directory)")
+    parser.add_argument("--experiment", default="scl", help="MLflow experiment name (default: scl)")
+
+
+def split_names(text: str | None) -> list[str] | None:
+    return None if text is None else [t.strip() for t in text.split(",") if t.strip()]
+
+
+def _json_safe(value: Any) -> Any:
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: _json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_json_safe(v) for v in value]
+    return value
+
+
+def write_json(path: str | Path | None, data: dict[str, Any]) -> None:
+    """Write ``data`` as JSON (NaN/inf as null) to ``path``, if one is given."""
+    if path is None:
+        return
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(_json_safe(data), indent=2) + "\n")
+
+
+def format_matrix(labels: list[str], matrix: list[list[float]], title: str) -> str:
+    """``matrix[i][j]`` (after task i, on task j) as an aligned text table."""
+    width = max(10, *(len(l) + 2 for l in labels))
+    head = f"{title:<{width}}" + "".join(f"{l:>{width}}" for l in labels)
+    rows = [f"{'after ' + labels[i]:<{width}}" + "".join(f"{v:>{width}.3f}" for v in row)
+            for i, row in enumerate(matrix)]
+    return "\n".join([head, *rows])

@@ -1,0 +1,123 @@
+"""One continual-learning sequence, end to end (the paper's Algorithm 1 over a list of tasks).
+
+stream of frames -> task aggregation -> buffers -> trainer (+ strategy hooks)
+-> predictor -> evaluation on every task's validation set -> run result and
+tracking (plugins). The runner wires these pieces; it knows no strategy or
+plugin by name.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Any, Sequence
+
+import torch
+
+from scl_framework import plugin_manager as build
+from scl_framework.config import RunConfig
+from scl_framework.hookspecs import hookimpl
+from scl_framework.metrics import evaluate, sequence_summary
+from scl_framework.records import EvalResult, TaskInfo
+from scl_framework.tasks import TaskSpec, aggregate_task, simulated_tasks, stream_seed, task_labels, validation_set
+from scl_framework.trainer import Trainer
+
+
+@dataclass
+class RunOutcome:
+    """What a run produced: the JSON result and the per-example errors behind it."""
+
+    result: dict[str, Any]
+    after_task: list[list[EvalResult]]
+    """``after_task[i][j]``: errors on task j's validation set after learning task i."""
+    before: list[EvalResult]
+    curve: dict[str, Any] = field(default_factory=dict)
+
+
+class _CurveRecorder:
+    """Records every evaluation along the run: the learning curves of the result."""
+
+    def __init__(self, labels: Sequence[str]) -> None:
+        self.curve: dict[str, Any] = {"step": [], "task": [], "ade": {k: [] for k in labels},
+                                      "fde": {k: [] for k in labels}}
+
+    def record(self, step: int, task: int, results: dict[str, EvalResult]) -> None:
+        self.curve["step"].append(step)
+        self.curve["task"].append(task)
+        for label, res in results.items():
+            self.curve["ade"][label].append(float(res.ade.mean()))
+            self.curve["fde"][label].append(float(res.fde.mean()))
+
+    @hookimpl
+    def scl_evaluation(self, task: TaskInfo, step: int, results: dict[str, EvalResult]) -> None:
+        self.record(step, task.index, results)
+
+
+def run_sequence(config: RunConfig, tasks: Sequence[TaskSpec] | None = None, run_name: str | None = None,
+                 extra_plugins: Sequence[Any] = ()) -> RunOutcome:
+    """Learn ``tasks`` (default: the simulated environments of ``config.tasks``) one after another."""
+    if tasks is None:
+        tasks = simulated_tasks(config.tasks, config.seed, config.task_length, config.agents,
+                                **config.environment_options)
+    labels = task_labels(tasks)
+    torch.manual_seed(config.seed)
+    generator = torch.Generator().manual_seed(config.seed)
+
+    predictor = build.build_predictor(config.predictor, config.predictor_options).to(config.device)
+    strategies = build.build_strategies(config.strategy, config.strategy_options, config.seed)
+    recorder = _CurveRecorder(labels)
+    manager = build.plugin_manager([*strategies, *build.build_plugins(config.plugins), *extra_plugins, recorder])
+    hooks = manager.hook
+
+    run_info: dict[str, Any] = {}
+    for info in hooks.scl_run_start(config=config.flat(), run_name=run_name or _default_run_name(config)):
+        run_info.update(info or {})
+
+    extractors = predictor.feature_extractors()
+    window = dict(t_tbptt=config.t_tbptt, t_pred=config.t_pred)
+    validation, data_stats = {}, {}
+    for index, (label, task) in enumerate(zip(labels, tasks)):
+        validation[label], data_stats[f"{label}/val"] = validation_set(
+            task.val_frames(), extractors, index, size=config.val_size,
+            seed=stream_seed(label, config.seed, "val-draw"), **window)
+    validation = {k: v.to(config.device) for k, v in validation.items()}
+    before = [evaluate(predictor, validation[label]) for label in labels]
+    recorder.record(0, -1, dict(zip(labels, before)))
+
+    trainer = Trainer(predictor, hooks, config.train, generator=generator)
+    steps = config.train.steps if predictor.trainable else 0
+    after_task: list[list[EvalResult]] = []
+    adapt_s, n_train = [], []
+    for index, (label, task) in enumerate(zip(labels, tasks)):
+        task_data, data_stats[f"{label}/train"] = aggregate_task(
+            task.train_frames(), extractors, index, stride=config.stride, **window)
+        n_train.append(len(task_data))
+        hooks.scl_log_metrics(metrics={f"data/{label}/{k}": float(v) for k, v in data_stats[f"{label}/train"].items()}
+                              | {f"data/{label}/examples": float(len(task_data))}, step=trainer.step)
+        info = TaskInfo(index=index, name=label, n_tasks=len(tasks), steps=steps)
+        started = time.perf_counter()
+        results = trainer.adapt(info, task_data.to(config.device), validation)
+        adapt_s.append(time.perf_counter() - started)
+        after_task.append([results[label_j] for label_j in labels])
+
+    result: dict[str, Any] = {
+        "predictor": config.predictor,
+        "strategy": config.strategy,
+        "tasks": labels,
+        "seed": config.seed,
+        **sequence_summary(after_task),
+        "before_ade": [float(r.ade.mean()) for r in before],
+        "before_fde": [float(r.fde.mean()) for r in before],
+        "n_train": n_train,
+        "n_val": [len(validation[label]) for label in labels],
+        "timing": {"adapt_s": adapt_s, "task_s": config.task_length},
+        "data_stats": data_stats,
+        "curve": recorder.curve,
+        "mlflow_run_id": None,
+        **run_info,
+    }
+    hooks.scl_run_end(result=result)
+    return RunOutcome(result, after_task, before, recorder.curve)
+
+
+def _default_run_name(config: RunConfig) -> str:
+    return f"{config.predictor}-{config.strategy}-{'-'.join(config.tasks)}-s{config.seed}"

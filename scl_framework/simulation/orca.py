@@ -1,0 +1,40 @@
+"""ORCA (optimal reciprocal collision avoidance) through pyrvo, RVO2's C++ core.
+
+A thin array interface over ``pyrvo.RVOSimulator``: agents are added once,
+given preferred velocities each frame, and read back as arrays.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pyrvo
+
+
+class OrcaCrowd:
+    """An RVO2 simulator with solid polygon obstacles (counter-clockwise vertices)."""
+
+    def __init__(self, polygons: list[np.ndarray], radius: float, max_speed: float, time_step: float,
+                 neighbor_distance: float = 5.0, max_neighbors: int = 10,
+                 time_horizon: float = 3.0, time_horizon_obstacles: float = 1.0):
+        self.sim = pyrvo.RVOSimulator()
+        self.sim.set_time_step(time_step)
+        self.sim.set_agent_defaults(neighbor_distance, max_neighbors, time_horizon,
+                                    time_horizon_obstacles, radius, max_speed)
+        for polygon in polygons:
+            self.sim.add_obstacle([tuple(v) for v in polygon])
+        self.sim.process_obstacles()
+
+    def add(self, positions: np.ndarray, max_speeds: np.ndarray) -> None:
+        """Add agents at ``positions`` [n, 2] with their own speed limits [n]."""
+        for position, speed in zip(positions, max_speeds):
+            agent = self.sim.add_agent(tuple(map(float, position)))
+            self.sim.set_agent_max_speed(agent, float(speed))
+
+    def step(self, preferred: np.ndarray) -> None:
+        """One ORCA step with preferred velocities [n, 2]."""
+        for agent, velocity in enumerate(preferred.tolist()):
+            self.sim.set_agent_pref_velocity(agent, velocity)
+        self.sim.do_step()
+
+    def positions(self) -> np.ndarray:
+        """Agent positions [n, 2]."""
+        return np.array([self.sim.get_agent_position(a).to_tuple() for a in range(self.sim.get_num_agents())])

@@ -1,0 +1,116 @@
+"""The adaptation loop: train a predictor on one task, calling the hooks.
+
+The trainer owns nothing but the loop. What the training set is made of
+(rehearsal), what is added to the loss (penalties) and what happens at the
+task boundary (consolidation) is decided by the strategies registered in the
+plugin manager; tracking and progress bars are plugins too. See
+:mod:`scl_framework.hookspecs` for the order of the calls.
+
+Defaults follow the paper and its authors' code: Adam, lr 2e-3, weight decay
+5e-4, gradient-norm clipping 0.5, batches of 20. A fresh optimiser is created
+for every task.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Mapping
+
+import torch
+from tensordict import TensorDictBase
+
+from scl_framework.buffers import task_buffer
+from scl_framework.hookspecs import LossFn
+from scl_framework.metrics import evaluate, prediction_loss
+from scl_framework.records import EvalResult, TaskInfo
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """How one task is learned."""
+
+    steps: int = 250
+    """Optimiser steps per task (the authors' driver: 250 steps of batch 20)."""
+    batch_size: int = 20
+    lr: float = 2e-3
+    weight_decay: float = 5e-4
+    grad_clip: float = 0.5
+    eval_every: int = 50
+    """Evaluate on every validation set every this many steps (0: only after the task)."""
+
+
+class Trainer:
+    """Adapts ``model`` task after task; ``hooks`` is a pluggy ``HookRelay``."""
+
+    def __init__(self, model: torch.nn.Module, hooks, config: TrainConfig = TrainConfig(),
+                 loss_fn: LossFn = prediction_loss, generator: torch.Generator | None = None) -> None:
+        self.model = model
+        self.hooks = hooks
+        self.config = config
+        self.loss_fn = loss_fn
+        self.generator = generator
+        self.step = 0
+        """Optimiser steps taken over the whole run (the x axis of learning curves)."""
+
+    def training_set(self, task: TaskInfo, task_data: TensorDictBase) -> TensorDictBase:
+        """The task's examples joined with whatever the strategies rehearse."""
+        extra = [d for d in self.hooks.scl_train_data(task=task, task_data=task_data) if d is not None and len(d)]
+        if not extra:
+            return task_data
+        keys = set(task_data.keys(True, True))
+        return torch.cat([task_data] + [d.select(*keys) for d in extra], 0)
+
+    def adapt(self, task: TaskInfo, task_data: TensorDictBase,
+              validation: Mapping[str, TensorDictBase] | None = None) -> dict[str, EvalResult]:
+        """Learn one task for ``task.steps`` optimiser steps over its training set.
+
+        Returns the errors on every validation set after the task (empty without validation).
+        """
+        hooks, model, cfg = self.hooks, self.model, self.config
+        hooks.scl_before_task(task=task, model=model, task_data=task_data)
+        trainable = [p for p in model.parameters() if p.requires_grad]
+        data = self.training_set(task, task_data)
+        if trainable and task.steps > 0 and len(data) > 0:
+            optimizer = torch.optim.Adam(trainable, lr=cfg.lr, weight_decay=cfg.weight_decay)
+            buffer = task_buffer(data, cfg.batch_size, self.generator)
+            model.train()
+            task_step, epoch = 0, 0
+            while task_step < task.steps:
+                hooks.scl_before_epoch(task=task, epoch=epoch)
+                for batch in buffer:
+                    self._train_step(task, batch, optimizer, trainable)
+                    task_step += 1
+                    if validation and cfg.eval_every and task_step % cfg.eval_every == 0 and task_step < task.steps:
+                        self._evaluate(task, validation)
+                    if task_step >= task.steps:
+                        break
+                hooks.scl_after_epoch(task=task, epoch=epoch)
+                epoch += 1
+        hooks.scl_after_task(task=task, model=model, task_data=task_data, loss_fn=self.loss_fn)
+        return self._evaluate(task, validation) if validation else {}
+
+    def _train_step(self, task: TaskInfo, batch: TensorDictBase, optimizer: torch.optim.Optimizer,
+                    trainable: list[torch.nn.Parameter]) -> None:
+        hooks, model = self.hooks, self.model
+        hooks.scl_before_batch(task=task, step=self.step, batch=batch)
+        optimizer.zero_grad(set_to_none=True)
+        task_loss = self.loss_fn(model, batch).mean()
+        task_loss.backward()
+        hooks.scl_after_backward(task=task, model=model)
+        penalties = [p for p in hooks.scl_loss_penalty(task=task, model=model) if p is not None]
+        penalty = torch.stack(penalties).sum() if penalties else None
+        if penalty is not None and penalty.requires_grad:
+            penalty.backward()
+        if self.config.grad_clip:
+            torch.nn.utils.clip_grad_norm_(trainable, self.config.grad_clip)
+        optimizer.step()
+        self.step += 1
+        hooks.scl_after_step(task=task, model=model, step=self.step)
+        losses = {"task": float(task_loss), "penalty": float(penalty) if penalty is not None else 0.0}
+        hooks.scl_after_batch(task=task, step=self.step, losses=losses)
+        hooks.scl_log_metrics(metrics={"loss/task": losses["task"], "loss/penalty": losses["penalty"]},
+                              step=self.step)
+
+    def _evaluate(self, task: TaskInfo, validation: Mapping[str, TensorDictBase]) -> dict[str, EvalResult]:
+        results = {name: evaluate(self.model, examples) for name, examples in validation.items()}
+        self.hooks.scl_evaluation(task=task, step=self.step, results=results)
+        return results
