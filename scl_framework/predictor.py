@@ -10,6 +10,9 @@ Besides ``forward`` a predictor provides:
 
 - ``feature_extractors()``: the per-frame extractors whose keys it reads
   (beyond position and velocity), used by the task aggregator;
+- ``vmappable()``: a module with the *same parameters* whose forward works
+  under ``torch.func.vmap`` (for per-example gradients; ``nn.LSTM`` does not
+  vectorise in torch 2.13, an LSTM written with Linear layers does);
 - ``step(obs, state)``: one step of streaming inference for n tracked
   pedestrians (obs [n]), returning ([n, H, 2] velocities, new state [n] or None);
   the per-track bookkeeping of states lives in :mod:`scl_framework.streaming`.
@@ -43,6 +46,10 @@ class Predictor(TensorDictModuleBase):
     def trainable(self) -> bool:
         """Whether there is anything to adapt (a constant-velocity model has nothing)."""
         return any(p.requires_grad for p in self.parameters())
+
+    def vmappable(self) -> torch.nn.Module:
+        """A module computing the same function with the same parameter names, fit for vmap."""
+        return self
 
     def forward(self, td: TensorDictBase) -> TensorDictBase:  # pragma: no cover - abstract
         raise NotImplementedError
