@@ -56,12 +56,12 @@ class Square(SimulatedEnvironment):
     @staticmethod
     def desired_directions(pos: np.ndarray, turn: np.ndarray, lane: np.ndarray) -> np.ndarray:
         """Unit directions: along the block's tangent (``turn`` +1 anticlockwise, -1 clockwise), back to ``lane``."""
-        outward = pos - np.clip(pos, -BLOCK, BLOCK)
-        distance = np.linalg.norm(outward, axis=1, keepdims=True)
-        outward = outward / np.maximum(distance, 1e-9)
-        tangent = turn[:, None] * np.stack([-outward[:, 1], outward[:, 0]], axis=1)
-        direction = tangent + np.clip(LANE_GAIN * (lane[:, None] - distance), -1.0, 1.0) * outward
-        return direction / np.linalg.norm(direction, axis=1, keepdims=True)
+        outward = pos - np.minimum(np.maximum(pos, -BLOCK), BLOCK)
+        distance = np.sqrt((outward**2).sum(axis=1, keepdims=True))
+        outward /= distance + 1e-9
+        tangent = turn[:, None] * outward[:, ::-1] * (-1.0, 1.0)
+        direction = tangent + np.minimum(np.maximum(LANE_GAIN * (lane[:, None] - distance), -1.0), 1.0) * outward
+        return direction / np.sqrt((direction**2).sum(axis=1, keepdims=True))
 
     def _simulate(self, steps: int, rng: np.random.Generator) -> Iterator[tuple[np.ndarray, np.ndarray, np.ndarray]]:
         polygons, segments = geometry()

@@ -57,10 +57,13 @@ class SimulatedEnvironment:
     def _frames(self, states: Iterator[tuple[np.ndarray, np.ndarray, np.ndarray]]) -> Iterator[Frame]:
         previous_ids, previous_positions = np.zeros(0, np.int64), np.zeros((0, 2))
         for step, (ids, positions, engine_velocities) in enumerate(states):
-            order = np.argsort(previous_ids)
-            slot = np.searchsorted(previous_ids, ids, sorter=order).clip(max=max(len(order) - 1, 0))
-            known = previous_ids[order][slot] == ids if len(order) else np.zeros(len(ids), bool)
-            previous = previous_positions[order][slot] if len(order) else positions
-            velocities = np.where(known[:, None], (positions - previous) / DT, engine_velocities)
+            if np.array_equal(ids, previous_ids):  # the usual case: the same pedestrians as before
+                velocities = (positions - previous_positions) / DT
+            else:
+                order = np.argsort(previous_ids)
+                slot = np.searchsorted(previous_ids, ids, sorter=order).clip(max=max(len(order) - 1, 0))
+                known = previous_ids[order][slot] == ids if len(order) else np.zeros(len(ids), bool)
+                previous = previous_positions[order][slot] if len(order) else positions
+                velocities = np.where(known[:, None], (positions - previous) / DT, engine_velocities)
             yield Frame(round(step * DT, 6), ids, positions, velocities, self.occupancy)
             previous_ids, previous_positions = ids, positions

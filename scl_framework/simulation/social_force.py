@@ -45,50 +45,56 @@ class SocialForce:
         segments = np.asarray(segments, dtype=np.float64)
         self.wall_start = segments[:, 0, 0] + 1j * segments[:, 0, 1]
         self.wall_vector = (segments[:, 1, 0] - segments[:, 0, 0]) + 1j * (segments[:, 1, 1] - segments[:, 0, 1])
+        self.wall_scale = 1.0 / np.abs(self.wall_vector) ** 2
         self.p = parameters
 
-    def accelerations(self, z: np.ndarray, v: np.ndarray, desired: np.ndarray, radius: np.ndarray) -> np.ndarray:
-        """Total acceleration of every pedestrian (complex [n]) at positions ``z`` with velocities ``v``."""
-        p = self.p
-        acc = (desired - v) / p.relaxation_time
+    def accelerations(self, z: np.ndarray, v: np.ndarray, desired: np.ndarray, contact: np.ndarray,
+                      radius: np.ndarray) -> np.ndarray:
+        """Total acceleration of every pedestrian (complex [n]) at positions ``z`` with velocities ``v``.
 
-        # pedestrian-pedestrian: normal[i, j] points from j to i
-        diff = z[:, None] - z[None, :]
+        ``contact`` [n, n] holds the sums of body radii, ``radius`` [n, 1] the radii.
+        """
+        p = self.p
+        acc = (desired - v) * (1.0 / p.relaxation_time)
+
+        # pedestrian-pedestrian: diff[i, j] points from j to i
+        diff = z[:, None] - z
         dist = np.abs(diff)
         np.fill_diagonal(dist, np.inf)
-        normal = diff / dist
-        reach = radius[:, None] + radius[None, :] - dist
-        speed = np.abs(v)
-        heading = np.where(speed > 1e-9, v / np.maximum(speed, 1e-9), 0)
-        cos_phi = -(heading.conj()[:, None] * normal).real  # 1 when j is straight ahead of i
-        near = np.exp(reach / p.pedestrian_range)
-        magnitude = p.pedestrian_strength * near * (p.anisotropy + (1 - p.anisotropy) * 0.5 * (1 + cos_phi))
+        reach = contact - dist
+        near = np.exp(reach * (1.0 / p.pedestrian_range))
+        heading = v / (np.abs(v) + 1e-9)
+        behind = (diff * heading.conj()[:, None]).real / dist  # -1 when j is straight ahead of i
+        half = 0.5 * (1.0 - p.anisotropy)
+        magnitude = near * (p.pedestrian_strength * (1.0 - half * (1.0 + behind)))
         magnitude += p.body_stiffness * np.maximum(reach, 0.0)
-        push = magnitude * normal
+        push = magnitude / dist * diff
         if p.cooperation:
             # approaching pairs: each veers to the right of its own heading
-            approaching = np.maximum(((v[None, :] - v[:, None]) * normal.conj()).real, 0.0)
+            approaching = np.maximum(((v - v[:, None]) * diff.conj()).real / dist, 0.0)
             push += (p.cooperation * approaching * near) * (-1j * heading)[:, None]
         acc += push.sum(axis=1)
 
-        # pedestrian-wall: offset from the closest point of each segment
+        # pedestrian-wall: away[i, k] is the offset from the closest point of segment k
         rel = z[:, None] - self.wall_start
-        along = np.clip((rel * self.wall_vector.conj()).real / np.abs(self.wall_vector) ** 2, 0.0, 1.0)
+        along = np.minimum(np.maximum((rel * self.wall_vector.conj()).real * self.wall_scale, 0.0), 1.0)
         away = rel - along * self.wall_vector
         wall_dist = np.abs(away)
-        wall_reach = radius[:, None] - wall_dist
-        wall_magnitude = p.wall_strength * np.exp(wall_reach / p.wall_range) + p.body_stiffness * np.maximum(wall_reach, 0.0)
-        acc += (wall_magnitude / np.maximum(wall_dist, 1e-9) * away).sum(axis=1)
+        wall_reach = radius - wall_dist
+        wall_magnitude = p.wall_strength * np.exp(wall_reach * (1.0 / p.wall_range))
+        wall_magnitude += p.body_stiffness * np.maximum(wall_reach, 0.0)
+        acc += (wall_magnitude / wall_dist * away).sum(axis=1)
         return acc
 
     def step(self, pos: np.ndarray, vel: np.ndarray, desired: np.ndarray, radius: np.ndarray,
              dt: float) -> tuple[np.ndarray, np.ndarray]:
         """Positions and velocities [n, 2] after ``dt`` seconds (semi-implicit Euler sub-steps, capped speeds)."""
         h = dt / self.p.substeps
-        z, v, w = pos[:, 0] + 1j * pos[:, 1], vel[:, 0] + 1j * vel[:, 1], desired[:, 0] + 1j * desired[:, 1]
+        z, v, w = (np.ascontiguousarray(a, dtype=np.float64).view(np.complex128)[:, 0] for a in (pos, vel, desired))
         cap = np.minimum(self.p.max_speed_factor * np.abs(w), self.p.max_speed)
+        contact = radius[:, None] + radius
         for _ in range(self.p.substeps):
-            v = v + h * self.accelerations(z, v, w, radius)
-            v = v * np.minimum(1.0, cap / np.maximum(np.abs(v), 1e-9))
+            v = v + h * self.accelerations(z, v, w, contact, radius[:, None])
+            v *= np.minimum(1.0, cap / (np.abs(v) + 1e-9))
             z = z + h * v
-        return np.stack([z.real, z.imag], -1), np.stack([v.real, v.imag], -1)
+        return z.view(np.float64).reshape(-1, 2), v.view(np.float64).reshape(-1, 2)
