@@ -7,8 +7,4 @@ strategy hooks (:mod:`scl_framework.hookspecs`) -> predictor
 (:mod:`scl_framework.predictor`) -> evaluation (:mod:`scl_framework.metrics`)
 -> tracking plugins.
 """
-import logging as _logging
-
-_logging.getLogger("torchrl").setLevel(_logging.WARNING)
-
 __version__ = "0.1.0"

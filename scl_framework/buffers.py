@@ -11,6 +11,7 @@ Both are torchrl ``TensorDictReplayBuffer`` s over a ``LazyTensorStorage``:
 """
 from __future__ import annotations
 
+import logging
 from typing import Any
 
 import torch
@@ -18,6 +19,8 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.data.replay_buffers.samplers import SamplerWithoutReplacement
 from torchrl.data.replay_buffers.writers import Writer
+
+logging.getLogger("torchrl").setLevel(logging.WARNING)  # torchrl logs every storage allocation at INFO
 
 
 class RandomReplacementWriter(Writer):

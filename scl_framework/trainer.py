@@ -105,7 +105,7 @@ class Trainer:
         optimizer.step()
         self.step += 1
         hooks.scl_after_step(task=task, model=model, step=self.step)
-        losses = {"task": float(task_loss), "penalty": float(penalty) if penalty is not None else 0.0}
+        losses = {"task": task_loss.item(), "penalty": penalty.item() if penalty is not None else 0.0}
         hooks.scl_after_batch(task=task, step=self.step, losses=losses)
         hooks.scl_log_metrics(metrics={"loss/task": losses["task"], "loss/penalty": losses["penalty"]},
                               step=self.step)
