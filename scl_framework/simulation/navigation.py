@@ -6,6 +6,9 @@ dense roadmap: an 8-connected Dijkstra over the free cells of a grid (obstacles
 inflated by the body radius plus a margin) gives every cell the next cell
 towards the goal; a pedestrian steers at the cell ``lookahead`` metres further
 along that shortest path, which takes it round obstacles on the shorter side.
+Edges near obstacles cost extra (up to ``1 + comfort`` times their length
+within ``comfort_distance``), so routes run through the middle of gaps rather
+than hugging walls, where two pedestrians meeting head-on would deadlock.
 """
 from __future__ import annotations
 
@@ -21,14 +24,17 @@ class NavigationField:
     """Steering targets towards the goal region ``goal(points) -> bool`` among ``polygons``."""
 
     def __init__(self, polygons: list[np.ndarray], extent: tuple[float, float, float, float],
-                 goal, inflation: float, resolution: float = 0.2, lookahead: float = 1.5):
+                 goal, inflation: float, resolution: float = 0.2, lookahead: float = 1.5,
+                 comfort: float = 2.0, comfort_distance: float = 1.5):
         x_min, x_max, y_min, y_max = extent
         self.origin = np.array([x_min, y_min])
         self.resolution = resolution
         self.shape = (round((y_max - y_min) / resolution), round((x_max - x_min) / resolution))
         rows, cols = np.indices(self.shape)
         self.centres = self.origin + (np.stack([cols, rows], -1).reshape(-1, 2) + 0.5) * resolution
-        free = clearance(self.centres, polygons) > inflation
+        room = clearance(self.centres, polygons)
+        free = room > inflation
+        penalty = 1.0 + comfort * np.clip(1.0 - room / comfort_distance, 0.0, 1.0)
 
         # 8-connected graph over free cells, edge length = centre distance
         index = np.arange(free.size).reshape(self.shape)
@@ -41,7 +47,7 @@ class NavigationField:
             a, b = a.ravel(), b.ravel()
             keep = free[a] & free[b]
             sources.append(a[keep]), targets.append(b[keep])
-            lengths.append(np.full(keep.sum(), np.hypot(dr, dc) * resolution))
+            lengths.append(np.hypot(dr, dc) * resolution * 0.5 * (penalty[a[keep]] + penalty[b[keep]]))
         graph = coo_matrix((np.concatenate(lengths), (np.concatenate(sources), np.concatenate(targets))),
                            shape=(free.size, free.size)).tocsr()
         goal_cells = np.flatnonzero(free & goal(self.centres))

@@ -29,11 +29,12 @@ class OrcaCrowd:
             agent = self.sim.add_agent(tuple(map(float, position)))
             self.sim.set_agent_max_speed(agent, float(speed))
 
-    def step(self, preferred: np.ndarray) -> None:
-        """One ORCA step with preferred velocities [n, 2]."""
+    def step(self, preferred: np.ndarray, steps: int = 1) -> None:
+        """``steps`` ORCA steps with preferred velocities [n, 2]."""
         for agent, velocity in enumerate(preferred.tolist()):
             self.sim.set_agent_pref_velocity(agent, velocity)
-        self.sim.do_step()
+        for _ in range(steps):
+            self.sim.do_step()
 
     def positions(self) -> np.ndarray:
         """Agent positions [n, 2]."""

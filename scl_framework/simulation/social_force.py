@@ -4,8 +4,8 @@ Each pedestrian relaxes towards its desired velocity and is pushed away from
 other pedestrians and from walls (polygon edges) by exponential repulsions,
 plus a stiff body force when bodies touch (Helbing, Farkas & Vicsek 2000).
 Interactions are weighted by an anisotropy factor (what is ahead matters more)
-and, for cooperative crowds, pedestrians on a collision course each veer to
-their right. The published parameters (B = 0.08 m) need millisecond steps;
+and, for cooperative crowds, a pedestrian with someone close ahead veers to
+its right (so two approaching pedestrians pass each other on the same side). The published parameters (B = 0.08 m) need millisecond steps;
 these are softer and longer-ranged so that a few sub-steps per 0.2 s frame are
 stable, while still keeping bodies apart.
 """
@@ -69,11 +69,11 @@ class SocialForce:
         magnitude = near * (p.pedestrian_strength * (1.0 - half * (1.0 + behind)))
         magnitude += p.body_stiffness * np.maximum(reach, 0.0)
         push = magnitude / dist * diff
-        if p.cooperation:
-            # approaching pairs: each veers to the right of its own heading
-            approaching = np.maximum(((v - v[:, None]) * diff.conj()).real / dist, 0.0)
-            push += (p.cooperation * approaching * near) * (-1j * heading)[:, None]
         acc += push.sum(axis=1)
+        if p.cooperation:
+            # someone close ahead: veer to the right of one's own heading (two approaching pedestrians both do)
+            ahead = near * np.maximum(-behind, 0.0)
+            acc += (p.cooperation * ahead.sum(axis=1)) * (-1j * heading)
 
         # pedestrian-wall: away[i, k] is the offset from the closest point of segment k
         rel = z[:, None] - self.wall_start
