@@ -1,0 +1,46 @@
+"""An LSTM written with matrix products, a drop-in twin of a one-layer ``nn.LSTM``.
+
+``torch.func.vmap`` over ``nn.LSTM`` runs but is not vectorised in torch 2.13
+(no batching rule for its fused kernel), so per-example gradients through it
+cost a Python loop. :class:`LoopLSTM` shares the *same* parameter tensors
+(``weight_ih_l0``, ``weight_hh_l0``, ``bias_ih_l0``, ``bias_hh_l0``, gate order
+i, f, g, o) and the same call convention (``batch_first``, batched or
+unbatched input, states ``(h, c)`` of shape [1, B, H] or [1, H]) and computes
+the same function with ops that vmap batches.
+"""
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+
+class LoopLSTM(nn.Module):
+    """``LoopLSTM(lstm)``: the twin of ``lstm`` (one layer, batch_first), sharing its parameters."""
+
+    def __init__(self, lstm: nn.LSTM) -> None:
+        super().__init__()
+        if lstm.num_layers != 1 or not lstm.batch_first or lstm.bidirectional or lstm.proj_size:
+            raise ValueError("LoopLSTM mirrors one-layer, unidirectional, batch_first LSTMs only")
+        self.hidden_size = lstm.hidden_size
+        self.weight_ih_l0 = lstm.weight_ih_l0
+        self.weight_hh_l0 = lstm.weight_hh_l0
+        self.bias_ih_l0 = lstm.bias_ih_l0
+        self.bias_hh_l0 = lstm.bias_hh_l0
+
+    def forward(self, x: torch.Tensor, state: tuple[torch.Tensor, torch.Tensor] | None = None
+                ) -> tuple[torch.Tensor, tuple[torch.Tensor, torch.Tensor]]:
+        lead = x.shape[:-2]  # () unbatched or (B,)
+        if state is None:
+            h = x.new_zeros(*lead, self.hidden_size)
+            c = x.new_zeros(*lead, self.hidden_size)
+        else:
+            h, c = state[0][0], state[1][0]
+        projected = x @ self.weight_ih_l0.T + (self.bias_ih_l0 + self.bias_hh_l0)  # [..., T, 4H]
+        outputs = []
+        for t in range(x.shape[-2]):
+            gates = projected[..., t, :] + h @ self.weight_hh_l0.T
+            i, f, g, o = gates.chunk(4, dim=-1)
+            c = torch.sigmoid(f) * c + torch.sigmoid(i) * torch.tanh(g)
+            h = torch.sigmoid(o) * torch.tanh(c)
+            outputs.append(h)
+        return torch.stack(outputs, dim=-2), (h.unsqueeze(0), c.unsqueeze(0))
