@@ -28,7 +28,8 @@ class RandomReplacementWriter(Writer):
 
     An ``extend`` of M <= N examples into a full storage of N slots replaces M
     different slots, so every stored example survives one update with
-    probability 1 - M / N. With more than N examples, N of them are kept at random.
+    probability 1 - M / N. One ``extend`` may write at most N examples (draw
+    them at random first: a coreset keeps a random subset of a task).
     """
 
     def __init__(self, generator: torch.Generator | None = None) -> None:
@@ -59,10 +60,8 @@ class RandomReplacementWriter(Writer):
         count = len(data)
         if count == 0:
             return torch.zeros(0, dtype=torch.long)
-        capacity = self._capacity()
-        if count > capacity:  # keep a uniformly random subset of N of the new examples
-            data = data[torch.randperm(count, generator=self._generator)[:capacity]]
-            count = capacity
+        if count > self._capacity():
+            raise ValueError(f"cannot write {count} examples into a memory of {self._capacity()} slots at once")
         index = self._slots_for(count)
         self._storage.set(index, data)
         self._write_count += count

@@ -1,0 +1,38 @@
+"""Shared fixtures: small streams, tiny run configurations, a throwaway MLflow store."""
+from __future__ import annotations
+
+import os
+
+import numpy as np
+import pytest
+
+from scl_framework.frames import DT, Frame
+
+os.environ.setdefault("MLFLOW_DISABLE_TELEMETRY", "true")
+
+
+def straight_walk(steps: int, agent: int = 0, start=(0.0, 0.0), velocity=(1.0, 0.0), t0: float = 0.0):
+    """Frames of one pedestrian walking in a straight line."""
+    v = np.asarray(velocity, float)
+    return [Frame(t0 + k * DT, [agent], [np.asarray(start) + v * DT * k], [v]) for k in range(steps)]
+
+
+@pytest.fixture
+def tracking_uri(tmp_path) -> str:
+    return f"sqlite:///{tmp_path / 'mlflow.db'}"
+
+
+@pytest.fixture
+def tiny_config(tmp_path):
+    """A TOML run configuration small enough for a test: short tasks, few steps."""
+    path = tmp_path / "tiny.toml"
+    path.write_text(
+        "task_length = 16.0\n"
+        "val_size = 8\n"
+        "stride = 5\n"
+        "[train]\n"
+        "steps = 4\n"
+        "batch_size = 8\n"
+        "eval_every = 2\n"
+    )
+    return path
