@@ -6,12 +6,14 @@ weights unless a checkpoint is given.
 """
 from __future__ import annotations
 
+import copy
+
 import torch
 from tensordict import TensorDict, TensorDictBase
 from torch import nn
 
 from scl_framework import schema
-from scl_framework.layers import MatmulLSTM
+from scl_framework.loop_lstm import LoopLSTM
 from scl_framework.predictor import Predictor
 
 
@@ -21,11 +23,10 @@ class VelocityLSTM(Predictor):
     in_keys = [schema.OBS_VEL]
     out_keys = [schema.PRED_VEL]
 
-    def __init__(self, hidden: int = 64, horizon: int = 15, checkpoint: str | None = None,
-                 _lstm: type[nn.Module] = nn.LSTM) -> None:
+    def __init__(self, hidden: int = 64, horizon: int = 15, checkpoint: str | None = None) -> None:
         super().__init__()
         self.hidden, self.horizon = int(hidden), int(horizon)
-        self.lstm = _lstm(2, self.hidden, batch_first=True) if _lstm is nn.LSTM else _lstm(2, self.hidden)
+        self.lstm: nn.Module = nn.LSTM(2, self.hidden, batch_first=True)
         self.head = nn.Linear(self.hidden, 2 * self.horizon)
         if checkpoint is not None:
             self.load_state_dict(torch.load(checkpoint, weights_only=True, map_location="cpu"))
@@ -47,6 +48,7 @@ class VelocityLSTM(Predictor):
         return pred[:, -1], TensorDict({"h": h[0], "c": c[0]}, batch_size=[len(vel)])
 
     def vmappable(self) -> "VelocityLSTM":
-        twin = VelocityLSTM(self.hidden, self.horizon, _lstm=MatmulLSTM)
-        twin.load_state_dict(self.state_dict())
-        return twin.to(next(self.parameters()).device)
+        """A twin sharing this model's parameter tensors, with the LSTM written in matmuls."""
+        twin = copy.copy(self)  # shallow: same head, same parameters
+        twin._modules = dict(self._modules, lstm=LoopLSTM(self.lstm))
+        return twin
