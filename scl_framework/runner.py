@@ -18,6 +18,7 @@ from scl_framework.config import RunConfig
 from scl_framework.hookspecs import hookimpl
 from scl_framework.metrics import evaluate, sequence_summary
 from scl_framework.records import EvalResult, TaskInfo
+from scl_framework.resume import RunCheckpoint, fingerprint, load_strategies, set_rng_state
 from scl_framework.tasks import TaskSpec, aggregate_task, simulated_tasks, stream_seed, task_labels, validation_set
 from scl_framework.trainer import Trainer
 
@@ -53,8 +54,12 @@ class _CurveRecorder:
 
 
 def run_sequence(config: RunConfig, tasks: Sequence[TaskSpec] | None = None, run_name: str | None = None,
-                 extra_plugins: Sequence[Any] = ()) -> RunOutcome:
-    """Learn ``tasks`` (default: the simulated environments of ``config.tasks``) one after another."""
+                 extra_plugins: Sequence[Any] = (), checkpoint: RunCheckpoint | None = None) -> RunOutcome:
+    """Learn ``tasks`` (default: the simulated environments of ``config.tasks``) one after another.
+
+    With a ``checkpoint``, the state is saved after every task and a resumed run continues
+    after the last saved task (see :mod:`scl_framework.resume`).
+    """
     if tasks is None:
         tasks = simulated_tasks(config.tasks, config.seed, config.task_length, config.agents,
                                 **config.environment_options)
@@ -87,7 +92,19 @@ def run_sequence(config: RunConfig, tasks: Sequence[TaskSpec] | None = None, run
     steps = config.train.steps if predictor.trainable else 0
     after_task: list[list[EvalResult]] = []
     adapt_s, n_train = [], []
+    stamp = fingerprint(config.flat(), labels) if checkpoint else ""
+    saved = checkpoint.restore(stamp) if checkpoint else None
+    if saved is not None:
+        predictor.load_state_dict(saved["model"])
+        load_strategies(strategies, saved["strategies"])
+        set_rng_state(saved["rng"], generator)
+        trainer.step, after_task = saved["trainer_step"], saved["after_task"]
+        adapt_s, n_train = saved["progress"]["adapt_s"], saved["progress"]["n_train"]
+        data_stats.update(saved["progress"]["data_stats"])
+        recorder.curve = saved["progress"]["curve"]
     for index, (label, task) in enumerate(zip(labels, tasks)):
+        if index < len(after_task):
+            continue  # learned before the run was interrupted
         task_data, data_stats[f"{label}/train"] = aggregate_task(
             task.train_frames(), extractors, index, stride=config.stride, **window)
         n_train.append(len(task_data))
@@ -98,6 +115,10 @@ def run_sequence(config: RunConfig, tasks: Sequence[TaskSpec] | None = None, run
         results = trainer.adapt(info, task_data.to(config.device), validation)
         adapt_s.append(time.perf_counter() - started)
         after_task.append([results[label_j] for label_j in labels])
+        if checkpoint:
+            checkpoint.save(stamp, index + 1, predictor, strategies, generator, trainer.step, after_task, {
+                "adapt_s": adapt_s, "n_train": n_train, "curve": recorder.curve,
+                "data_stats": {k: v for k, v in data_stats.items() if k.endswith("/train")}})
 
     result: dict[str, Any] = {
         "predictor": config.predictor,
