@@ -8,3 +8,10 @@ from __future__ import annotations
 
 class Vanilla:
     """Fine-tune on each new task's aggregated data."""
+
+    def state_dict(self) -> dict:
+        """Vanilla keeps no state."""
+        return {}
+
+    def load_state_dict(self, state: dict) -> None:
+        """Nothing to restore."""

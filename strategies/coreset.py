@@ -1,0 +1,59 @@
+"""Coreset rehearsal, the paper's Coreset Rehearsal strategy.
+
+A memory of constant size N holds examples of earlier tasks. Each task is
+learned on its own data joined with the whole coreset (the trainer shuffles
+the union uniformly: D_hat = D_k U D_coreset). After the task, M random
+examples of it overwrite M random slots of the coreset (the first task, or any
+task while the coreset is not full, fills free slots first), so every stored
+example survives an update with probability 1 - M / N and older tasks fade
+out geometrically. The memory is :func:`scl_framework.buffers.coreset_buffer`
+(torchrl ``TensorDictReplayBuffer`` with a random-replacement writer);
+all random choices come from one generator seeded by ``seed``.
+"""
+from __future__ import annotations
+
+from typing import Any
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+
+from scl_framework.buffers import contents, coreset_buffer
+from scl_framework.hookspecs import hookimpl
+
+
+class Coreset:
+    """Rehearse a constant-size random memory of earlier tasks' examples."""
+
+    def __init__(self, size: int = 100, update: int = 20, seed: int = 0) -> None:
+        if size < 1 or not 0 <= update <= size:
+            raise ValueError(f"coreset needs size >= 1 and 0 <= update <= size, got {size}, {update}")
+        self.size, self.update = int(size), int(update)
+        self.generator = torch.Generator().manual_seed(seed)
+        self.buffer = coreset_buffer(self.size, self.generator)
+
+    def examples(self) -> TensorDict:
+        """The coreset's current contents [<= N]."""
+        return contents(self.buffer)
+
+    @hookimpl
+    def scl_train_data(self, task_data: TensorDictBase) -> TensorDictBase | None:
+        memory = self.examples()
+        return memory.to(task_data.device) if len(memory) else None
+
+    @hookimpl
+    def scl_after_task(self, task_data: TensorDictBase) -> None:
+        free = self.size - len(self.buffer)
+        count = min(len(task_data), max(self.update, free))
+        if count == 0:
+            return
+        chosen = torch.randperm(len(task_data), generator=self.generator)[:count]
+        self.buffer.extend(task_data[chosen.to(task_data.device)].to("cpu"))
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"examples": self.examples().to_dict(), "generator": self.generator.get_state()}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.buffer = coreset_buffer(self.size, self.generator)
+        if state["examples"]:  # extending an empty buffer fills slots in order: the saved layout
+            self.buffer.extend(TensorDict.from_dict(state["examples"], batch_dims=1))
+        self.generator.set_state(state["generator"])

@@ -1,0 +1,74 @@
+"""EWC: elastic weight consolidation (Kirkpatrick et al. 2017), as the paper uses it.
+
+After learning task k, the importance of every parameter is the diagonal of
+the empirical Fisher information at the learned weights theta_k*:
+
+    F_k = 1/|D_k| * sum over examples X of D_k of (d L_pred(X) / d theta)^2
+
+-- the mean of *per-example* squared gradients (the paper's equation; the
+authors' code squared the gradient of the task's mean loss instead). The pair
+(F_k, theta_k*) is kept, and learning later tasks adds the penalty
+
+    L_reg(theta) = sum over kept pairs l of (lambda / 2) * F_l * (theta - theta_l*)^2
+
+Scale: the paper writes the Fisher of log f. With L_pred the squared velocity
+error, log f of a Gaussian of variance 1/2 per output is -L_pred + const, so the
+empirical Fisher of the L_pred gradient *is* that Fisher (another variance only
+rescales lambda). The per-example gradients come from ``torch.func.vmap`` over
+the predictor's vmappable twin, in chunks (see :mod:`scl_framework.per_example`).
+
+Modes:
+
+- ``"per_task"`` (the paper): one (F, theta*) pair per task; memory grows with
+  the number of tasks;
+- ``"online"`` (Schwarz et al. 2018): one running importance
+  F <- decay * F + F_k and the latest weights as the only anchor; constant memory.
+"""
+from __future__ import annotations
+
+from typing import Any, Literal
+
+import torch
+from tensordict import TensorDictBase
+
+from scl_framework.hookspecs import LossFn, hookimpl
+from scl_framework.per_example import Method, mean_gradient_statistic, trainable_parameters
+
+
+class EWC:
+    """Quadratic penalty towards earlier tasks' weights, weighted by their empirical Fisher."""
+
+    def __init__(self, lam: float = 1e6, mode: Literal["per_task", "online"] = "per_task",
+                 decay: float = 1.0, per_example: Method = "auto") -> None:
+        if mode not in ("per_task", "online"):
+            raise ValueError(f"EWC mode must be 'per_task' or 'online', got {mode!r}")
+        self.lam, self.mode, self.decay, self.per_example = float(lam), mode, float(decay), per_example
+        self.entries: list[dict[str, dict[str, torch.Tensor]]] = []
+        """Kept pairs: ``[{"importance": {name: F}, "anchor": {name: theta*}}, ...]``."""
+
+    @hookimpl
+    def scl_after_task(self, model: torch.nn.Module, task_data: TensorDictBase, loss_fn: LossFn) -> None:
+        fisher = mean_gradient_statistic(model, task_data, loss_fn, torch.square, self.per_example)
+        anchor = {name: p.detach().clone() for name, p in trainable_parameters(model).items()}
+        if self.mode == "online" and self.entries:
+            previous = self.entries[0]["importance"]
+            fisher = {name: self.decay * previous[name] + f for name, f in fisher.items()}
+            self.entries = []
+        self.entries.append({"importance": fisher, "anchor": anchor})
+
+    @hookimpl
+    def scl_loss_penalty(self, model: torch.nn.Module) -> torch.Tensor | None:
+        if not self.entries:
+            return None
+        params = trainable_parameters(model)
+        total = sum((entry["importance"][name] * (p - entry["anchor"][name]).pow(2)).sum()
+                    for entry in self.entries for name, p in params.items())
+        return 0.5 * self.lam * total
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"mode": self.mode, "entries": self.entries}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        if state["mode"] != self.mode:
+            raise ValueError(f"state of EWC mode {state['mode']!r} loaded into mode {self.mode!r}")
+        self.entries = [{kind: dict(values) for kind, values in entry.items()} for entry in state["entries"]]

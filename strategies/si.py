@@ -1,0 +1,93 @@
+"""SI: Synaptic Intelligence (Zenke, Poole and Ganguli 2017).
+
+While a task is learned, every parameter accumulates its contribution to the
+decrease of the task loss along the training trajectory, the path integral
+
+    w += -g * delta_theta        (each optimiser step)
+
+where g is the gradient of the task loss alone (not of the penalty: the
+trainer calls ``scl_after_backward`` before penalties are added) and
+delta_theta the update the optimiser made. At the task boundary the path
+integral becomes an importance, normalised by how far the parameter moved,
+
+    omega += w / ((theta_end - theta_start)^2 + xi)
+
+and later tasks pay c * sum omega * (theta - theta*)^2 towards the weights
+theta* at the end of the last task. Everything lives on the parameters'
+device and is updated in place: no copy to the CPU per step (Avalanche's SI
+keeps ``.cpu()`` views of the live CPU parameters and is silently a no-op).
+"""
+from __future__ import annotations
+
+from typing import Any
+
+import torch
+
+from scl_framework.hookspecs import hookimpl
+from scl_framework.per_example import trainable_parameters
+
+
+class SI:
+    """Online importances from the path integral of the task-loss gradient."""
+
+    def __init__(self, c: float = 1.0, xi: float = 1e-3) -> None:
+        self.c, self.xi = float(c), float(xi)
+        self.omega: dict[str, torch.Tensor] = {}
+        """Importances accumulated over finished tasks."""
+        self.anchor: dict[str, torch.Tensor] = {}
+        """theta* at the end of the last finished task."""
+        self.path: dict[str, torch.Tensor] = {}
+        """w: the path integral of the task being learned."""
+        self.start: dict[str, torch.Tensor] = {}
+        """theta at the start of the task being learned."""
+        self._grad: dict[str, torch.Tensor] = {}
+        self._before: dict[str, torch.Tensor] = {}
+
+    @hookimpl
+    def scl_before_task(self, model: torch.nn.Module) -> None:
+        params = trainable_parameters(model)
+        self.start = {name: p.detach().clone() for name, p in params.items()}
+        self.path = {name: torch.zeros_like(p) for name, p in params.items()}
+        self._grad = {name: torch.zeros_like(p) for name, p in params.items()}
+        self._before = {name: torch.zeros_like(p) for name, p in params.items()}
+
+    @hookimpl
+    def scl_after_backward(self, model: torch.nn.Module) -> None:
+        for name, p in trainable_parameters(model).items():
+            if p.grad is None:
+                self._grad[name].zero_()
+            else:
+                self._grad[name].copy_(p.grad)
+            self._before[name].copy_(p.detach())
+
+    @hookimpl
+    def scl_after_step(self, model: torch.nn.Module) -> None:
+        for name, p in trainable_parameters(model).items():
+            before = self._before[name].sub_(p.detach())  # now -delta_theta
+            self.path[name].addcmul_(self._grad[name], before)
+
+    @hookimpl
+    def scl_after_task(self, model: torch.nn.Module) -> None:
+        for name, p in trainable_parameters(model).items():
+            moved = (p.detach() - self.start[name]).pow(2)
+            importance = self.path[name] / (moved + self.xi)
+            self.omega[name] = self.omega[name] + importance if name in self.omega else importance
+            self.anchor[name] = p.detach().clone()
+            self.path[name].zero_()
+
+    @hookimpl
+    def scl_loss_penalty(self, model: torch.nn.Module) -> torch.Tensor | None:
+        if not self.omega:
+            return None
+        params = trainable_parameters(model)
+        return self.c * sum((self.omega[name] * (p - self.anchor[name]).pow(2)).sum()
+                            for name, p in params.items())
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"omega": self.omega, "anchor": self.anchor, "path": self.path, "start": self.start}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.omega, self.anchor = dict(state["omega"]), dict(state["anchor"])
+        self.path, self.start = dict(state["path"]), dict(state["start"])
+        self._grad = {name: torch.zeros_like(p) for name, p in self.path.items()}
+        self._before = {name: torch.zeros_like(p) for name, p in self.path.items()}
