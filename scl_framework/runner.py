@@ -15,6 +15,7 @@ import torch
 
 from scl_framework import plugin_manager as build
 from scl_framework.config import RunConfig
+from scl_framework.example_cache import ExampleCache
 from scl_framework.hookspecs import hookimpl
 from scl_framework.metrics import evaluate, sequence_summary
 from scl_framework.records import EvalResult, TaskInfo
@@ -32,6 +33,10 @@ class RunOutcome:
     """``after_task[i][j]``: errors on task j's validation set after learning task i."""
     before: list[EvalResult]
     curve: dict[str, Any] = field(default_factory=dict)
+    predictor: torch.nn.Module | None = None
+    """The model after the last task."""
+    validation: dict[str, Any] = field(default_factory=dict)
+    """The validation examples (TensorDict) of every task, by label."""
 
 
 class _CurveRecorder:
@@ -54,9 +59,11 @@ class _CurveRecorder:
 
 
 def run_sequence(config: RunConfig, tasks: Sequence[TaskSpec] | None = None, run_name: str | None = None,
-                 extra_plugins: Sequence[Any] = (), checkpoint: RunCheckpoint | None = None) -> RunOutcome:
+                 extra_plugins: Sequence[Any] = (), cache: ExampleCache | None = None,
+                 checkpoint: RunCheckpoint | None = None) -> RunOutcome:
     """Learn ``tasks`` (default: the simulated environments of ``config.tasks``) one after another.
 
+    With a ``cache``, the aggregated examples of tasks with a ``key`` are reused across runs.
     With a ``checkpoint``, the state is saved after every task and a resumed run continues
     after the last saved task (see :mod:`scl_framework.resume`).
     """
@@ -79,11 +86,19 @@ def run_sequence(config: RunConfig, tasks: Sequence[TaskSpec] | None = None, run
 
     extractors = predictor.feature_extractors()
     window = dict(t_tbptt=config.t_tbptt, t_pred=config.t_pred)
+    features = f"{config.predictor}|{sorted(config.predictor_options.items())}|{sorted(window.items())}"
+
+    def examples(task: TaskSpec, split: str, index: int, build):
+        if cache is None or task.key is None:
+            return build()
+        return cache.get(f"{task.key}|{split}|{features}", index, build)
+
     validation, data_stats = {}, {}
     for index, (label, task) in enumerate(zip(labels, tasks)):
-        validation[label], data_stats[f"{label}/val"] = validation_set(
-            task.val_frames(), extractors, index, size=config.val_size,
-            seed=stream_seed(label, config.seed, "val-draw"), **window)
+        validation[label], data_stats[f"{label}/val"] = examples(task, f"val|size={config.val_size}", index, (
+            lambda task=task, label=label, index=index: validation_set(
+                task.val_frames(), extractors, index, size=config.val_size,
+                seed=stream_seed(label, config.seed, "val-draw"), **window)))
     validation = {k: v.to(config.device) for k, v in validation.items()}
     before = [evaluate(predictor, validation[label]) for label in labels]
     recorder.record(0, -1, dict(zip(labels, before)))
@@ -105,8 +120,9 @@ def run_sequence(config: RunConfig, tasks: Sequence[TaskSpec] | None = None, run
     for index, (label, task) in enumerate(zip(labels, tasks)):
         if index < len(after_task):
             continue  # learned before the run was interrupted
-        task_data, data_stats[f"{label}/train"] = aggregate_task(
-            task.train_frames(), extractors, index, stride=config.stride, **window)
+        task_data, data_stats[f"{label}/train"] = examples(task, f"train|stride={config.stride}", index, (
+            lambda task=task, index=index: aggregate_task(
+                task.train_frames(), extractors, index, stride=config.stride, **window)))
         n_train.append(len(task_data))
         hooks.scl_log_metrics(metrics={f"data/{label}/{k}": float(v) for k, v in data_stats[f"{label}/train"].items()}
                               | {f"data/{label}/examples": float(len(task_data))}, step=trainer.step)
@@ -137,7 +153,7 @@ def run_sequence(config: RunConfig, tasks: Sequence[TaskSpec] | None = None, run
         **run_info,
     }
     hooks.scl_run_end(result=result)
-    return RunOutcome(result, after_task, before, recorder.curve)
+    return RunOutcome(result, after_task, before, recorder.curve, predictor, validation)
 
 
 def _default_run_name(config: RunConfig) -> str:

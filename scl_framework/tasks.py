@@ -28,6 +28,9 @@ class TaskSpec:
     name: str
     train_frames: Callable[[], Iterable[Frame]]
     val_frames: Callable[[], Iterable[Frame]]
+    key: str | None = None
+    """What the frames depend on (environment, options, seed, occurrence, durations): the key of
+    :class:`~scl_framework.example_cache.ExampleCache`; None: not cacheable."""
 
 
 def stream_seed(*parts: Any) -> int:
@@ -53,6 +56,7 @@ def simulated_tasks(names: Sequence[str], seed: int, duration: float, agents: in
             name=name,
             train_frames=lambda f=frames: f("train", duration),
             val_frames=lambda f=frames: f("val", val_duration),
+            key=f"{name}|{sorted(kwargs.items())}|seed={seed}|occurrence={occurrence}|T={duration}|Tv={val_duration}",
         ))
     return tasks
 

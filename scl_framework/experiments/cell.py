@@ -1,0 +1,172 @@
+"""Running one cell of the grid, in whichever process a backend puts it.
+
+:func:`run_cell` is the unit of work of every backend: it builds the cell's
+:class:`~scl_framework.config.RunConfig`, runs the sequence with the shared
+example cache, nests the cell's MLflow run under the reproduction's parent
+run and returns a small picklable :class:`CellResult` (the run result, the
+per-example errors and, for the cells of the qualitative plot, a few
+predicted trajectories). Everything it depends on is in the cell and the
+:class:`CellSpec`, so a cell gives the same result in any process.
+"""
+from __future__ import annotations
+
+import copy
+import logging
+import os
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import torch
+
+from scl_framework import registry, schema
+from scl_framework.config import RunConfig
+from scl_framework.example_cache import ExampleCache
+from scl_framework.experiments.grid import Cell
+from scl_framework.frames import DT
+from scl_framework.hookspecs import hookimpl
+
+
+@dataclass(frozen=True)
+class CellSpec:
+    """What every cell of one reproduction shares."""
+
+    predictor: str
+    run_options: dict[str, Any]
+    """RunConfig fields of the profile (budget, task length, validation size, stride, train)."""
+    tracking_uri: str
+    experiment: str
+    parent_run_id: str | None = None
+    cache_dir: str | None = None
+    threads: int = 1
+    """torch threads per cell: the same in every backend, so results are identical."""
+    qualitative_order: tuple[str, ...] | None = None
+    qualitative_examples: int = 4
+    reproduction: str = ""
+    """The reproduction's name, a tag of every cell run (``scl compare`` filters by it)."""
+
+
+@dataclass
+class CellResult:
+    """What a cell returns to the reproduction."""
+
+    cell: Cell
+    result: dict[str, Any]
+    after_ade: list[list[np.ndarray]]
+    """``after_ade[i][j]``: per-example ADE on task j's validation set after learning task i."""
+    after_fde: list[list[np.ndarray]]
+    wall_s: float
+    trajectories: dict[str, np.ndarray] = field(default_factory=dict)
+    """For qualitative cells: ``past`` [K, T, 2], ``truth``/``pred``/``start`` [K, H, 2] on the first task."""
+
+
+class _CellTags:
+    """Nests the cell's MLflow run under the parent run and tags it with the cell."""
+
+    def __init__(self, spec: CellSpec, cell: Cell) -> None:
+        self.spec, self.cell = spec, cell
+
+    @hookimpl
+    def scl_run_end(self, result: dict[str, Any]) -> None:
+        run_id = result.get("mlflow_run_id")
+        if not run_id:
+            return
+        import mlflow
+
+        client = mlflow.MlflowClient(self.spec.tracking_uri)
+        tags = {"order": ",".join(self.cell.order), "method": self.cell.method,
+                "agents": str(self.cell.agents or ""), "reproduction": self.spec.reproduction}
+        if self.spec.parent_run_id:
+            tags["mlflow.parentRunId"] = self.spec.parent_run_id
+        for key, value in tags.items():
+            client.set_tag(run_id, key, value)
+
+
+class _StepReporter:
+    """Sends the cell's optimiser steps to the reproduction's progress bars (every few steps)."""
+
+    def __init__(self, queue: Any, index: int, every: int = 5) -> None:
+        self.queue, self.index, self.every, self._pending = queue, index, every, 0
+
+    @hookimpl
+    def scl_after_batch(self) -> None:
+        self._pending += 1
+        if self._pending >= self.every:
+            self.queue.put((self.index, self._pending))
+            self._pending = 0
+
+    @hookimpl
+    def scl_after_task(self) -> None:
+        if self._pending:
+            self.queue.put((self.index, self._pending))
+            self._pending = 0
+
+
+class _StartModel:
+    """Keeps a copy of the model as it was before the first task (the pre-trained one)."""
+
+    def __init__(self) -> None:
+        self.model: torch.nn.Module | None = None
+
+    @hookimpl
+    def scl_before_task(self, model: torch.nn.Module) -> None:
+        if self.model is None:
+            self.model = copy.deepcopy(model)
+
+
+def cell_config(cell: Cell, spec: CellSpec) -> RunConfig:
+    predictor, strategy = cell.predictor_strategy(spec.predictor)
+    plugins = [name for name in registry.names("plugins") if name != "progress"]
+    return RunConfig.resolve(None, **spec.run_options, predictor=predictor, strategy=strategy,
+                             tasks=list(cell.order), seed=cell.seed, agents=cell.agents, plugins=plugins,
+                             tracking_uri=spec.tracking_uri, experiment=spec.experiment)
+
+
+def run_cell(cell: Cell, spec: CellSpec, index: int = 0, queue: Any = None) -> CellResult:
+    """Run one cell (see module docstring); ``queue`` receives ``(index, steps)`` progress messages."""
+    from scl_framework.runner import run_sequence
+
+    os.environ.setdefault("MLFLOW_DISABLE_TELEMETRY", "true")
+    logging.getLogger("mlflow").setLevel(logging.WARNING)
+    torch.set_num_threads(spec.threads)
+    started = time.perf_counter()
+    start_model = _StartModel()
+    plugins: list[Any] = [_CellTags(spec, cell), start_model]
+    if queue is not None:
+        plugins.append(_StepReporter(queue, index))
+    outcome = run_sequence(cell_config(cell, spec), run_name=cell.name, extra_plugins=plugins,
+                           cache=ExampleCache(spec.cache_dir))
+    trajectories = {}
+    if cell.seed == 0 and tuple(cell.order) == spec.qualitative_order:
+        examples = outcome.validation[outcome.result["tasks"][0]]
+        trajectories = predicted_trajectories(outcome.predictor, start_model.model, examples,
+                                              spec.qualitative_examples)
+    result = dict(outcome.result)
+    return CellResult(
+        cell=cell, result=result, wall_s=time.perf_counter() - started, trajectories=trajectories,
+        after_ade=[[r.ade.numpy() for r in row] for row in outcome.after_task],
+        after_fde=[[r.fde.numpy() for r in row] for row in outcome.after_task],
+    )
+
+
+@torch.no_grad()
+def predicted_trajectories(model: torch.nn.Module, start: torch.nn.Module | None, examples, count: int
+                           ) -> dict[str, np.ndarray]:
+    """World-frame past, true and predicted future positions of ``count`` evenly spaced examples."""
+    if len(examples) == 0:
+        return {}
+    picks = torch.linspace(0, len(examples) - 1, min(count, len(examples))).round().long()
+    batch = examples[picks].exclude(schema.PRED)
+    past = batch.get(schema.OBS_POS)  # [K, T, 2]
+    here = past[:, -1:, :]
+
+    def positions(vel: torch.Tensor) -> np.ndarray:
+        return (here + torch.cumsum(vel, dim=-2) * DT).numpy()
+
+    out = {"past": past.numpy(), "truth": positions(batch.get(schema.TARGET_VEL)[:, -1])}
+    for key, net in (("pred", model), ("start", start)):
+        if net is not None:
+            net.eval()
+            out[key] = positions(net(batch.clone()).get(schema.PRED_VEL)[:, -1])
+    return out

@@ -1,0 +1,24 @@
+"""Reproduction budgets: how much data, training and evaluation each cell gets.
+
+``paper`` is the paper's setting (T = 200 s per task, 100 validation examples
+per environment, every example of a track (stride 1), the authors' driver's
+250 optimiser steps per task, evaluated every 50).
+
+``quick`` is what fits in 10 minutes on 2 cores for 4 orders x 8 methods x 2
+seeds (168 adaptations of the learned methods plus 8 CV cells): one Adam step of
+the full model costs ~92 ms on 2 threads, ~160 ms on 1, so the training steps
+per task are the lever; shorter tasks and a larger stride cut simulation,
+aggregation, EWC importances and the offline method's joint data, fewer
+validation examples cut evaluation. The learning rate is raised so that the
+few steps still move the model far enough for forgetting (and its absence)
+to show.
+"""
+from __future__ import annotations
+
+from typing import Any
+
+PROFILES: dict[str, dict[str, Any]] = {
+    "paper": {"budget": "paper", "task_length": 200.0, "val_size": 100, "stride": 1},
+    "quick": {"budget": "quick", "task_length": 60.0, "val_size": 50, "stride": 5,
+              "train": {"steps": 30, "eval_every": 10}},
+}

@@ -1,0 +1,162 @@
+"""``scl reproduce``: run the grid, then write the paper's tables, tests and figures.
+
+One MLflow parent run per reproduction holds the configuration, the rows as
+metrics and every output file as an artifact; each cell is a run nested
+under it (see :mod:`scl_framework.experiments.cell`). The aggregated examples
+are cached in a temporary directory for the duration of the reproduction, so
+each (environment, seed) is simulated and aggregated once per predictor, not
+once per method and order.
+"""
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from scl_framework import registry
+from scl_framework.commands._common import write_json
+from scl_framework.errors import UserError
+from scl_framework.experiments import plots, summary, tables
+from scl_framework.experiments.backends import BACKENDS, run_cells
+from scl_framework.experiments.cell import CellSpec
+from scl_framework.experiments.grid import METHODS, ORDERS, build_cells
+from scl_framework.experiments.profiles import PROFILES
+from scl_framework.experiments.progress import GridProgress
+from scl_framework.plugin_manager import build_environment, strategy_parts
+
+OUTPUTS = ("table.md", "table.tex", "significance.md", "square_curve.png", "trajectories.png", "reproduction.json")
+
+
+@dataclass
+class Reproduction:
+    """Everything one ``scl reproduce`` needs."""
+
+    out: Path
+    profile: str = "paper"
+    seeds: int = 5
+    agents: int | None = None
+    methods: list[str] = field(default_factory=lambda: list(METHODS))
+    orders: list[tuple[str, ...]] = field(default_factory=lambda: list(ORDERS))
+    predictor: str = "lstm_grid"
+    backend: str = "local"
+    address: str | None = None
+    workers: int | None = None
+    """Cells at once (default: one per CPU core for local, the cluster decides for ray)."""
+    threads: int = 1
+    run_options: dict[str, Any] = field(default_factory=dict)
+    """RunConfig fields over the profile's (e.g. a tinier budget for tests)."""
+    tracking_uri: str = "sqlite:///mlflow.db"
+    experiment: str = "scl-reproduce"
+    progress: bool | None = None
+    """Progress bars: None = when stderr is a terminal."""
+
+    def validate(self) -> None:
+        if self.profile not in PROFILES:
+            raise UserError(f"unknown profile '{self.profile}'; known: {', '.join(PROFILES)}")
+        if self.backend not in BACKENDS:
+            raise UserError(f"unknown backend '{self.backend}'; known: {', '.join(BACKENDS)}")
+        if self.seeds < 1:
+            raise UserError(f"--seeds must be at least 1, got {self.seeds}")
+        if not self.methods or not self.orders:
+            raise UserError("at least one method and one order are needed")
+        if any(m != "cv" for m in self.methods):
+            registry.get("predictors", self.predictor)
+        for method in self.methods:
+            if method != "cv":
+                strategy_parts(method)
+        for env in {e for order in self.orders for e in order}:
+            registry.get("environments", env)
+
+
+def absolute_uri(uri: str) -> str:
+    """``sqlite:///relative.db`` -> an absolute path, so that workers in other directories agree."""
+    prefix = "sqlite:///"
+    if uri.startswith(prefix) and not uri.startswith(prefix + "/"):
+        return prefix + str(Path(uri[len(prefix):]).resolve())
+    return uri
+
+
+def default_agents(env: str) -> int:
+    return int(getattr(build_environment(env, seed=0), "agents", 0)) or 0
+
+
+def reproduce(job: Reproduction) -> dict[str, Any]:
+    """Run the grid of ``job`` and write its outputs; returns the reproduction JSON."""
+    import mlflow
+
+    job.validate()
+    started = time.perf_counter()
+    out = Path(job.out)
+    out.mkdir(parents=True, exist_ok=True)
+    tracking_uri = absolute_uri(job.tracking_uri)
+    profile = dict(PROFILES[job.profile])
+    run_options = {**profile, **job.run_options,
+                   "train": {**profile.get("train", {}), **job.run_options.get("train", {})}}
+    cells = build_cells(job.orders, job.methods, job.seeds, job.agents)
+    workers = job.workers or (min(len(cells), os.cpu_count() or 1) if job.backend == "local" else len(cells))
+
+    client = mlflow.MlflowClient(tracking_uri)
+    experiment = client.get_experiment_by_name(job.experiment)
+    experiment_id = experiment.experiment_id if experiment else client.create_experiment(job.experiment)
+    name = f"reproduce-{job.profile}-{time.strftime('%Y%m%d-%H%M%S')}"
+    parent = client.create_run(experiment_id, run_name=name, tags={"kind": "reproduction", "profile": job.profile})
+    parent_id = parent.info.run_id
+    cache_dir = tempfile.mkdtemp(prefix="scl-cache-")
+    spec = CellSpec(predictor=job.predictor, run_options=run_options, tracking_uri=tracking_uri,
+                    experiment=job.experiment, parent_run_id=parent_id, cache_dir=cache_dir,
+                    threads=job.threads, qualitative_order=plots.figure_order(job.orders), reproduction=name)
+    steps = [0 if c.method == "cv" else run_options["train"].get("steps", 0) * len(c.order) for c in cells]
+    progress = GridProgress(cells, steps, disable=None if job.progress is None else not job.progress)
+    try:
+        results = run_cells(cells, spec, progress, job.backend, workers, job.address)
+    except BaseException:
+        client.set_terminated(parent_id, "FAILED")
+        raise
+    finally:
+        progress.close()
+        shutil.rmtree(cache_dir, ignore_errors=True)
+
+    agents = job.agents or default_agents(job.orders[0][0])
+    rows = summary.rows(results, agents)
+    tests = summary.significance(results)
+    wall_s = time.perf_counter() - started
+    data = {"rows": rows, "significance": tests, "profile": job.profile, "seeds": job.seeds,
+            "backend": job.backend, "workers": workers, "wall_s": wall_s,
+            "cell_wall_s": {c.cell.name: c.wall_s for c in results}, "mlflow_parent_run_id": parent_id,
+            "tracking_uri": tracking_uri, "experiment": job.experiment}
+    (out / "table.md").write_text(tables.markdown_table(rows, agents))
+    (out / "table.tex").write_text(tables.latex_table(rows, agents))
+    (out / "significance.md").write_text(tables.significance_markdown(tests))
+    plots.square_curve(results, str(out / "square_curve.png"))
+    plots.trajectories(results, str(out / "trajectories.png"))
+    write_json(out / "reproduction.json", data)
+
+    client.log_batch(parent_id, params=_params(job, run_options, workers))
+    from mlflow.entities import Metric
+
+    now = int(time.time() * 1000)
+    metrics = [Metric(f"{r['order'].replace(',', '-')}/{r['method']}-{r['agents']}/{key}", float(r[key]), now, 0)
+               for r in rows for key in r if key.startswith(("forgotten_", "seq_end_"))]
+    metrics.append(Metric("wall_s", wall_s, now, 0))
+    for start in range(0, len(metrics), 1000):
+        client.log_batch(parent_id, metrics=metrics[start:start + 1000])
+    for file in OUTPUTS:
+        if (out / file).is_file():
+            client.log_artifact(parent_id, str(out / file))
+    client.set_terminated(parent_id, "FINISHED")
+    return data
+
+
+def _params(job: Reproduction, run_options: dict[str, Any], workers: int) -> list:
+    from mlflow.entities import Param
+
+    values = {"profile": job.profile, "seeds": job.seeds, "agents": job.agents, "predictor": job.predictor,
+              "methods": ",".join(job.methods), "orders": ";".join(",".join(o) for o in job.orders),
+              "backend": job.backend, "workers": workers, "threads": job.threads,
+              "run_options": json.dumps(run_options, sort_keys=True)}
+    return [Param(k, str(v)) for k, v in values.items()]
