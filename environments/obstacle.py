@@ -4,8 +4,10 @@ As in the paper: eight octagonal pillars 2-2.5 m across in three columns of
 3, 2 and 3, in a walled 24 m x 15 m area; half the pedestrians start on the
 left and head for the right side, half the other way, and turn back when they
 arrive. Moved by ORCA (RVO2), since social-force pedestrians can walk into
-obstacles; a :class:`NavigationField` per side gives each its shortest route
-round the pillars, so that nobody stalls in front of one.
+obstacles; a :class:`NavigationField` gives each its shortest route round the
+pillars to one of five spots on the far side, so that nobody stalls in front
+of one, and a pedestrian blocked in a jam for a few seconds picks another spot
+(and so usually another gap), as impatient people do.
 """
 from __future__ import annotations
 
@@ -35,6 +37,9 @@ RADIUS = 0.25  # body radius
 ORCA_RADIUS = 0.3  # what ORCA keeps clear: the body plus a small comfort margin
 SPEEDS = (1.1, 1.6)
 SUBSTEPS = 2  # ORCA steps per frame (preferred velocities are set once per frame)
+KEEP_RIGHT = 0.3  # rad: preferred velocities turn this much to the right of the route
+PATIENCE = 3.0  # s: a pedestrian who got less than IMPATIENT_DISTANCE in this time ...
+IMPATIENT_DISTANCE = 0.75  # m: ... picks another goal spot, i.e. usually another gap
 
 
 @cache
@@ -56,12 +61,11 @@ def occupancy():
 
 
 @cache
-def fields() -> np.ndarray:
-    """Steering targets towards every goal spot: [goal, cell, 2]; goals 0..K-1 on the left, K..2K-1 on the right."""
-    spots = [(x, y) for x in (GOAL / 2, WIDTH - GOAL / 2) for y in GOAL_Y]
-    routes = [NavigationField(polygons(), EXTENT, lambda p, s=s: np.hypot(*(p - s).T) < 1.0, ORCA_RADIUS + 0.2)
-              for s in spots]
-    return routes[0], np.stack([route.target for route in routes])
+def routes() -> NavigationField:
+    """Routes to every goal spot: goals 0..K-1 on the left side, K..2K-1 on the right."""
+    spots = [np.array((x, y)) for x in (GOAL / 2, WIDTH - GOAL / 2) for y in GOAL_Y]
+    goals = [lambda p, s=s: np.hypot(*(p - s).T) < 1.0 for s in spots]
+    return NavigationField(occupancy(), goals, ORCA_RADIUS + 0.2)
 
 
 class Obstacle(SimulatedEnvironment):
@@ -89,28 +93,37 @@ class Obstacle(SimulatedEnvironment):
             mirrored = place(int((~rightward).sum()), sample, 2 * ORCA_RADIUS + 0.1, "the obstacle field's right side")
             pos[~rightward] = np.stack([WIDTH - mirrored[:, 0], mirrored[:, 1]], axis=1)
         speed = rng.uniform(*SPEEDS, n)
-        grid, targets = fields()
+        field = routes()
         goals = len(GOAL_Y)
         goal = rng.integers(0, goals, n) + np.where(rightward, goals, 0)
-        crowd = OrcaCrowd(polygons(), ORCA_RADIUS, float(SPEEDS[1]), DT / SUBSTEPS)
+        crowd = OrcaCrowd(polygons(), ORCA_RADIUS, float(SPEEDS[1]), DT / SUBSTEPS, time_horizon=2.0)
         crowd.add(pos, speed * 1.2)
         ids = np.arange(n)
 
         def preferred(pos: np.ndarray) -> np.ndarray:
-            target = targets[goal, grid.cells(pos)]
+            target = field.targets(pos, goal)
             offset = target - pos
             direction = offset / (np.sqrt((offset**2).sum(axis=1, keepdims=True)) + 1e-9)
-            # a tiny random turn breaks ORCA's symmetric deadlocks (as in the RVO2 examples)
-            angle = rng.normal(0.0, 0.05, n)
+            # keep right: everybody turns ~17 degrees to the right of its route, so opposing
+            # flows form lanes instead of deadlocking in the gaps; the noise breaks exact symmetries
+            angle = rng.normal(-KEEP_RIGHT, 0.05, n)
             c, s = np.cos(angle), np.sin(angle)
             direction = np.stack([c * direction[:, 0] - s * direction[:, 1], s * direction[:, 0] + c * direction[:, 1]], 1)
             return speed[:, None] * direction
 
         vel = preferred(pos)
-        for _ in range(steps):
+        memory = round(PATIENCE / DT)
+        past = np.repeat(pos[None], memory, axis=0)  # ring buffer of the last PATIENCE seconds
+        for step in range(steps):
             yield ids, pos, vel
             crowd.step(preferred(pos), SUBSTEPS)
             pos = crowd.positions()
+            slot = step % memory
+            blocked = np.sum((pos - past[slot]) ** 2, axis=1) < IMPATIENT_DISTANCE**2
+            if step >= memory and blocked.any():
+                goal = np.where(blocked, (goal + rng.integers(1, goals, n)) % goals + np.where(rightward, goals, 0), goal)
+                past[:, blocked] = pos[blocked]
+            past[slot] = pos
             # arrived: turn round and head for a new spot on the other side
             arrived = np.where(rightward, pos[:, 0] >= WIDTH - GOAL, pos[:, 0] <= GOAL)
             if arrived.any():

@@ -60,18 +60,29 @@ def clearance(points: np.ndarray, polygons: list[np.ndarray]) -> np.ndarray:
 
 def rasterise(polygons: list[np.ndarray], extent: tuple[float, float, float, float],
               resolution: float = 0.1) -> OccupancyMap:
-    """The occupancy map of ``extent`` (x_min, x_max, y_min, y_max) with every cell that touches a polygon occupied.
+    """The occupancy map of ``extent`` (x_min, x_max, y_min, y_max) with every cell that a polygon touches occupied.
 
-    Conservative on purpose: a cell counts as occupied when its centre is within
-    half a cell diagonal of an obstacle, so a point in a free cell is never inside one.
+    Conservative on purpose, so that a point in a free cell is never inside an
+    obstacle: a cell is occupied when its centre is inside a polygon or a
+    polygon edge passes through it (edges sampled every quarter cell).
     """
     x_min, x_max, y_min, y_max = extent
     cols, rows = round((x_max - x_min) / resolution), round((y_max - y_min) / resolution)
-    xs = x_min + (np.arange(cols) + 0.5) * resolution
-    ys = y_min + (np.arange(rows) + 0.5) * resolution
-    centres = np.stack(np.meshgrid(xs, ys), axis=-1).reshape(-1, 2)
-    occupied = clearance(centres, polygons) <= resolution * np.sqrt(0.5)
-    return OccupancyMap(occupied.reshape(rows, cols), resolution, (x_min, y_min))
+    occupied = np.zeros((rows, cols), dtype=bool)
+    for polygon in polygons:  # centres inside, tested only within the polygon's bounding box
+        (c0, r0), (c1, r1) = np.floor((polygon.min(0) - (x_min, y_min)) / resolution).astype(int), \
+            np.ceil((polygon.max(0) - (x_min, y_min)) / resolution).astype(int)
+        c0, r0, c1, r1 = max(c0, 0), max(r0, 0), min(c1, cols), min(r1, rows)
+        cc, rr = np.meshgrid(np.arange(c0, c1), np.arange(r0, r1))
+        centres = np.stack([x_min + (cc.ravel() + 0.5) * resolution, y_min + (rr.ravel() + 0.5) * resolution], 1)
+        occupied[rr.ravel()[inside(centres, [polygon])], cc.ravel()[inside(centres, [polygon])]] = True
+    for start, end in edges(polygons):  # cells crossed by an edge
+        samples = max(2, int(np.ceil(4 * np.linalg.norm(end - start) / resolution)) + 1)
+        points = start + np.linspace(0.0, 1.0, samples)[:, None] * (end - start)
+        cell = np.floor((points - (x_min, y_min)) / resolution).astype(int)
+        keep = (cell[:, 0] >= 0) & (cell[:, 0] < cols) & (cell[:, 1] >= 0) & (cell[:, 1] < rows)
+        occupied[cell[keep, 1], cell[keep, 0]] = True
+    return OccupancyMap(occupied, resolution, (x_min, y_min))
 
 
 def exposed_edges(polygons: list[np.ndarray], extent: tuple[float, float, float, float]) -> np.ndarray:

@@ -12,57 +12,60 @@ than hugging walls, where two pedestrians meeting head-on would deadlock.
 """
 from __future__ import annotations
 
+from typing import Callable
+
 import numpy as np
 from scipy import ndimage
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra
 
-from scl_framework.simulation.geometry import clearance
+from scl_framework.maps import OccupancyMap
 
 
 class NavigationField:
-    """Steering targets towards the goal region ``goal(points) -> bool`` among ``polygons``."""
+    """Steering targets on ``occupancy`` towards each goal region ``goals[g](points) -> bool``."""
 
-    def __init__(self, polygons: list[np.ndarray], extent: tuple[float, float, float, float],
-                 goal, inflation: float, resolution: float = 0.2, lookahead: float = 1.5,
+    def __init__(self, occupancy: OccupancyMap, goals: list[Callable[[np.ndarray], np.ndarray]],
+                 inflation: float, resolution: float = 0.2, lookahead: float = 1.5,
                  comfort: float = 2.0, comfort_distance: float = 1.5):
-        x_min, x_max, y_min, y_max = extent
+        x_min, x_max, y_min, y_max = occupancy.extent
         self.origin = np.array([x_min, y_min])
         self.resolution = resolution
-        self.shape = (round((y_max - y_min) / resolution), round((x_max - x_min) / resolution))
+        self.shape = rows_n, cols_n = round((y_max - y_min) / resolution), round((x_max - x_min) / resolution)
         rows, cols = np.indices(self.shape)
-        self.centres = self.origin + (np.stack([cols, rows], -1).reshape(-1, 2) + 0.5) * resolution
-        room = clearance(self.centres, polygons)
+        centres = self.origin + (np.stack([cols, rows], -1).reshape(-1, 2) + 0.5) * resolution
+        # clearance from the map's distance transform (to within a map cell)
+        room_map = ndimage.distance_transform_edt(~occupancy.occupied) * occupancy.resolution
+        room = room_map[tuple(np.clip(occupancy.world_to_cell(centres), 0, np.array(occupancy.shape) - 1).T)]
         free = room > inflation
         penalty = 1.0 + comfort * np.clip(1.0 - room / comfort_distance, 0.0, 1.0)
 
-        # 8-connected graph over free cells, edge length = centre distance
+        # 8-connected graph over free cells, edge cost = centre distance times the mean penalty
         index = np.arange(free.size).reshape(self.shape)
-        free_grid = free.reshape(self.shape)
-        sources, targets, lengths = [], [], []
-        rows_n, cols_n = self.shape
+        sources, targets, costs = [], [], []
         for dr, dc in ((0, 1), (1, 0), (1, 1), (1, -1)):
-            a = index[:rows_n - dr, max(0, -dc):cols_n - max(0, dc)]
-            b = index[dr:, max(0, dc):cols_n + min(0, dc)]
-            a, b = a.ravel(), b.ravel()
+            a = index[:rows_n - dr, max(0, -dc):cols_n - max(0, dc)].ravel()
+            b = index[dr:, max(0, dc):cols_n + min(0, dc)].ravel()
             keep = free[a] & free[b]
             sources.append(a[keep]), targets.append(b[keep])
-            lengths.append(np.hypot(dr, dc) * resolution * 0.5 * (penalty[a[keep]] + penalty[b[keep]]))
-        graph = coo_matrix((np.concatenate(lengths), (np.concatenate(sources), np.concatenate(targets))),
+            costs.append(np.hypot(dr, dc) * resolution * 0.5 * (penalty[a[keep]] + penalty[b[keep]]))
+        graph = coo_matrix((np.concatenate(costs), (np.concatenate(sources), np.concatenate(targets))),
                            shape=(free.size, free.size)).tocsr()
-        goal_cells = np.flatnonzero(free & goal(self.centres))
-        distance, toward, _ = dijkstra(graph, directed=False, indices=goal_cells,
-                                       min_only=True, return_predecessors=True)
-        reachable = np.isfinite(distance)
-        step = np.where(toward >= 0, toward, index.ravel())  # goal cells point at themselves
+        hops = max(1, round(lookahead / resolution))
+        self.target = np.stack([self._route(graph, index, free & goal(centres), hops, centres) for goal in goals])
 
-        target = index.ravel()
-        for _ in range(max(1, round(lookahead / resolution))):
+    def _route(self, graph, index: np.ndarray, goal: np.ndarray, hops: int, centres: np.ndarray) -> np.ndarray:
+        """[cells, 2] steering target of every cell towards one goal region."""
+        distance, toward, _ = dijkstra(graph, directed=False, indices=np.flatnonzero(goal),
+                                       min_only=True, return_predecessors=True)
+        cells = index.ravel()
+        step = np.where(toward >= 0, toward, cells)  # goal cells (and cut-off ones) point at themselves
+        target = cells
+        for _ in range(hops):
             target = step[target]
         # cells off the roadmap (inside the inflation, or cut off) steer like their nearest reachable cell
-        _, nearest = ndimage.distance_transform_edt(~reachable.reshape(self.shape), return_indices=True)
-        nearest = index[nearest[0], nearest[1]].ravel()
-        self.target = self.centres[target[nearest]]
+        _, nearest = ndimage.distance_transform_edt(~np.isfinite(distance).reshape(self.shape), return_indices=True)
+        return centres[target[index[nearest[0], nearest[1]].ravel()]]
 
     def cells(self, points: np.ndarray) -> np.ndarray:
         """Flat grid index of each [n, 2] point (clamped to the grid)."""
@@ -71,6 +74,6 @@ class NavigationField:
         row = np.clip(col_row[:, 1], 0, self.shape[0] - 1)
         return row * self.shape[1] + col
 
-    def targets(self, points: np.ndarray) -> np.ndarray:
-        """The steering target [n, 2] of each point: a spot about ``lookahead`` ahead on its shortest path."""
-        return self.target[self.cells(points)]
+    def targets(self, points: np.ndarray, goal: np.ndarray) -> np.ndarray:
+        """The steering target [n, 2] of each point towards its goal index: about ``lookahead`` ahead on its route."""
+        return self.target[goal, self.cells(points)]
