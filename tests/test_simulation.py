@@ -109,7 +109,7 @@ def test_same_seed_same_stream_other_seed_other_stream(env):
     a, b, c = (list(make(agents=6, seed=s).frames(20.0)) for s in (3, 3, 4))
     assert all(np.array_equal(x.ids, y.ids) and np.array_equal(x.positions, y.positions)
                and np.array_equal(x.velocities, y.velocities) for x, y in zip(a, b))
-    assert not np.allclose(a[-1].positions, c[-1].positions[: len(a[-1])]) if len(a[-1]) == len(c[-1]) else True
+    assert not np.array_equal(a[0].positions, c[0].positions)
 
 
 @pytest.mark.parametrize("n", AGENTS)
