@@ -10,7 +10,8 @@ Inputs and outputs are in the heading-aligned ego frame of the current step
 (:mod:`scl_framework.ego_frame`; ``frame="world"`` disables the rotation);
 the predicted velocities are rotated back to the world frame. With
 ``residual=True`` (default) the head predicts the *change* from the current
-velocity, so an untrained head starts as the constant-velocity baseline.
+velocity, and a fresh model's last layer starts at zero: it starts as the
+constant-velocity baseline and learns corrections to it.
 
 Every window starts from a zero state and the loss uses every step's
 prediction (real truncated BPTT). The frozen grid encoder is not a parameter
@@ -64,8 +65,6 @@ class _Network(nn.Module):
         cos, sin = torch.cos(angle), torch.sin(angle)
         ego_vel = rotate_torch(vel, cos, -sin)
         ego_in = torch.cat([ego_vel, rotate_torch(previous, cos, -sin)], dim=-1)
-        if self.frame == "world":  # the extractors' vectors are then world vectors already
-            pass
         out, new = {}, {}
         out["ego"], new["ego"] = self.ego(ego_in, states.get("ego"))
         out["grid"], new["grid"] = self.grid(grid, states.get("grid"))
@@ -129,8 +128,12 @@ class LSTMGrid(Predictor):
         if data is not None:
             self.net.load_state_dict(data["model"])
             self.encoder.load_state_dict(data["encoder"])
-        elif encoder is not None:
-            self.encoder.load_state_dict(encoder.state_dict())
+        else:
+            if o["residual"]:  # start exactly as constant velocity
+                nn.init.zeros_(head[-1].weight)
+                nn.init.zeros_(head[-1].bias)
+            if encoder is not None:
+                self.encoder.load_state_dict(encoder.state_dict())
         self.encoder.requires_grad_(False).eval()
         # plain attribute (not a submodule): the encoder is frozen feature extraction, not a model parameter
         self.__dict__["_extractors"] = (SocialFeatures(o["neighbours"], o["frame"]),
