@@ -36,7 +36,7 @@ GOAL_Y = (2.0, 5.0, 7.5, 10.0, 13.0)  # goal spots along each side, so that rout
 RADIUS = 0.25  # body radius
 ORCA_RADIUS = 0.3  # what ORCA keeps clear: the body plus a small comfort margin
 SPEEDS = (1.1, 1.6)
-SUBSTEPS = 2  # ORCA steps per frame (preferred velocities are set once per frame)
+SUBSTEPS = 1  # ORCA steps per frame; 2 halves the speed for a closest approach of ~0.5 m instead of ~0.4 m
 KEEP_RIGHT = 0.3  # rad: preferred velocities turn this much to the right of the route
 PATIENCE = 3.0  # s: a pedestrian who got less than IMPATIENT_DISTANCE in this time ...
 IMPATIENT_DISTANCE = 0.75  # m: ... picks another goal spot, i.e. usually another gap
@@ -101,15 +101,11 @@ class Obstacle(SimulatedEnvironment):
         ids = np.arange(n)
 
         def preferred(pos: np.ndarray) -> np.ndarray:
-            target = field.targets(pos, goal)
-            offset = target - pos
-            direction = offset / (np.sqrt((offset**2).sum(axis=1, keepdims=True)) + 1e-9)
+            offset = (field.targets(pos, goal) - pos).view(np.complex128)[:, 0]
             # keep right: everybody turns ~17 degrees to the right of its route, so opposing
             # flows form lanes instead of deadlocking in the gaps; the noise breaks exact symmetries
-            angle = rng.normal(-KEEP_RIGHT, 0.05, n)
-            c, s = np.cos(angle), np.sin(angle)
-            direction = np.stack([c * direction[:, 0] - s * direction[:, 1], s * direction[:, 0] + c * direction[:, 1]], 1)
-            return speed[:, None] * direction
+            turn = np.exp(-1j * (KEEP_RIGHT + rng.normal(0.0, 0.05, n)))
+            return (speed * turn * offset / (np.abs(offset) + 1e-9)).view(np.float64).reshape(n, 2)
 
         vel = preferred(pos)
         memory = round(PATIENCE / DT)

@@ -70,8 +70,8 @@ class NavigationField:
     def cells(self, points: np.ndarray) -> np.ndarray:
         """Flat grid index of each [n, 2] point (clamped to the grid)."""
         col_row = np.floor((points - self.origin) / self.resolution).astype(np.int64)
-        col = np.clip(col_row[:, 0], 0, self.shape[1] - 1)
-        row = np.clip(col_row[:, 1], 0, self.shape[0] - 1)
+        col = np.minimum(np.maximum(col_row[:, 0], 0), self.shape[1] - 1)  # np.clip is slow on small arrays
+        row = np.minimum(np.maximum(col_row[:, 1], 0), self.shape[0] - 1)
         return row * self.shape[1] + col
 
     def targets(self, points: np.ndarray, goal: np.ndarray) -> np.ndarray:
