@@ -57,19 +57,21 @@ class SocialForce:
         p = self.p
         acc = (desired - v) * (1.0 / p.relaxation_time)
 
-        # pedestrian-pedestrian: diff[i, j] points from j to i
+        # pedestrian-pedestrian: normal[i, j] is the unit vector from j to i
         diff = z[:, None] - z
         dist = np.abs(diff)
         np.fill_diagonal(dist, np.inf)
+        normal = diff * (1.0 / dist)
         reach = contact - dist
         near = np.exp(reach * (1.0 / p.pedestrian_range))
         heading = v / (np.abs(v) + 1e-9)
-        behind = (diff * heading.conj()[:, None]).real / dist  # -1 when j is straight ahead of i
-        half = 0.5 * (1.0 - p.anisotropy)
-        magnitude = near * (p.pedestrian_strength * (1.0 - half * (1.0 + behind)))
+        behind = (normal * heading.conj()[:, None]).real  # -1 when j is straight ahead of i
+        # strength * (anisotropy + (1 - anisotropy) * (1 - behind) / 2), written as a - b * behind
+        a = p.pedestrian_strength * 0.5 * (1.0 + p.anisotropy)
+        b = p.pedestrian_strength * 0.5 * (1.0 - p.anisotropy)
+        magnitude = near * (a - b * behind)
         magnitude += p.body_stiffness * np.maximum(reach, 0.0)
-        push = magnitude / dist * diff
-        acc += push.sum(axis=1)
+        acc += (magnitude * normal).sum(axis=1)
         if p.cooperation:
             # someone close ahead: veer to the right of one's own heading (two approaching pedestrians both do)
             ahead = near * np.maximum(-behind, 0.0)
