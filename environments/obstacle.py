@@ -37,6 +37,7 @@ RADIUS = 0.25  # body radius
 ORCA_RADIUS = 0.3  # what ORCA keeps clear: the body plus a small comfort margin
 SPEEDS = (1.1, 1.6)
 SUBSTEPS = 1  # ORCA steps per frame; 2 halves the speed for a closest approach of ~0.5 m instead of ~0.4 m
+MAX_TURN = 0.4  # rad per frame (2 rad/s): the fastest a pedestrian turns its preferred heading
 KEEP_RIGHT = 0.3  # rad: preferred velocities turn this much to the right of the route
 PATIENCE = 3.0  # s: a pedestrian who got less than IMPATIENT_DISTANCE in this time ...
 IMPATIENT_DISTANCE = 0.75  # m: ... picks another goal spot, i.e. usually another gap
@@ -100,19 +101,27 @@ class Obstacle(SimulatedEnvironment):
         crowd.add(pos, speed * 1.2)
         ids = np.arange(n)
 
-        def preferred(pos: np.ndarray) -> np.ndarray:
+        def route(pos: np.ndarray) -> np.ndarray:
+            """Unit direction (complex) each pedestrian would like to walk in."""
             offset = (field.targets(pos, goal) - pos).view(np.complex128)[:, 0]
             # keep right: everybody turns ~17 degrees to the right of its route, so opposing
             # flows form lanes instead of deadlocking in the gaps; the noise breaks exact symmetries
             turn = np.exp(-1j * (KEEP_RIGHT + rng.normal(0.0, 0.05, n)))
-            return (speed * turn * offset / (np.abs(offset) + 1e-9)).view(np.float64).reshape(n, 2)
+            return turn * offset / (np.abs(offset) + 1e-9)
 
-        vel = preferred(pos)
+        def as_xy(z: np.ndarray) -> np.ndarray:
+            return z.view(np.float64).reshape(n, 2)
+
+        heading = route(pos)
+        vel = as_xy(speed * heading)
         memory = round(PATIENCE / DT)
         past = np.repeat(pos[None], memory, axis=0)  # ring buffer of the last PATIENCE seconds
         for step in range(steps):
             yield ids, pos, vel
-            crowd.step(preferred(pos), SUBSTEPS)
+            # people turn smoothly: the heading follows the route at a limited rate
+            change = np.angle(route(pos) * heading.conj())
+            heading = heading * np.exp(1j * np.minimum(np.maximum(change, -MAX_TURN), MAX_TURN))
+            crowd.step(as_xy(speed * heading), SUBSTEPS)
             pos = crowd.positions()
             slot = step % memory
             blocked = np.sum((pos - past[slot]) ** 2, axis=1) < IMPATIENT_DISTANCE**2
