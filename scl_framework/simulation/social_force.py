@@ -6,8 +6,9 @@ plus a stiff body force when bodies touch (Helbing, Farkas & Vicsek 2000).
 Interactions are weighted by an anisotropy factor (what is ahead matters more)
 and, for cooperative crowds, a pedestrian with someone close ahead veers to
 its right (so two approaching pedestrians pass each other on the same side). The published parameters (B = 0.08 m) need millisecond steps;
-these are softer and longer-ranged so that a few sub-steps per 0.2 s frame are
-stable, while still keeping bodies apart.
+these are softer and longer-ranged, so that one semi-implicit Euler step per
+0.2 s frame is stable (the stiffest term, body contact, has k * dt^2 = 2.4, below the limit
+of 4) while bodies still keep apart.
 """
 from __future__ import annotations
 
@@ -22,8 +23,8 @@ class SocialForceParameters:
     """Per-unit-mass parameters (accelerations in m/s^2, lengths in m, times in s)."""
 
     relaxation_time: float = 0.5
-    pedestrian_strength: float = 3.0
-    pedestrian_range: float = 0.35
+    pedestrian_strength: float = 4.0
+    pedestrian_range: float = 0.5
     wall_strength: float = 5.0
     wall_range: float = 0.2
     body_stiffness: float = 60.0
@@ -31,7 +32,7 @@ class SocialForceParameters:
     cooperation: float = 0.0
     max_speed_factor: float = 1.3
     max_speed: float = 2.4
-    substeps: int = 2
+    substeps: int = 1
 
 
 class SocialForce:
