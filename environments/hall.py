@@ -56,8 +56,8 @@ class Hall(SimulatedEnvironment):
     @staticmethod
     def desired_velocities(pos: np.ndarray, heading: np.ndarray, lane: np.ndarray, speed: np.ndarray) -> np.ndarray:
         """Along the hall (``heading`` +1 = +x), drifting back to ``lane``, at the preferred speed."""
-        direction = np.stack([heading, np.minimum(np.maximum(LANE_GAIN * (lane - pos[:, 1]), -0.5), 0.5)], axis=1)
-        return (speed / np.sqrt((direction**2).sum(axis=1)))[:, None] * direction
+        direction = heading + 1j * np.minimum(np.maximum(LANE_GAIN * (lane - pos[:, 1]), -0.5), 0.5)
+        return (speed / np.abs(direction) * direction).view(np.float64).reshape(-1, 2)
 
     def _simulate(self, steps: int, rng: np.random.Generator) -> Iterator[tuple[np.ndarray, np.ndarray, np.ndarray]]:
         n = self.agents
