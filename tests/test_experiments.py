@@ -8,10 +8,9 @@ import torch
 
 from scl_framework.example_cache import ExampleCache
 from scl_framework.experiments.compare import list_runs
-from scl_framework.experiments.reproduce import OUTPUTS, Reproduction, reproduce
+from scl_framework.experiments.reproduce import OUTPUTS, reproduce
 
-TINY = {"task_length": 16.0, "val_size": 12, "stride": 4, "train": {"steps": 4, "eval_every": 2}}
-ORDERS = [("synthetic", "synthetic"), ("synthetic", "synthetic", "synthetic")]
+from _experiments_tiny import ORDERS, tiny_job
 
 
 @pytest.fixture(scope="module")
