@@ -14,6 +14,7 @@ import pytest
 from numpy.lib.stride_tricks import sliding_window_view
 
 from scl_framework import registry
+from scl_framework.environment import Environment
 from scl_framework.errors import UserError
 from scl_framework.frames import DT
 from scl_framework.simulation.geometry import clearance
@@ -55,6 +56,7 @@ CASES = [(env, n) for env in ENVIRONMENTS for n in AGENTS]
 @pytest.mark.parametrize("env,n", CASES)
 def test_stream_shape_and_velocity_convention(streams, env, n):
     environment, frames = streams[env, n]
+    assert isinstance(environment, Environment) and environment.name == env
     assert len(frames) == round(DURATION / DT)
     assert np.allclose([f.time for f in frames], DT * np.arange(len(frames)))
     assert all(f.occupancy is environment.occupancy for f in frames)
