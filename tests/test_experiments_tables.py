@@ -1,0 +1,66 @@
+"""Table layout, pooled summaries and Mann-Whitney U tests on hand-made cell results."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.stats import mannwhitneyu
+
+from scl_framework.experiments import summary, tables
+from scl_framework.experiments.cell import CellResult
+from scl_framework.experiments.grid import Cell
+
+ORDER = ("square", "obstacle")
+
+
+def cell(method: str, seed: int, after: list[list[list[float]]]) -> CellResult:
+    arrays = [[np.array(v, dtype=float) for v in row] for row in after]
+    return CellResult(cell=Cell(ORDER, method, seed), result={"tasks": list(ORDER)}, after_ade=arrays,
+                      after_fde=[[2 * a for a in row] for row in arrays], wall_s=1.0)
+
+
+def test_rows_pool_examples_over_seeds():
+    cells = [cell("vanilla", 0, [[[1.0, 1.0], [5.0, 5.0]], [[2.0, 3.0], [1.0, 1.0]]]),
+             cell("vanilla", 1, [[[1.0, 1.0], [5.0, 5.0]], [[1.0, 1.0], [3.0, 3.0]]])]
+    (row,) = summary.rows(cells, default_agents=6)
+    # forgotten: per example of task 0, after last - after task 0: [1, 2] and [0, 0]
+    assert row["forgotten_ade"] == pytest.approx(0.75)
+    assert row["forgotten_ade_std"] == pytest.approx(np.std([1, 2, 0, 0]))
+    assert row["seq_end_ade"] == pytest.approx(np.mean([2, 3, 1, 1, 1, 1, 3, 3]))
+    assert row["forgotten_fde"] == pytest.approx(1.5)
+    assert row["seeds"] == 2 and row["agents"] == 6 and row["order"] == "square,obstacle"
+
+
+def test_significance_on_known_samples():
+    rng = np.random.default_rng(0)
+    low, high = rng.normal(0.2, 0.05, 40), rng.normal(0.6, 0.05, 40)
+    same = rng.normal(0.2, 0.05, 40)
+    cells = [cell("scl", 0, [[low, low], [low, low]]), cell("vanilla", 0, [[low, low], [high, high]]),
+             cell("ewc", 0, [[low, low], [same, same]])]
+    tests = {(t["baseline"], t["env"], t["metric"]): t["p"] for t in summary.significance(cells)}
+    assert len(tests) == 2 * 2 * 2  # 2 baselines x 2 environments x ADE/FDE
+    expected = mannwhitneyu(low, high, alternative="two-sided").pvalue
+    assert tests[("vanilla", "square", "ade")] == pytest.approx(expected)
+    assert tests[("vanilla", "square", "ade")] < 1e-6
+    assert tests[("ewc", "square", "ade")] == pytest.approx(mannwhitneyu(low, same, alternative="two-sided").pvalue)
+    assert tests[("ewc", "obstacle", "fde")] > 0.05
+    md = tables.significance_markdown(summary.significance(cells))
+    assert "| Vanilla | **p = 0.00** |" in md and "### square → obstacle" in md
+
+
+def test_table_layout_matches_the_paper():
+    rows = [{"order": o, "method": m, "agents": a, "seeds": 2,
+             **{f"{k}_{x}{s}": v for k in ("forgotten", "seq_end") for x in ("ade", "fde")
+                for s, v in (("", 0.125), ("_std", 0.25))}}
+            for o in ("square,obstacle,hall", "hall,obstacle,square")
+            for m, a in (("vanilla", 6), ("scl", 6), ("cv", 6), ("scl", 10))]
+    md = tables.markdown_table(rows, default_agents=6).splitlines()
+    assert md[0] == ("| Method |  | square → obstacle → hall: forgotten | square → obstacle → hall: seq. end | "
+                     "hall → obstacle → square: forgotten | hall → obstacle → square: seq. end |")
+    labels = [line.split("|")[1].strip() for line in md[2:]]
+    assert labels == ["CV", "", "Vanilla", "", "SCL", "", "SCL-10", ""]  # paper order, dense rows last
+    assert md[4].split("|")[2:4] == [" ADE ", " +0.12±0.25 "] and md[5].split("|")[2] == " FDE "
+    tex = tables.latex_table(rows, default_agents=6)
+    assert r"\multirow{2}{*}{SCL-10}" in tex
+    assert r"square $\shortrightarrow$ obstacle $\shortrightarrow$ hall" in tex
+    assert r"+0.12$\pm$0.25/ & 0.12$\pm$0.25/" in tex
+    assert tex.count(r"\\") >= 2 + 2 * 4
