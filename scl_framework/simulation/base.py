@@ -10,6 +10,7 @@ position, so it carries the engine's velocity.
 from __future__ import annotations
 
 from dataclasses import fields
+from numbers import Real
 from typing import Iterator
 
 import numpy as np
@@ -47,7 +48,7 @@ class SimulatedEnvironment:
 
     def frames(self, duration: float) -> Iterator[Frame]:
         """One frame every DT for ``duration`` seconds, starting at t = 0; the same seed, the same stream."""
-        if not (isinstance(duration, (int, float)) and np.isfinite(duration) and duration > 0):
+        if isinstance(duration, bool) or not (isinstance(duration, Real) and np.isfinite(duration) and duration > 0):
             raise UserError(f"duration must be a positive number of seconds, got {duration!r}")
         steps = max(1, round(duration / DT))
         rng = np.random.default_rng(self.seed)

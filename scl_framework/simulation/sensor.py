@@ -10,6 +10,7 @@ them, so with noise on they are no longer the difference of the noisy positions.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from numbers import Real
 from typing import Iterator
 
 import numpy as np
@@ -29,7 +30,7 @@ class Sensor:
     def __post_init__(self) -> None:
         for name in ("position_noise", "velocity_noise", "loss_rate"):
             value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and np.isfinite(value) and value >= 0):
+            if isinstance(value, bool) or not (isinstance(value, Real) and np.isfinite(value) and value >= 0):
                 raise UserError(f"{name} must be a number >= 0, got {value!r}")
 
     @property
