@@ -54,6 +54,10 @@ class Predictor(TensorDictModuleBase):
     def forward(self, td: TensorDictBase) -> TensorDictBase:  # pragma: no cover - abstract
         raise NotImplementedError
 
+    def initial_state(self, obs: TensorDictBase) -> TensorDictBase | None:
+        """The streaming state [n] of tracks first seen in ``obs`` [n] (None: stateless)."""
+        return None
+
     def step(self, obs: TensorDictBase, state: TensorDictBase | None
              ) -> tuple[torch.Tensor, TensorDictBase | None]:
         """Streaming inference default: run ``forward`` on a window of one step."""

@@ -1,0 +1,88 @@
+"""The ETH/UCY loader (resampling, velocities, gaps, bad rows), CV on straight lines, the CLI."""
+import json
+
+import numpy as np
+import pytest
+
+from scl_framework.cli import main
+from scl_framework.errors import DataError
+from scl_framework.eth_ucy import DATA_DIR, TEST_SCENES, TRAIN_SCENES, load_scene, read_rows
+from scl_framework.pretraining import evaluate_scenes
+from scl_framework.predictors.cv import ConstantVelocity
+
+
+def write(path, rows):
+    path.write_text("".join("\t".join(str(v) for v in row) + "\n" for row in rows))
+    return path
+
+
+def test_resampled_to_0_2_s_with_backward_difference_velocities(tmp_path):
+    # pedestrian 1: x = 0, 0.4, 1.2 at 0.4 s steps; pedestrian 2 only at frame 10 and 20
+    path = write(tmp_path / "s.txt", [(0, 1, 0.0, 0.0), (10, 1, 0.4, 0.0), (10, 2, 5.0, 5.0),
+                                      (20, 1, 1.2, 0.0), (20, 2, 5.0, 5.8)])
+    frames = load_scene(path)
+    assert [f.time for f in frames] == pytest.approx([0.0, 0.2, 0.4, 0.6, 0.8])
+    one = np.array([f.positions[f.ids == 1][0, 0] for f in frames])
+    assert one == pytest.approx([0.0, 0.2, 0.4, 0.8, 1.2])
+    vx = np.array([f.velocities[f.ids == 1][0, 0] for f in frames])
+    assert vx == pytest.approx([1.0, 1.0, 1.0, 2.0, 2.0])  # first row takes the second's velocity
+    assert frames[0].ids.tolist() == [1] and sorted(frames[2].ids.tolist()) == [1, 2]
+    two = [f.velocities[f.ids == 2][0] for f in frames[2:]]
+    assert np.allclose(two, [[0, 2], [0, 2], [0, 2]])
+
+
+def test_gaps_split_tracks_and_single_annotations_vanish(tmp_path):
+    path = write(tmp_path / "g.txt", [(0, 1, 0, 0), (10, 1, 0.4, 0), (40, 1, 1.6, 0), (50, 1, 2.0, 0),
+                                      (100, 3, 9, 9)])
+    frames = load_scene(path)
+    present = [f.time for f in frames if 1 in f.ids]
+    assert present == pytest.approx([0.0, 0.2, 0.4, 1.6, 1.8, 2.0])  # nothing invented in the gap
+    assert all(3 not in f.ids for f in frames)
+
+
+@pytest.mark.parametrize("line, reason", [("0\t1\t2.0", "expected 4 values"), ("0\t1\tx\t2", "not a number"),
+                                          ("0\t1\tnan\t2", "non-finite"), ("0.5\t1\t1\t2", "frame and pedestrian ids must be integers")])
+def test_bad_rows_name_file_row_and_reason(tmp_path, line, reason):
+    path = tmp_path / "bad.txt"
+    path.write_text("0\t1\t0\t0\n\n" + line + "\n")
+    with pytest.raises(DataError, match=rf"bad.txt: row 3: {reason}"):
+        read_rows(path)
+
+
+def test_cli_reports_bad_data_and_missing_scenes_in_one_line(tmp_path, capsys):
+    (tmp_path / "bad.txt").write_text("0 1 0 0\n10 1 oops 0\n")
+    assert main(["evaluate", "--predictor", "cv", "--data", str(tmp_path), "--scenes", "bad"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and "bad.txt: row 2: not a number" in err
+    assert main(["evaluate", "--predictor", "cv", "--data", str(tmp_path), "--scenes", "nope"]) == 2
+    assert "nope.txt" in capsys.readouterr().err
+
+
+def straight_scene(tmp_path):
+    rows = []
+    for ped, (x0, y0, vx, vy) in enumerate([(0, 0, 1.2, 0.0), (10, -5, -0.3, 0.9), (-8, 4, 0.7, -0.7)]):
+        for k in range(40):  # 16 s, every 0.4 s
+            rows.append((10 * k, ped, x0 + 0.4 * k * vx, y0 + 0.4 * k * vy))
+    write(tmp_path / "line.txt", rows)
+    return tmp_path
+
+
+def test_constant_velocity_is_exact_on_straight_lines(tmp_path):
+    result, counts = evaluate_scenes(ConstantVelocity(), straight_scene(tmp_path), ["line"], stride=1)
+    assert counts["line"] > 0 and result.n == counts["line"]
+    assert float(result.ade.max()) < 1e-5 and float(result.fde.max()) < 1e-5
+
+
+def test_evaluate_command_writes_the_contract_keys(tmp_path):
+    out = tmp_path / "r.json"
+    code = main(["evaluate", "--predictor", "cv", "--data", str(straight_scene(tmp_path)), "--scenes", "line",
+                 "--json", str(out), "--tracking-uri", f"sqlite:///{tmp_path / 'mlflow.db'}"])
+    assert code == 0
+    result = json.loads(out.read_text())
+    assert {"ade", "fde", "ade_std", "fde_std", "n"} <= set(result) and result["ade"] < 1e-5
+
+
+def test_shipped_scenes_are_present():
+    for scene in TRAIN_SCENES + TEST_SCENES:
+        assert (DATA_DIR / f"{scene}.txt").is_file()
+    assert (DATA_DIR / "README.md").read_text().count("Pellegrini") == 1
