@@ -11,6 +11,10 @@ key                    shape           meaning
 ``("obs", "vel")``     [B, T, 2]       world velocity at each step (m/s)
 ``("obs", <feature>)`` [B, T, ...]     further per-step model inputs from the predictor's
                                        feature extractor (e.g. ``"grid"``, ``"social"``)
+``("obs", "grid")``    [B, T, 64]      frozen-encoder embedding of the heading-aligned 8 m
+                                       occupancy patch (:mod:`scl_framework.features_grid`)
+``("obs", "social")``  [B, T, n, 4]    the n nearest others' (dx, dy, dvx, dvy), sorted by
+                                       distance (:mod:`scl_framework.features_social`)
 ``("target", "vel")``  [B, T, H, 2]    the next H true velocities after each step (m/s)
 ``("meta", "task")``   [B]             index of the task the example comes from
 ``("meta", "agent")``  [B]             the pedestrian's track id
