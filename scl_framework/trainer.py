@@ -9,9 +9,16 @@ plugin manager; tracking and progress bars are plugins too. See
 Defaults follow the paper and its authors' code: Adam, lr 2e-3, weight decay
 5e-4, gradient-norm clipping 0.5, batches of 20. A fresh optimiser is created
 for every task.
+
+Divergence guard: a step whose loss or gradient is not finite is skipped (the
+parameters and the optimiser stay as they were; ``skipped_steps``); a step
+that leaves a non-finite parameter is undone by restoring the last good state
+(taken at the task's start and after every epoch) with a reset optimiser
+(``rollbacks``). Both are logged as ``guard/*`` metrics and learning goes on.
 """
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass
 from typing import Mapping
 
@@ -22,6 +29,8 @@ from scl_framework.buffers import task_buffer
 from scl_framework.hookspecs import LossFn
 from scl_framework.metrics import evaluate, prediction_loss
 from scl_framework.records import EvalResult, TaskInfo
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -50,6 +59,9 @@ class Trainer:
         self.generator = generator
         self.step = 0
         """Optimiser steps taken over the whole run (the x axis of learning curves)."""
+        self.skipped_steps = 0
+        self.rollbacks = 0
+        self._good: list[torch.Tensor] = []
 
     def training_set(self, task: TaskInfo, task_data: TensorDictBase) -> TensorDictBase:
         """The task's examples joined with whatever the strategies rehearse."""
@@ -74,6 +86,7 @@ class Trainer:
             buffer = task_buffer(data, cfg.batch_size, self.generator)
             model.train()
             task_step, epoch = 0, 0
+            self._keep_good(trainable)
             while task_step < task.steps:
                 hooks.scl_before_epoch(task=task, epoch=epoch)
                 for batch in buffer:
@@ -84,6 +97,7 @@ class Trainer:
                     if task_step >= task.steps:
                         break
                 hooks.scl_after_epoch(task=task, epoch=epoch)
+                self._keep_good(trainable)
                 epoch += 1
         hooks.scl_after_task(task=task, model=model, task_data=task_data, loss_fn=self.loss_fn)
         return self._evaluate(task, validation) if validation else {}
@@ -94,21 +108,50 @@ class Trainer:
         hooks.scl_before_batch(task=task, step=self.step, batch=batch)
         optimizer.zero_grad(set_to_none=True)
         task_loss = self.loss_fn(model, batch).mean()
+        if not torch.isfinite(task_loss):
+            return self._skip(task, "loss", optimizer, trainable)
         task_loss.backward()
         hooks.scl_after_backward(task=task, model=model)
         penalties = [p for p in hooks.scl_loss_penalty(task=task, model=model) if p is not None]
         penalty = torch.stack(penalties).sum() if penalties else None
         if penalty is not None and penalty.requires_grad:
             penalty.backward()
-        if self.config.grad_clip:
-            torch.nn.utils.clip_grad_norm_(trainable, self.config.grad_clip)
+        norm = torch.nn.utils.clip_grad_norm_(trainable, self.config.grad_clip or float("inf"))
+        if not torch.isfinite(norm):
+            return self._skip(task, "gradient", optimizer, trainable)
         optimizer.step()
         self.step += 1
         hooks.scl_after_step(task=task, model=model, step=self.step)
+        if not all(bool(torch.isfinite(p).all()) for p in trainable):
+            return self._roll_back(task, optimizer, trainable)
         losses = {"task": task_loss.item(), "penalty": penalty.item() if penalty is not None else 0.0}
         hooks.scl_after_batch(task=task, step=self.step, losses=losses)
         hooks.scl_log_metrics(metrics={"loss/task": losses["task"], "loss/penalty": losses["penalty"]},
                               step=self.step)
+
+    def _keep_good(self, trainable: list[torch.nn.Parameter]) -> None:
+        if all(bool(torch.isfinite(p).all()) for p in trainable):
+            self._good = [p.detach().clone() for p in trainable]
+
+    def _skip(self, task: TaskInfo, what: str, optimizer: torch.optim.Optimizer,
+              trainable: list[torch.nn.Parameter]) -> None:
+        self.skipped_steps += 1
+        self.step += 1
+        log.warning("task %s, step %d: non-finite %s, step skipped", task.name, self.step, what)
+        self.hooks.scl_log_metrics(metrics={"guard/skipped_steps": float(self.skipped_steps)}, step=self.step)
+        if not all(bool(torch.isfinite(p).all()) for p in trainable):  # the cause: a broken parameter
+            self._roll_back(task, optimizer, trainable)
+
+    def _roll_back(self, task: TaskInfo, optimizer: torch.optim.Optimizer,
+                   trainable: list[torch.nn.Parameter]) -> None:
+        self.rollbacks += 1
+        with torch.no_grad():
+            for parameter, good in zip(trainable, self._good):
+                parameter.copy_(good)
+        optimizer.state.clear()
+        log.warning("task %s, step %d: non-finite parameter, rolled back to the last good state",
+                    task.name, self.step)
+        self.hooks.scl_log_metrics(metrics={"guard/rollbacks": float(self.rollbacks)}, step=self.step)
 
     def _evaluate(self, task: TaskInfo, validation: Mapping[str, TensorDictBase]) -> dict[str, EvalResult]:
         results = {name: evaluate(self.model, examples) for name, examples in validation.items()}

@@ -1,0 +1,252 @@
+"""The live API: a predictor that keeps learning from a robot's tracker while it serves predictions.
+
+The paper's Algorithm 1, run forever: frames go in at the tracker's rate, are
+aggregated into the current task's examples, and every ``task_length``
+seconds of stream time (or when :meth:`OnlineLearner.end_task` is called) the
+task's examples are learned in a background worker thread.
+
+Serving and learning never share a model. The worker trains its own
+*learning* model (with the strategies' hooks, as :class:`~scl_framework.trainer.Trainer`
+does in ``scl run``); when an adaptation ends and every parameter is finite,
+a frozen copy becomes the *serving* model in one reference assignment (atomic
+under the GIL), and per-track recurrent states restart with it. If an
+adaptation ends with a non-finite parameter, the learning model is rolled
+back to the serving model, the event is counted (``stats["rollbacks"]``) and
+learning goes on with the next task: the serving model is never a broken one.
+
+Latency: serving runs with the caller's torch threads and the worker with
+``training_threads`` (1 by default), so that an adaptation does not take the
+cores the predictions need; see :mod:`scl_framework.online_bench`.
+
+Input defects never raise: rows with non-finite values or duplicate ids are
+left out of predictions and examples, frames that go back in time or come
+less than 0.75 dt after the previous one are skipped (a 20 Hz tracker is
+thereby read at 5 Hz), and the aggregator's counts are in :attr:`stats`.
+"""
+from __future__ import annotations
+
+import copy
+import logging
+import threading
+import time as _time
+from collections import Counter
+from concurrent.futures import Future, ThreadPoolExecutor
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+import torch
+
+from scl_framework import checkpoint as ckpt
+from scl_framework import plugin_manager as build
+from scl_framework.aggregation import TaskAggregator, clean_frame
+from scl_framework.frames import DT, Frame
+from scl_framework.maps import OccupancyMap
+from scl_framework.records import TaskInfo
+from scl_framework.resume import load_strategies, rng_state, set_rng_state
+from scl_framework.streaming import StreamingPredictor
+from scl_framework.trainer import TrainConfig, Trainer
+
+log = logging.getLogger(__name__)
+
+
+def all_finite(model: torch.nn.Module) -> bool:
+    return all(bool(torch.isfinite(p).all()) for p in model.parameters())
+
+
+class OnlineLearner:
+    """Feed frames with :meth:`observe`, read :meth:`predict`; adaptation runs in the background."""
+
+    def __init__(self, predictor: str | torch.nn.Module = "lstm", strategy: str = "vanilla", *,
+                 task_length: float = 200.0, train: TrainConfig | None = None, seed: int = 0,
+                 predictor_options: dict[str, Any] | None = None,
+                 strategy_options: dict[str, dict[str, Any]] | None = None, plugins: Sequence[Any] = (),
+                 occupancy: OccupancyMap | None = None, checkpoint: str | Path | None = None,
+                 t_tbptt: int = 15, t_pred: int = 15, stride: int = 1, training_threads: int = 1) -> None:
+        torch.manual_seed(seed)
+        model = build.build_predictor(predictor, predictor_options) if isinstance(predictor, str) else predictor
+        self.task_length = float(task_length)
+        self.stats: Counter = Counter()
+        self.adapt_s: list[float] = []
+        self._strategies = build.build_strategies(strategy, strategy_options, seed)
+        self._hooks = build.plugin_manager([*self._strategies, *plugins]).hook
+        self._generator = torch.Generator().manual_seed(seed)
+        self._trainer = Trainer(model, self._hooks, train or TrainConfig(), generator=self._generator)
+        self._window = dict(t_tbptt=t_tbptt, t_pred=t_pred, stride=stride)
+        self._occupancy = occupancy
+        self._training_threads = training_threads
+        self._checkpoint = Path(checkpoint) if checkpoint is not None else None
+        self.tasks_learned = 0
+        """Tasks whose adaptation ended (successfully or rolled back): the stream position."""
+        if self._checkpoint is not None and self._checkpoint.is_file():
+            self._restore(ckpt.load(self._checkpoint))
+        self._serving = StreamingPredictor(self._frozen_copy(model))
+        self._tasks_closed = self.tasks_learned
+        self._aggregator = self._new_aggregator()
+        self._task_start: float | None = None
+        self._last_time: float | None = None
+        self._last_seen: dict[int, np.ndarray] = {}
+        self._predictions: dict[int, np.ndarray] = {}
+        self._lock = threading.Lock()  # guards the serving model's replacement
+        self._pending: list[Future] = []
+        self._worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="scl-adapt")
+
+    # --- the live API -------------------------------------------------------------------------
+
+    def observe(self, time: float | Frame, ids: Any = None, positions: Any = None, velocities: Any = None) -> None:
+        """One tracker frame: a :class:`Frame`, or its parts (velocities derived when None)."""
+        try:
+            frame = time if isinstance(time, Frame) else self._frame(time, ids, positions, velocities)
+        except (TypeError, ValueError) as exc:
+            self.stats["malformed_frames"] += 1
+            log.warning("frame dropped: %s", exc)
+            return
+        if frame.occupancy is None and self._occupancy is not None:
+            frame = Frame(frame.time, frame.ids, frame.positions, frame.velocities, self._occupancy)
+        if not np.isfinite(frame.time) or (self._last_time is not None and frame.time - self._last_time < 0.75 * DT):
+            self.stats["skipped_frames"] += 1
+            return
+        self._last_time = frame.time
+        if self._task_start is None:
+            self._task_start = frame.time
+        self._aggregator.observe(frame)
+        self._serve(clean_frame(frame, Counter()))
+        if frame.time - self._task_start >= self.task_length - 1e-6:
+            self.end_task()
+
+    def predict(self) -> dict[int, np.ndarray]:
+        """Predicted future positions [H, 2] (at t + dt, ..., t + H dt) of each pedestrian of the last frame."""
+        return dict(self._predictions)
+
+    def set_map(self, occupancy: OccupancyMap) -> None:
+        """Give or replace the occupancy map (a robot builds its map as it drives)."""
+        self._occupancy = occupancy
+
+    def end_task(self) -> Future | None:
+        """Close the current task now and learn it in the background (None if it has no examples)."""
+        examples = self._aggregator.examples()
+        self.stats.update(self._aggregator.stats)
+        self._task_start = None
+        if len(examples) == 0:
+            return None
+        index, self._tasks_closed = self._tasks_closed, self._tasks_closed + 1
+        self._aggregator = self._new_aggregator()
+        future = self._worker.submit(self._adapt, index, examples)
+        self._pending.append(future)
+        return future
+
+    def wait(self, timeout: float | None = None) -> bool:
+        """Block until every submitted adaptation ended; False on timeout."""
+        deadline = None if timeout is None else _time.monotonic() + timeout
+        for future in list(self._pending):
+            try:
+                future.exception(None if deadline is None else max(0.0, deadline - _time.monotonic()))
+            except TimeoutError:
+                return False
+        return True
+
+    @property
+    def adapting(self) -> bool:
+        return any(not f.done() for f in self._pending)
+
+    @property
+    def model(self) -> torch.nn.Module:
+        """The serving model (frozen; replaced after each successful adaptation)."""
+        return self._serving.predictor
+
+    def close(self) -> None:
+        self._worker.shutdown(wait=True)
+
+    def __enter__(self) -> "OnlineLearner":
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()
+
+    # --- serving ------------------------------------------------------------------------------
+
+    def _frame(self, time: float, ids: Any, positions: Any, velocities: Any) -> Frame:
+        ids = np.asarray(ids, np.int64).reshape(-1)
+        positions = np.asarray(positions, np.float64).reshape(-1, 2)
+        if velocities is None:  # backward difference against the last accepted frame
+            elapsed = None if self._last_time is None else float(time) - self._last_time
+            velocities = np.full_like(positions, np.nan)
+            if elapsed is not None and 0.75 * DT <= elapsed <= 1.25 * DT:
+                for row, agent in enumerate(ids.tolist()):
+                    if agent in self._last_seen:
+                        velocities[row] = (positions[row] - self._last_seen[agent]) / elapsed
+            if elapsed is None or elapsed >= 0.75 * DT:
+                self._last_seen = dict(zip(ids.tolist(), positions))
+        return Frame(float(time), ids, positions, velocities)
+
+    def _serve(self, frame: Frame) -> None:
+        with self._lock:
+            serving = self._serving
+        predictions: dict[int, np.ndarray] = {}
+        if len(frame):
+            velocity = serving(frame).double().numpy()  # [n, H, 2]
+            future = frame.positions[:, None, :] + np.cumsum(velocity, axis=1) * DT
+            predictions = dict(zip(frame.ids.tolist(), future))
+        self._predictions = predictions
+
+    # --- learning (worker thread) ---------------------------------------------------------------
+
+    def _new_aggregator(self) -> TaskAggregator:
+        extractors = self._trainer.model.feature_extractors()
+        return TaskAggregator(extractors, task_index=self._tasks_closed, **self._window)
+
+    @staticmethod
+    def _frozen_copy(model: torch.nn.Module) -> torch.nn.Module:
+        frozen = copy.deepcopy(model).eval()
+        for parameter in frozen.parameters():
+            parameter.requires_grad_(False)
+        return frozen
+
+    def _adapt(self, index: int, examples) -> bool:
+        """Learn one task on the learning model; publish it if it is sound. Runs in the worker."""
+        torch.set_num_threads(self._training_threads)
+        model = self._trainer.model
+        info = TaskInfo(index=index, name=f"task-{index}", n_tasks=0,
+                        steps=self._trainer.config.steps if model.trainable else 0)
+        started = _time.perf_counter()
+        try:
+            self._trainer.adapt(info, examples)
+            sound = all_finite(model)
+        except Exception:  # never let one task stop the learner
+            log.exception("adaptation to %s failed", info.name)
+            self.stats["failed_adaptations"] += 1
+            sound = False
+        self.adapt_s.append(_time.perf_counter() - started)
+        self.stats["guard_skipped_steps"] = self._trainer.skipped_steps
+        self.stats["guard_rollbacks"] = self._trainer.rollbacks
+        if not sound:
+            self.stats["rollbacks"] += 1
+            log.warning("adaptation to %s left a non-finite model: rolled back", info.name)
+            model.load_state_dict(self._serving.predictor.state_dict())
+        else:
+            fresh = StreamingPredictor(self._frozen_copy(model))
+            with self._lock:
+                self._serving = fresh
+        self.tasks_learned += 1
+        if self._checkpoint is not None:
+            self._save()
+        return sound
+
+    # --- checkpoints ------------------------------------------------------------------------------
+
+    def _save(self) -> None:
+        ckpt.save_atomic({
+            "version": 1, "tasks_learned": self.tasks_learned, "model": self._trainer.model.state_dict(),
+            "strategies": [s.state_dict() if hasattr(s, "state_dict") else {} for s in self._strategies],
+            "rng": rng_state(self._generator), "trainer_step": self._trainer.step,
+            "stats": dict(self.stats), "adapt_s": list(self.adapt_s),
+        }, self._checkpoint)
+
+    def _restore(self, state: dict[str, Any]) -> None:
+        self._trainer.model.load_state_dict(state["model"])
+        load_strategies(self._strategies, state["strategies"])
+        set_rng_state(state["rng"], self._generator)
+        self._trainer.step = state["trainer_step"]
+        self.tasks_learned = state["tasks_learned"]
+        self.stats.update(state["stats"])
+        self.adapt_s = list(state["adapt_s"])

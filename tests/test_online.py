@@ -1,0 +1,203 @@
+"""The live API: predictions at any time, background adaptation, atomic swap, divergence guard, maps."""
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+import pytest
+import torch
+from tensordict import TensorDict
+
+from scl_framework.frames import DT, Frame
+from scl_framework.hookspecs import hookimpl
+from scl_framework.maps import OccupancyMap
+from scl_framework.online import OnlineLearner, all_finite
+from scl_framework.plugin_manager import build_environment
+from scl_framework.predictors.lstm import VelocityLSTM
+from scl_framework.trainer import TrainConfig
+
+TINY = dict(predictor="lstm", predictor_options={"hidden": 8}, train=TrainConfig(steps=5, eval_every=0))
+
+
+def frames(seconds: float, agents: int = 4, seed: int = 0):
+    return list(build_environment("synthetic", seed=seed, agents=agents).frames(seconds))
+
+
+def params(model):
+    return [p.detach().clone() for p in model.parameters()]
+
+
+def test_predictions_for_the_pedestrians_of_the_last_frame():
+    with OnlineLearner(task_length=1000, **TINY) as learner:
+        assert learner.predict() == {}
+        for frame in frames(2, agents=3):
+            learner.observe(frame)
+        predicted = learner.predict()
+        assert sorted(predicted) == [0, 1, 2]
+        assert all(p.shape == (15, 2) and np.isfinite(p).all() for p in predicted.values())
+        learner.observe(Frame(frame.time + DT, [1], frame.positions[1:2], frame.velocities[1:2]))
+        assert sorted(learner.predict()) == [1]
+
+
+def test_velocities_derived_when_the_tracker_gives_positions_only():
+    with OnlineLearner(task_length=1000, **TINY) as learner:
+        stream = frames(8, agents=2)
+        for frame in stream:
+            learner.observe(frame.time, frame.ids, frame.positions)
+        learner.end_task()
+        learner.wait(60)
+        # the first sighting of each track has no velocity: left out, counted, never a made-up zero
+        assert learner.stats["non_finite"] == 2
+        assert learner.tasks_learned == 1
+
+
+class Gate:
+    """Holds an adaptation at its start until released: a deterministic 'adaptation is running'."""
+
+    def __init__(self) -> None:
+        self.entered, self.release = threading.Event(), threading.Event()
+
+    @hookimpl
+    def scl_before_task(self) -> None:
+        self.entered.set()
+        assert self.release.wait(60)
+
+
+def test_predictions_keep_coming_from_the_current_model_during_adaptation_then_swap():
+    gate = Gate()
+    stream = frames(24)
+    with OnlineLearner(task_length=10, plugins=[gate], **TINY) as learner:
+        before = learner.model
+        weights = params(before)
+        for frame in stream[:51]:  # 10 s of stream: the task ends, adaptation starts
+            learner.observe(frame)
+        assert gate.entered.wait(30) and learner.adapting
+        for frame in stream[51:60]:
+            learner.observe(frame)
+            assert len(learner.predict()) == 4
+            assert learner.model is before
+        gate.release.set()
+        assert learner.wait(60)
+        assert learner.model is not before and learner.tasks_learned == 1
+        assert any(not torch.equal(a, b) for a, b in zip(weights, params(learner.model)))
+        assert all(torch.equal(a, b) for a, b in zip(weights, params(before)))  # the old one was never trained
+        assert not any(p.requires_grad for p in learner.model.parameters())
+
+
+class PoisonAfterStep:
+    """Injects a NaN into a parameter after optimiser step ``at``."""
+
+    def __init__(self, at: int) -> None:
+        self.at = at
+
+    @hookimpl
+    def scl_after_step(self, model, step) -> None:
+        if step == self.at:
+            with torch.no_grad():
+                next(model.parameters()).view(-1)[0] = float("nan")
+
+
+class PoisonAtTaskEnd:
+    @hookimpl
+    def scl_after_task(self, model) -> None:
+        with torch.no_grad():
+            next(model.parameters()).fill_(float("inf"))
+
+
+def test_nan_parameter_mid_task_is_rolled_back_and_learning_goes_on():
+    with OnlineLearner(task_length=10, plugins=[PoisonAfterStep(at=3)], **TINY) as learner:
+        for frame in frames(11):
+            learner.observe(frame)
+        assert learner.wait(60)
+        assert learner.stats["guard_rollbacks"] == 1 and learner.tasks_learned == 1
+        assert all_finite(learner.model) and all_finite(learner._trainer.model)
+        assert all(np.isfinite(p).all() for p in learner.predict().values())
+
+
+def test_broken_model_after_adaptation_is_never_served():
+    with OnlineLearner(task_length=10, plugins=[PoisonAtTaskEnd()], **TINY) as learner:
+        served = learner.model
+        for frame in frames(21):
+            learner.observe(frame)
+        assert learner.wait(60)
+        assert learner.stats["rollbacks"] == 2 and learner.model is served
+        assert all_finite(learner._trainer.model)  # rolled back to the serving model, ready for the next task
+        assert all(np.isfinite(p).all() for p in learner.predict().values())
+
+
+def test_non_finite_loss_step_is_skipped():
+    from scl_framework.tasks import aggregate_task
+    from scl_framework.trainer import Trainer
+    from scl_framework.plugin_manager import plugin_manager
+    from scl_framework.metrics import prediction_loss
+    from scl_framework.records import TaskInfo
+
+    calls = []
+
+    def sometimes_nan(model, batch):
+        calls.append(1)
+        loss = prediction_loss(model, batch)
+        return loss * float("nan") if len(calls) == 2 else loss
+
+    model = VelocityLSTM(hidden=8)
+    data, _ = aggregate_task(frames(10), (), 0, 15, 15, 1)
+    trainer = Trainer(model, plugin_manager([]).hook, TrainConfig(steps=4, eval_every=0), loss_fn=sometimes_nan)
+    trainer.adapt(TaskInfo(0, "t", 1, 4), data)
+    assert trainer.skipped_steps == 1 and trainer.rollbacks == 0 and all_finite(model)
+
+
+class MapSpy:
+    out_keys = ()
+
+    def __init__(self) -> None:
+        self.seen = []
+
+    def __call__(self, frame):
+        self.seen.append(frame.occupancy)
+        return TensorDict({}, batch_size=[len(frame)])
+
+
+def test_map_given_once_then_updated():
+    spy = MapSpy()
+
+    class SpyLSTM(VelocityLSTM):
+        def feature_extractors(self):
+            return (spy,)
+
+    first, second = OccupancyMap.empty(30, 30), OccupancyMap.empty(40, 40)
+    stream = [Frame(f.time, f.ids, f.positions, f.velocities) for f in frames(2)]
+    with OnlineLearner(SpyLSTM(hidden=8), occupancy=first, task_length=1000, train=TINY["train"]) as learner:
+        learner.observe(stream[0])
+        learner.set_map(second)
+        learner.observe(stream[1])
+    assert spy.seen[0] is first and spy.seen[-1] is second
+
+
+def test_checkpoint_at_task_boundary_restores_the_learner(tmp_path):
+    path = tmp_path / "online.pt"
+    with OnlineLearner(task_length=10, checkpoint=path, **TINY) as learner:
+        for frame in frames(11):
+            learner.observe(frame)
+        assert learner.wait(60)
+        weights = params(learner.model)
+    with OnlineLearner(task_length=10, checkpoint=path, **TINY) as restored:
+        assert restored.tasks_learned == 1
+        assert all(torch.equal(a, b) for a, b in zip(weights, params(restored.model)))
+
+
+def test_malformed_frames_never_raise():
+    with OnlineLearner(task_length=1000, **TINY) as learner:
+        learner.observe(0.0, [1, 2], [[0.0, 0.0]], [[1.0, 0.0]])  # lengths disagree
+        learner.observe(0.2, [1], [[np.nan, 0.0]], [[1.0, 0.0]])
+        learner.observe(float("nan"), [1], [[0.0, 0.0]], [[1.0, 0.0]])
+        learner.observe(0.4, [], np.zeros((0, 2)), np.zeros((0, 2)))
+        assert learner.stats["malformed_frames"] == 1 and learner.stats["skipped_frames"] == 1
+        assert learner.predict() == {}
+
+
+@pytest.mark.parametrize("strategy", ["vanilla"])
+def test_end_task_without_examples_starts_nothing(strategy):
+    with OnlineLearner(strategy=strategy, task_length=1000, **TINY) as learner:
+        for frame in frames(1):
+            learner.observe(frame)
+        assert learner.end_task() is None and not learner.adapting
