@@ -3,7 +3,8 @@ from __future__ import annotations
 
 from scl_framework.experiments.reproduce import Reproduction
 
-TINY = {"task_length": 16.0, "val_size": 12, "stride": 4, "train": {"steps": 4, "eval_every": 2}}
+TINY = {"task_length": 16.0, "val_size": 12, "stride": 4, "environment_options": {},
+        "train": {"steps": 4, "eval_every": 2}}
 ORDERS = [("synthetic", "synthetic"), ("synthetic", "synthetic", "synthetic")]
 
 

@@ -19,6 +19,9 @@ from typing import Any
 
 PROFILES: dict[str, dict[str, Any]] = {
     "paper": {"budget": "paper", "task_length": 200.0, "val_size": 100, "stride": 1},
-    "quick": {"budget": "quick", "task_length": 60.0, "val_size": 50, "stride": 5,
-              "train": {"steps": 30, "eval_every": 10}},
+    "quick": {"budget": "quick", "task_length": 30.0, "val_size": 30, "stride": 6,
+              "environment_options": {"val_duration": 60.0},
+              "train": {"steps": 15, "eval_every": 8}},
 }
+"""``environment_options.val_duration``: the validation stream's length (default: T); the quick
+profile's short tasks would otherwise leave fewer than ``val_size`` non-overlapping windows."""
