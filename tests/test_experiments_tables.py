@@ -64,3 +64,17 @@ def test_table_layout_matches_the_paper():
     assert r"square $\shortrightarrow$ obstacle $\shortrightarrow$ hall" in tex
     assert r"+0.12$\pm$0.25/ & 0.12$\pm$0.25/" in tex
     assert tex.count(r"\\") >= 2 + 2 * 4
+
+
+def test_grid_cells_and_their_configuration():
+    from scl_framework.experiments.cell import CellSpec, cell_config
+    from scl_framework.experiments.grid import build_cells
+
+    cells = build_cells([("synthetic", "synthetic")], ["cv", "vanilla"], seeds=2, agents=10)
+    assert [c.method for c in cells] == ["vanilla", "vanilla", "cv", "cv"]  # learning cells first
+    spec = CellSpec(predictor="lstm", run_options={"task_length": 16.0, "train": {"steps": 3}},
+                    tracking_uri="sqlite:///unused.db", experiment="x")
+    cv, vanilla = cell_config(cells[2], spec), cell_config(cells[0], spec)
+    assert (cv.predictor, cv.strategy) == ("cv", "vanilla")
+    assert (vanilla.predictor, vanilla.strategy, vanilla.agents) == ("lstm", "vanilla", 10)
+    assert vanilla.train.steps == 3 and vanilla.task_length == 16.0 and "progress" not in vanilla.plugins

@@ -46,7 +46,7 @@ class Reproduction:
     backend: str = "local"
     address: str | None = None
     workers: int | None = None
-    """Cells at once (default: one per CPU core for local, the cluster decides for ray)."""
+    """Cells at once (default: one per CPU core; on a Ray cluster the cluster decides)."""
     threads: int = 1
     run_options: dict[str, Any] = field(default_factory=dict)
     """RunConfig fields over the profile's (e.g. a tinier budget for tests)."""
@@ -98,7 +98,8 @@ def reproduce(job: Reproduction) -> dict[str, Any]:
     run_options = {**profile, **job.run_options,
                    "train": {**profile.get("train", {}), **job.run_options.get("train", {})}}
     cells = build_cells(job.orders, job.methods, job.seeds, job.agents)
-    workers = job.workers or (min(len(cells), os.cpu_count() or 1) if job.backend == "local" else len(cells))
+    on_cluster = job.backend == "ray" and job.address is not None
+    workers = job.workers or (len(cells) if on_cluster else min(len(cells), os.cpu_count() or 1))
 
     client = mlflow.MlflowClient(tracking_uri)
     experiment = client.get_experiment_by_name(job.experiment)
