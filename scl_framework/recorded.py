@@ -22,8 +22,9 @@ an earlier row of the file -> dropped (``time_backwards``). Implausible jumps
 are left to :class:`~scl_framework.aggregation.TaskAggregator`, which drops
 them when the examples are made.
 
-Tasks: each file is one task, or ``task_length`` cuts a file into consecutive
-tasks of that many seconds. Within a task, the last ``val_fraction`` of its
+Tasks: each file is one task, or ``task_length`` cuts a file into
+``round(span / task_length)`` consecutive tasks of that many seconds (the last
+one takes the rest, so no short remainder is left over). Within a task, the last ``val_fraction`` of its
 time span is held out as the validation stream (split by time: validation
 examples never overlap training windows).
 """
@@ -267,10 +268,10 @@ def recorded_tasks(tracks: Sequence[str | Path], maps: Sequence[str | Path] | No
         stats[_label(path)] = dict(recording.stats)
         span = recording.end + DT - recording.start
         length = span if task_length is None else task_length
-        count = max(1, math.ceil(span / length - _EPS))
+        count = max(1, round(span / length))
         for part in range(count):
             start = recording.start + part * length
-            stop = min(start + length, recording.end + DT)
+            stop = recording.end + DT if part == count - 1 else start + length
             cut = start + (1 - val_fraction) * (stop - start)
             name = _label(path) if count == 1 else f"{_label(path)}-t{part}"
             tasks.append(TaskSpec(

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import csv
 import json
+import os
 import subprocess
 import sys
 
@@ -146,9 +147,12 @@ def test_task_length_cuts_a_file_and_holds_out_the_end_of_each_task(tmp_path):
     assert stats["robot"]["rows"] == 1200 * 3
 
 
+ONE_THREAD = {**os.environ, "OMP_NUM_THREADS": "1"}  # tiny models; the test machine is shared
+
+
 def scl(*args, cwd):
     return subprocess.run([sys.executable, "-m", "scl_framework.cli", *args], cwd=cwd, capture_output=True,
-                          text=True, timeout=300)
+                          text=True, timeout=300, env=ONE_THREAD)
 
 
 def test_scl_stream_on_hand_made_20hz_ms_csv_with_pgm_map(tmp_path):

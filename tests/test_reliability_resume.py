@@ -1,0 +1,97 @@
+"""kill -9 of a real `scl stream` in the middle of an adaptation, then --resume: same result, no task lost."""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+import torch
+
+from scl_framework import checkpoint
+from test_recorded import COLUMNS, ONE_THREAD, write_20hz_ms
+
+# enough optimiser steps per task that the kill lands inside an adaptation
+CONFIG = 'predictor_options = {hidden = 8}\nval_size = 10\n[train]\nsteps = 200\neval_every = 50\n'
+
+
+def stream_args(tmp_path, *extra):
+    return [sys.executable, "-m", "scl_framework.cli", "stream", "--tracks", str(tmp_path / "robot.csv"),
+            "--columns", COLUMNS, "--time-unit", "ms", "--task-length", "30", "--predictor", "lstm",
+            "--strategy", "vanilla", "--config", str(tmp_path / "c.toml"), *extra]
+
+
+@pytest.fixture
+def recorded(tmp_path):
+    write_20hz_ms(tmp_path / "robot.csv", seconds=100)
+    (tmp_path / "c.toml").write_text(CONFIG)
+    return tmp_path
+
+
+def test_checkpoint_is_plain_and_loads_weights_only(tmp_path):
+    from tensordict import TensorDict
+    state = {"model": {"w": torch.ones(2)}, "coreset": TensorDict({"x": torch.zeros(3, 2)}, batch_size=[3])}
+    checkpoint.save_atomic(state, tmp_path / "c.pt")
+    raw = torch.load(tmp_path / "c.pt", weights_only=True)  # no pickled objects in the file
+    assert isinstance(raw["coreset"], dict)
+    back = checkpoint.load(tmp_path / "c.pt")
+    assert torch.equal(back["coreset"]["x"], torch.zeros(3, 2)) and back["coreset"].batch_size == (3,)
+    assert [p.name for p in tmp_path.iterdir()] == ["c.pt"]  # no temporary file left behind
+
+
+def test_sigkill_mid_adaptation_then_resume_gives_the_uninterrupted_result(recorded):
+    run_dir, ref_dir = recorded / "run", recorded / "ref"
+    run_dir.mkdir(), ref_dir.mkdir()
+    uri = f"sqlite:///{recorded / 'mlflow.db'}"
+    ckpt_dir = run_dir / "ckpt"
+    victim = subprocess.Popen(stream_args(recorded, "--checkpoint-dir", str(ckpt_dir), "--tracking-uri", uri),
+                              cwd=run_dir, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=ONE_THREAD)
+    try:
+        deadline = time.monotonic() + 240
+        while not list(ckpt_dir.glob("stream-*.pt")):  # task 0 learned and saved
+            assert victim.poll() is None, victim.stderr.read().decode()
+            assert time.monotonic() < deadline, "no checkpoint written"
+            time.sleep(0.05)
+        time.sleep(1.0)  # now inside the adaptation to task 1 (200 steps take seconds)
+        os.kill(victim.pid, signal.SIGKILL)
+        victim.wait(30)
+    finally:
+        if victim.poll() is None:
+            victim.kill()
+    [saved] = list(ckpt_dir.glob("stream-*.pt"))
+    assert checkpoint.load(saved)["next_task"] == 1, "the kill did not land in task 1's adaptation"
+
+    resumed = subprocess.run(stream_args(recorded, "--checkpoint-dir", str(ckpt_dir), "--resume", "--json",
+                                         "r.json", "--tracking-uri", uri), cwd=run_dir, capture_output=True,
+                             text=True, timeout=300, env=ONE_THREAD)
+    assert resumed.returncode == 0, resumed.stderr
+    reference = subprocess.run(stream_args(recorded, "--checkpoint-dir", str(ref_dir / "ckpt"), "--json",
+                                           "r.json", "--tracking-uri", uri), cwd=ref_dir, capture_output=True,
+                               text=True, timeout=300, env=ONE_THREAD)
+    assert reference.returncode == 0, reference.stderr
+    got, want = (json.loads((d / "r.json").read_text()) for d in (run_dir, ref_dir))
+    assert got["tasks"] == want["tasks"] == ["robot-t0", "robot-t1", "robot-t2"]
+    for key in ("ade", "fde", "ade_std", "before_ade", "n_train", "n_val", "seq_end_ade", "forgotten_ade"):
+        assert got[key] == want[key], key
+    assert len(got["timing"]["adapt_s"]) == 3  # every task learned once: no task lost or repeated
+    assert got["curve"]["step"] == want["curve"]["step"]
+
+
+def test_resume_refuses_a_checkpoint_of_another_configuration(recorded):
+    ckpt_dir = recorded / "ckpt"
+    (recorded / "c.toml").write_text(CONFIG.replace("steps = 200", "steps = 2"))
+    first = subprocess.run(stream_args(recorded, "--checkpoint-dir", str(ckpt_dir), "--tracking-uri",
+                                       f"sqlite:///{recorded / 'mlflow.db'}"), cwd=recorded, capture_output=True,
+                           text=True, timeout=300, env=ONE_THREAD)
+    assert first.returncode == 0, first.stderr
+    [saved] = list(ckpt_dir.glob("stream-*.pt"))
+    state = checkpoint.load(saved)
+    state["fingerprint"] = "something else"
+    checkpoint.save_atomic(state, saved)
+    again = subprocess.run(stream_args(recorded, "--checkpoint-dir", str(ckpt_dir), "--resume", "--tracking-uri",
+                                       f"sqlite:///{recorded / 'mlflow.db'}"), cwd=recorded, capture_output=True,
+                           text=True, timeout=300, env=ONE_THREAD)
+    assert again.returncode == 2 and "checkpoint of another configuration" in again.stderr
