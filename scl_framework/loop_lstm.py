@@ -7,6 +7,15 @@ cost a Python loop. :class:`LoopLSTM` shares the *same* parameter tensors
 i, f, g, o) and the same call convention (``batch_first``, batched or
 unbatched input, states ``(h, c)`` of shape [1, B, H] or [1, H]) and computes
 the same function with ops that vmap batches.
+
+Per-example gradients: written naively, every step's ``h @ weight_hh.T`` makes
+vmap's backward materialise and accumulate a per-example [4H, H] gradient per
+step (memory-bound: 5x slower than a per-example loop over ``nn.LSTM`` for
+416 -> 512). So the recurrence runs with ``weight_hh`` detached, and the
+gradient reaches ``weight_hh`` through one zero-valued product
+``h_prev @ (weight_hh - weight_hh.detach()).T`` over all steps at once, with
+``h_prev`` the previous states from a first, gradient-free pass: the same
+values and gradients, one [4H, H] per example instead of one per step.
 """
 from __future__ import annotations
 
@@ -36,11 +45,23 @@ class LoopLSTM(nn.Module):
         else:
             h, c = state[0][0], state[1][0]
         projected = x @ self.weight_ih_l0.T + (self.bias_ih_l0 + self.bias_hh_l0)  # [..., T, 4H]
-        outputs = []
-        for t in range(x.shape[-2]):
-            gates = projected[..., t, :] + h @ self.weight_hh_l0.T
+        recurrent = self.weight_hh_l0.detach()
+        with torch.no_grad():
+            previous = self._run(projected, recurrent, h, c)[1]  # [..., T, H]: h_{t-1} of every step
+        projected = projected + previous @ (self.weight_hh_l0 - recurrent).T  # + 0, gradient for weight_hh
+        outputs, _, (h, c) = self._run(projected, recurrent, h, c)
+        return outputs, (h.unsqueeze(0), c.unsqueeze(0))
+
+    @staticmethod
+    def _run(projected: torch.Tensor, recurrent: torch.Tensor, h: torch.Tensor, c: torch.Tensor
+             ) -> tuple[torch.Tensor, torch.Tensor, tuple[torch.Tensor, torch.Tensor]]:
+        """The recurrence over T steps: (outputs, previous states, final (h, c))."""
+        outputs, previous = [], []
+        for t in range(projected.shape[-2]):
+            previous.append(h)
+            gates = projected[..., t, :] + h @ recurrent.T
             i, f, g, o = gates.chunk(4, dim=-1)
             c = torch.sigmoid(f) * c + torch.sigmoid(i) * torch.tanh(g)
             h = torch.sigmoid(o) * torch.tanh(c)
             outputs.append(h)
-        return torch.stack(outputs, dim=-2), (h.unsqueeze(0), c.unsqueeze(0))
+        return torch.stack(outputs, dim=-2), torch.stack(previous, dim=-2), (h, c)
