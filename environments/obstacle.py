@@ -51,11 +51,6 @@ def polygons() -> list[np.ndarray]:
     return [regular_polygon((x, y), across) for x, y, across in PILLARS] + walls
 
 
-def geometry() -> tuple[list[np.ndarray], None]:
-    """The solid polygons (same shape of answer as the other environments' ``geometry``)."""
-    return polygons(), None
-
-
 @cache
 def occupancy():
     return rasterise(polygons(), EXTENT)
@@ -77,6 +72,7 @@ class Obstacle(SimulatedEnvironment):
 
     def __init__(self, agents: int | None = None, seed: int = 0, **options: float):
         super().__init__(agents, seed, **options)
+        self.polygons = polygons()
         self.occupancy = occupancy()
 
     def _simulate(self, steps: int, rng: np.random.Generator) -> Iterator[tuple[np.ndarray, np.ndarray, np.ndarray]]:

@@ -51,6 +51,7 @@ class Square(SimulatedEnvironment):
 
     def __init__(self, agents: int | None = None, seed: int = 0, **options: float):
         super().__init__(agents, seed, **options)
+        self.polygons = geometry()[0]
         self.occupancy = occupancy()
 
     @staticmethod

@@ -25,11 +25,6 @@ DURATION = 200.0
 BODY = 0.25
 
 
-def polygons(env: str) -> list[np.ndarray]:
-    module = __import__(f"scl_framework.environments.{env}", fromlist=["geometry"])
-    return module.geometry()[0]
-
-
 @pytest.fixture(scope="module")
 def streams() -> dict:
     """(env, agents) -> (environment, frames), simulated once for the whole module."""
@@ -69,7 +64,7 @@ def test_stream_shape_and_velocity_convention(streams, env, n):
 def test_no_centre_inside_obstacles_or_walls(streams, env, n):
     environment, frames = streams[env, n]
     points = np.concatenate([f.positions for f in frames])
-    assert clearance(points, polygons(env)).min() > 0.0
+    assert clearance(points, environment.polygons).min() > 0.0
     assert not environment.occupancy.is_occupied(points, outside=True).any()
 
 

@@ -1,6 +1,6 @@
 """What every simulated environment shares: arguments, options, timing and the frames it emits.
 
-A subclass describes its world (``occupancy``, ``default_agents``) and its
+A subclass describes its world (``polygons``, ``occupancy``, ``default_agents``) and its
 dynamics (``_simulate``, which yields ids, positions and engine velocities each
 ``DT``); this base turns them into :class:`Frame` s whose velocities are the
 backward differences of the reported positions (the frames.py convention), and
@@ -28,7 +28,8 @@ class SimulatedEnvironment:
 
     name: str
     default_agents: int
-    occupancy: OccupancyMap
+    polygons: list[np.ndarray]  # the solid obstacles and walls, counter-clockwise [k, 2] vertices
+    occupancy: OccupancyMap  # rasterised from ``polygons``
 
     def __init__(self, agents: int | None = None, seed: int = 0, **options: float):
         unknown = sorted(set(options) - set(SENSOR_OPTIONS))
