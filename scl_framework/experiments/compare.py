@@ -58,9 +58,11 @@ def format_runs(runs: list[dict[str, Any]]) -> str:
     if not runs:
         return "no runs found"
 
-    def text(value: Any) -> str:
-        return "-" if value is None else f"{value:+.3f}" if isinstance(value, float) else str(value)
+    def text(column: str, value: Any) -> str:
+        if not isinstance(value, float):
+            return "-" if value is None else str(value)
+        return f"{value:+.3f}" if column.startswith("forgotten") else f"{value:.3f}"
 
-    table = [list(COLUMNS)] + [[text(r.get(c)) for c in COLUMNS] for r in runs]
+    table = [list(COLUMNS)] + [[text(c, r.get(c)) for c in COLUMNS] for r in runs]
     widths = [max(len(row[i]) for row in table) for i in range(len(COLUMNS))]
     return "\n".join("  ".join(cell.ljust(w) for cell, w in zip(row, widths)).rstrip() for row in table)
