@@ -14,9 +14,14 @@ adaptation ends with a non-finite parameter, the learning model is rolled
 back to the serving model, the event is counted (``stats["rollbacks"]``) and
 learning goes on with the next task: the serving model is never a broken one.
 
-Latency: serving runs with the caller's torch threads and the worker with
-``training_threads`` (1 by default), so that an adaptation does not take the
-cores the predictions need; see :mod:`scl_framework.online_bench`.
+Latency: :meth:`OnlineLearner.observe` runs the serving model with
+``serving_threads`` torch intra-op threads in the calling thread (1 by
+default: a batch of 20 pedestrians gains nothing from more, and on a loaded
+2-core machine two OpenMP threads made one step ~9x slower, 98 ms against
+11 ms) and the worker trains with ``training_threads`` (1), so an adaptation
+does not take the core the predictions need. Intra-op thread counts are per
+OS thread, so neither setting changes the other's; see
+:mod:`scl_framework.online_bench`.
 
 Input defects never raise: rows with non-finite values or duplicate ids are
 left out of predictions and examples, frames that go back in time or come
@@ -62,7 +67,8 @@ class OnlineLearner:
                  predictor_options: dict[str, Any] | None = None,
                  strategy_options: dict[str, dict[str, Any]] | None = None, plugins: Sequence[Any] = (),
                  occupancy: OccupancyMap | None = None, checkpoint: str | Path | None = None,
-                 t_tbptt: int = 15, t_pred: int = 15, stride: int = 1, training_threads: int = 1) -> None:
+                 t_tbptt: int = 15, t_pred: int = 15, stride: int = 1, serving_threads: int = 1,
+                 training_threads: int = 1) -> None:
         torch.manual_seed(seed)
         model = build.build_predictor(predictor, predictor_options) if isinstance(predictor, str) else predictor
         self.task_length = float(task_length)
@@ -74,7 +80,7 @@ class OnlineLearner:
         self._trainer = Trainer(model, self._hooks, train or TrainConfig(), generator=self._generator)
         self._window = dict(t_tbptt=t_tbptt, t_pred=t_pred, stride=stride)
         self._occupancy = occupancy
-        self._training_threads = training_threads
+        self._serving_threads, self._training_threads = serving_threads, training_threads
         self._checkpoint = Path(checkpoint) if checkpoint is not None else None
         self.tasks_learned = 0
         """Tasks whose adaptation ended (successfully or rolled back): the stream position."""
@@ -183,6 +189,8 @@ class OnlineLearner:
         with self._lock:
             serving = self._serving
         predictions: dict[int, np.ndarray] = {}
+        if torch.get_num_threads() != self._serving_threads:
+            torch.set_num_threads(self._serving_threads)
         if len(frame):
             velocity = serving(frame).double().numpy()  # [n, H, 2]
             future = frame.positions[:, None, :] + np.cumsum(velocity, axis=1) * DT
