@@ -76,3 +76,18 @@ def test_simulate_bad_input_is_one_line_and_exit_2(tmp_path, capsys, argv, messa
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1
     assert re.search(message, err), err
+
+
+def test_simulate_sensor_flags_match_the_environment_options_and_work_on_plugins(tmp_path):
+    flags = ["--position-noise", "0.05", "--loss-rate", "0.2"]
+    assert main(["simulate", "--env", "square", "--duration", "20", "--seed", "3", "--out", str(tmp_path / "a"), *flags]) == 0
+    options = registry.get("environments", "square")(seed=3, position_noise=0.05, loss_rate=0.2)
+    expected = [f for f in options.frames(20.0) if len(f)]
+    back = read_tracks_csv(tmp_path / "a" / "tracks.csv")
+    assert len(back) == len(expected)
+    assert all(np.array_equal(a.ids, b.ids) and np.allclose(a.positions, b.positions, atol=1e-6)
+               for a, b in zip(expected, back))
+    # an environment that knows nothing of sensors still gets one
+    assert main(["simulate", "--env", "synthetic", "--duration", "20", "--out", str(tmp_path / "b"), *flags]) == 0
+    ids = {i for f in read_tracks_csv(tmp_path / "b" / "tracks.csv") for i in f.ids.tolist()}
+    assert len(ids) > 6

@@ -11,10 +11,8 @@ from scl_framework import registry
 from scl_framework.errors import UserError
 from scl_framework.frames import DT
 from scl_framework.maps import save_ros_map
+from scl_framework.simulation.sensor import Sensor
 from scl_framework.tracks import write_tracks_csv
-
-SENSOR_FLAGS = ("position_noise", "velocity_noise", "loss_rate")
-
 
 def register(subparsers) -> None:
     parser = subparsers.add_parser(
@@ -40,12 +38,14 @@ def run(args: argparse.Namespace) -> int:
         raise UserError(f"--agents must be at least 1, got {args.agents}")
     if not (math.isfinite(args.duration) and args.duration > 0):
         raise UserError(f"--duration must be a positive number of seconds, got {args.duration}")
-    environment_class = registry.get("environments", args.env)
-    # sensor options only when asked for, so that plugin environments without them still work
-    options = {flag: getattr(args, flag) for flag in SENSOR_FLAGS if getattr(args, flag)}
-    environment = environment_class(agents=args.agents, seed=args.seed, **options)
-    frames = tqdm(environment.frames(args.duration), total=round(args.duration / DT), unit="frame",
-                  desc=f"simulate {args.env}", disable=None, leave=False)
+    sensor = Sensor(args.position_noise, args.velocity_noise, args.loss_rate)
+    environment = registry.get("environments", args.env)(agents=args.agents, seed=args.seed)
+    # the sensor wraps the stream here (not an environment option), so plugin environments get it too
+    frames = environment.frames(args.duration)
+    if not sensor.perfect:
+        frames = sensor.observe(frames, args.seed)
+    frames = tqdm(frames, total=round(args.duration / DT), unit="frame", desc=f"simulate {args.env}",
+                  disable=None, leave=False)
     if args.plot:
         frames = list(frames)
     rows = write_tracks_csv(frames, args.out / "tracks.csv")

@@ -54,7 +54,7 @@ class SimulatedEnvironment:
         steps = max(1, round(duration / DT))
         rng = np.random.default_rng(self.seed)
         truth = self._frames(self._simulate(steps, rng))
-        return truth if self.sensor.perfect else self.sensor.observe(truth, np.random.default_rng([self.seed, 1]))
+        return truth if self.sensor.perfect else self.sensor.observe(truth, self.seed)
 
     def _frames(self, states: Iterator[tuple[np.ndarray, np.ndarray, np.ndarray]]) -> Iterator[Frame]:
         previous_ids, previous_positions = np.zeros(0, np.int64), np.zeros((0, 2))

@@ -1,6 +1,7 @@
 """Sensor realism: what an imperfect tracker would report of a simulated crowd.
 
-Applied to any stream of frames (one implementation for every environment):
+Applied to any stream of frames (one implementation for every environment,
+and ``scl simulate`` applies it to plugin environments too):
 Gaussian detection noise on positions and on velocities, and tracks that are
 lost (the pedestrian misses one frame) and re-acquired under a new id, at
 ``loss_rate`` losses per track per second. Noisy velocities are the clean
@@ -11,7 +12,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from numbers import Real
-from typing import Iterator
+from typing import Iterable, Iterator
 
 import numpy as np
 
@@ -37,8 +38,13 @@ class Sensor:
     def perfect(self) -> bool:
         return self.position_noise == self.velocity_noise == self.loss_rate == 0
 
-    def observe(self, frames: Iterator[Frame], rng: np.random.Generator) -> Iterator[Frame]:
-        """The frames as this sensor reports them (ids renumbered from 0 in order of acquisition)."""
+    def observe(self, frames: Iterable[Frame], seed: int) -> Iterator[Frame]:
+        """The frames as this sensor reports them (ids renumbered from 0 in order of acquisition).
+
+        The noise comes from its own generator, seeded by ``seed``, so that the same
+        stream and seed give the same observations whichever source the frames come from.
+        """
+        rng = np.random.default_rng([seed, 1])
         loss_probability = 1.0 - np.exp(-self.loss_rate * DT)
         reported = np.full(0, -1, dtype=np.int64)  # true id -> reported id, -1 = not tracked now
         next_id = 0
