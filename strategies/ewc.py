@@ -16,6 +16,8 @@ error, log f of a Gaussian of variance 1/2 per output is -L_pred + const, so the
 empirical Fisher of the L_pred gradient *is* that Fisher (another variance only
 rescales lambda). The per-example gradients come from ``torch.func.vmap`` over
 the predictor's vmappable twin, in chunks (see :mod:`scl_framework.per_example`).
+They cost a few training epochs of the task; ``fisher_examples`` estimates the
+mean on that many examples drawn at random (seeded) instead of all of them.
 
 Modes:
 
@@ -39,15 +41,21 @@ class EWC:
     """Quadratic penalty towards earlier tasks' weights, weighted by their empirical Fisher."""
 
     def __init__(self, lam: float = 1e6, mode: Literal["per_task", "online"] = "per_task",
-                 decay: float = 1.0, per_example: Method = "auto") -> None:
+                 decay: float = 1.0, per_example: Method = "auto", fisher_examples: int | None = None,
+                 seed: int = 0) -> None:
         if mode not in ("per_task", "online"):
             raise ValueError(f"EWC mode must be 'per_task' or 'online', got {mode!r}")
         self.lam, self.mode, self.decay, self.per_example = float(lam), mode, float(decay), per_example
+        self.fisher_examples = fisher_examples
+        self.generator = torch.Generator().manual_seed(seed)
         self.entries: list[dict[str, dict[str, torch.Tensor]]] = []
         """Kept pairs: ``[{"importance": {name: F}, "anchor": {name: theta*}}, ...]``."""
 
     @hookimpl
     def scl_after_task(self, model: torch.nn.Module, task_data: TensorDictBase, loss_fn: LossFn) -> None:
+        if self.fisher_examples is not None and len(task_data) > self.fisher_examples:
+            chosen = torch.randperm(len(task_data), generator=self.generator)[:self.fisher_examples]
+            task_data = task_data[chosen.to(task_data.device)]
         fisher = mean_gradient_statistic(model, task_data, loss_fn, torch.square, self.per_example)
         anchor = {name: p.detach().clone() for name, p in trainable_parameters(model).items()}
         if self.mode == "online" and self.entries:
@@ -66,9 +74,10 @@ class EWC:
         return 0.5 * self.lam * total
 
     def state_dict(self) -> dict[str, Any]:
-        return {"mode": self.mode, "entries": self.entries}
+        return {"mode": self.mode, "entries": self.entries, "generator": self.generator.get_state()}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         if state["mode"] != self.mode:
             raise ValueError(f"state of EWC mode {state['mode']!r} loaded into mode {self.mode!r}")
         self.entries = [{kind: dict(values) for kind, values in entry.items()} for entry in state["entries"]]
+        self.generator.set_state(state["generator"])

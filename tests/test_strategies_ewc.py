@@ -45,7 +45,7 @@ def linear_model(w: torch.Tensor, b: float) -> Linear:
 def test_penalty_and_its_gradient_on_a_tiny_linear_model():
     model = linear_model(torch.tensor([1.0, -1.0], dtype=torch.float64), 3.0)
     ewc = EWC(lam=2.0)
-    ewc.load_state_dict({"mode": "per_task", "entries": [
+    ewc.load_state_dict({"mode": "per_task", "generator": torch.Generator().get_state(), "entries": [
         {"importance": {"fc.weight": torch.tensor([[1.0, 2.0]]), "fc.bias": torch.tensor([3.0])},
          "anchor": {"fc.weight": torch.tensor([[0.0, 0.0]]), "fc.bias": torch.tensor([1.0])}},
         {"importance": {"fc.weight": torch.tensor([[0.5, 0.0]]), "fc.bias": torch.tensor([0.0])},
@@ -137,3 +137,15 @@ def test_anchors_are_copies_of_the_weights_at_the_task_boundary():
     with torch.no_grad():
         model.fc.weight.add_(1.0)
     assert ewc.entries[0]["anchor"]["fc.weight"].tolist() == [[1.0, 1.0]]
+
+
+def test_fisher_on_a_random_subset_of_the_task():
+    w = torch.tensor([1.0, -1.0], dtype=torch.float64)
+    data = linear_gaussian(100, w, 0.0, 1.0)
+    model = linear_model(w, 0.0)
+    subset = EWC(fisher_examples=10, seed=5)
+    subset.scl_after_task(model=model, task_data=data, loss_fn=squared_error)
+    chosen = torch.randperm(100, generator=torch.Generator().manual_seed(5))[:10]
+    expected = mean_gradient_statistic(model, data[chosen], squared_error)
+    torch.testing.assert_close(subset.entries[0]["importance"]["fc.weight"], expected["fc.weight"])
+    assert not torch.allclose(expected["fc.weight"], mean_gradient_statistic(model, data, squared_error)["fc.weight"])
