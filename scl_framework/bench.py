@@ -1,0 +1,177 @@
+"""``scl bench``: speed ratios measured side by side in one process.
+
+Ratios, not seconds, so that they hold on a noisy shared machine: each pair of
+things compared is measured alternately in the same process. Keys follow
+CLI_CONTRACT.md; a key whose component is not installed is ``null``.
+"""
+from __future__ import annotations
+
+import statistics
+import time
+from typing import Any, Callable
+
+import torch
+from torch.utils.flop_counter import FlopCounterMode
+
+from scl_framework import registry
+from scl_framework.hookspecs import hookimpl
+from scl_framework.metrics import prediction_loss
+from scl_framework.plugin_manager import build_predictor, build_strategies, plugin_manager
+from scl_framework.records import TaskInfo
+from scl_framework.tasks import aggregate_task
+from scl_framework.trainer import TrainConfig, Trainer
+
+
+class _StepTimer:
+    """Wall time of every optimiser step (before_batch .. after_batch)."""
+
+    def __init__(self) -> None:
+        self.times: list[float] = []
+        self._start = 0.0
+
+    @hookimpl
+    def scl_before_batch(self) -> None:
+        self._start = time.perf_counter()
+
+    @hookimpl
+    def scl_after_batch(self) -> None:
+        self.times.append(time.perf_counter() - self._start)
+
+
+def _alternate(a: Callable[[], float], b: Callable[[], float], repeats: int) -> float:
+    """median(a) / median(b), measuring a and b alternately."""
+    ta, tb = [], []
+    for _ in range(repeats):
+        ta.append(a())
+        tb.append(b())
+    return statistics.median(ta) / statistics.median(tb)
+
+
+def _timed(fn: Callable[[], Any]) -> float:
+    start = time.perf_counter()
+    fn()
+    return time.perf_counter() - start
+
+
+def _setup(quick: bool):
+    predictor_name = "lstm_grid" if "lstm_grid" in registry.names("predictors") else "lstm"
+    env_name = "square" if "square" in registry.names("environments") else "synthetic"
+    model = build_predictor(predictor_name, {"checkpoint": None})
+    env = registry.get("environments", env_name)(seed=0)
+    # a real task (T = 200 s, stride 1) or, for --quick, a fifth of its examples
+    data, _ = aggregate_task(env.frames(200.0), model.feature_extractors(), 0,
+                             t_tbptt=15, t_pred=15, stride=5 if quick else 1)
+    return predictor_name, model, data
+
+
+def bare_loop(model: torch.nn.Module, data, steps: int, config: TrainConfig, seed: int = 0) -> None:
+    """A plain PyTorch loop: the same optimiser steps as the trainer, nothing else."""
+    params = [p for p in model.parameters() if p.requires_grad]
+    optimizer = torch.optim.Adam(params, lr=config.lr, weight_decay=config.weight_decay)
+    generator = torch.Generator().manual_seed(seed)
+    order = torch.randperm(len(data), generator=generator)
+    for step in range(steps):
+        start = (step * config.batch_size) % max(1, len(data) - config.batch_size)
+        batch = data[order[start:start + config.batch_size]]
+        optimizer.zero_grad(set_to_none=True)
+        loss = prediction_loss(model, batch).mean()
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(params, config.grad_clip)
+        optimizer.step()
+
+
+def _strategy_step_times(model, data, strategy: str, steps: int, config: TrainConfig) -> tuple[float, float]:
+    """(median step time on a second task, time of the first task boundary's consolidation)."""
+    timer = _StepTimer()
+    strategies = build_strategies(strategy, seed=0)
+    manager = plugin_manager([*strategies, timer])
+    trainer = Trainer(model, manager.hook, config)
+    boundary = {}
+
+    class _BoundaryTimer:
+        @hookimpl(tryfirst=True)
+        def scl_after_task(self) -> None:
+            boundary["start"] = time.perf_counter()
+
+    manager.register(_BoundaryTimer())
+    trainer.adapt(TaskInfo(0, "a", 2, steps=steps), data)
+    consolidation = time.perf_counter() - boundary["start"]
+    timer.times.clear()
+    trainer.adapt(TaskInfo(1, "b", 2, steps=steps), data)
+    return statistics.median(timer.times), consolidation
+
+
+def _matmul_flops_per_s(size: int = 1024, repeats: int = 10) -> float:
+    a, b = torch.randn(size, size), torch.randn(size, size)
+    a @ b
+    start = time.perf_counter()
+    for _ in range(repeats):
+        a @ b
+    return 2 * size ** 3 * repeats / (time.perf_counter() - start)
+
+
+def _train_flops_per_step(model, data, batch_size: int) -> float:
+    """FLOPs of one training step: 3x the forward FLOPs of the vmappable (matmul) twin."""
+    batch = data[:batch_size].clone()
+    with FlopCounterMode(display=False) as counter:
+        with torch.no_grad():
+            model.vmappable()(batch)
+    return 3.0 * counter.get_total_flops()
+
+
+def run_bench(quick: bool = False) -> dict[str, Any]:
+    steps, repeats = (10, 2) if quick else (40, 3)
+    predictor_name, model, data = _setup(quick)
+    config = TrainConfig(steps=steps, eval_every=0)
+    result: dict[str, Any] = {"predictor": predictor_name, "examples": len(data), "steps": steps,
+                              "threads": torch.get_num_threads()}
+
+    initial = {k: v.clone() for k, v in model.state_dict().items()}
+
+    def trainer_run() -> float:
+        model.load_state_dict(initial)
+        trainer = Trainer(model, plugin_manager(build_strategies("vanilla")).hook, config,
+                          generator=torch.Generator().manual_seed(0))
+        return _timed(lambda: trainer.adapt(TaskInfo(0, "bench", 1, steps=steps), data))
+
+    def bare_run() -> float:
+        model.load_state_dict(initial)
+        return _timed(lambda: bare_loop(model, data, steps, config))
+
+    result["trainer_vs_bare_loop"] = _alternate(trainer_run, bare_run, repeats)
+
+    vanilla_step, _ = _strategy_step_times(model, data, "vanilla", steps, config)
+    for name in ("ewc", "si", "coreset"):
+        key = f"{name}_step_vs_vanilla"
+        if name not in registry.names("strategies"):
+            result[key] = None
+            continue
+        model.load_state_dict(initial)
+        step, consolidation = _strategy_step_times(model, data, name, steps, config)
+        result[key] = step / vanilla_step
+        if name == "ewc":
+            epoch = vanilla_step * len(data) / config.batch_size
+            result["fisher_vs_epoch"] = consolidation / epoch
+    result.setdefault("fisher_vs_epoch", None)
+
+    paper_steps, task_length = 250, 200.0
+    result["adapt_realtime_factor"] = vanilla_step * paper_steps / task_length
+    flops = _train_flops_per_step(model, data, config.batch_size)
+    peak = _matmul_flops_per_s()
+    result["train_flops_fraction_of_peak"] = (flops / vanilla_step) / peak
+    result["matmul_gflops"] = peak / 1e9
+
+    try:
+        from scl_framework.simulation.bench import sim_realtime_factor
+    except ImportError:
+        result["sim_realtime_factor"] = None
+    else:
+        result["sim_realtime_factor"] = {str(n): sim_realtime_factor(n, seconds=50.0 if quick else 200.0)
+                                         for n in (6, 10, 20)}
+    try:
+        from scl_framework.online_bench import predict_latency_ms
+    except ImportError:
+        result["predict_latency_ms"] = None
+    else:
+        result["predict_latency_ms"] = predict_latency_ms(quick=quick)
+    return result
