@@ -45,7 +45,7 @@ def test_default_sizes_are_the_authors():
 
 
 @pytest.mark.parametrize("frame", ["ego", "world"])
-def test_vmappable_twin_equals_model_and_gives_per_example_gradients(frame):
+def test_vmappable_twin_equals_model_and_gives_per_example_gradients(frame, one_thread):
     torch.manual_seed(1)
     model = perturbed(LSTMGrid(None, frame=frame, **SMALL))
     twin = model.vmappable()
@@ -78,7 +78,16 @@ def test_streaming_steps_equal_the_window_forward():
         assert torch.allclose(pred, window[:, t], atol=1e-5)
 
 
-def test_overfits_a_handful_of_examples():
+@pytest.fixture
+def one_thread():
+    """Tiny models run faster on one thread, and far faster on a busy machine."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+def test_overfits_a_handful_of_examples(one_thread):
     torch.manual_seed(3)
     model = LSTMGrid(None, **SMALL)
     td = batch(B=4, T=4, seed=5)

@@ -21,6 +21,8 @@ def register(subparsers) -> None:
     parser.add_argument("--json", dest="json_out", help="write {ade, fde, ade_std, fde_std, n} here")
     parser.add_argument("--stride", type=int, default=DEFAULT_STRIDE,
                         help=f"steps between two evaluated windows of a pedestrian (default {DEFAULT_STRIDE})")
+    parser.add_argument("--threads", type=int, help="torch CPU threads (default: torch's; 1 is much faster "
+                        "on a machine shared with other jobs)")
     add_tracking_args(parser)
     parser.set_defaults(func=run)
 
@@ -34,6 +36,10 @@ def run(args) -> int:
     scenes = split_names(args.scenes)
     if not scenes or args.stride < 1:
         raise UserError("--scenes needs at least one name and --stride must be >= 1")
+    if args.threads:
+        import torch
+
+        torch.set_num_threads(args.threads)
     options = {"checkpoint": args.checkpoint} if args.checkpoint else {}
     predictor = build.build_predictor(args.predictor, options)
     result, counts = evaluate_scenes(predictor, args.data, scenes, args.stride)

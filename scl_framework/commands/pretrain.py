@@ -55,6 +55,8 @@ def register(subparsers) -> None:
     parser.add_argument("--test-scenes", default=",".join(TEST_SCENES), help="scenes evaluated after training")
     parser.add_argument("--stride", type=int, default=DEFAULT_STRIDE,
                         help=f"steps between two training windows of a pedestrian (default {DEFAULT_STRIDE})")
+    parser.add_argument("--threads", type=int, help="torch CPU threads (default: torch's; 1 is much faster "
+                        "on a machine shared with other jobs)")
     parser.add_argument("--encoder-steps", type=int, default=300, help="grid autoencoder training steps")
     add_tracking_args(parser)
     parser.set_defaults(func=run)
@@ -72,6 +74,8 @@ def run(args) -> int:
     if args.epochs < 0 or args.stride < 1:
         raise UserError("--epochs must be >= 0 and --stride >= 1")
     scenes, test_scenes = split_names(args.scenes), split_names(args.test_scenes)
+    if args.threads:
+        torch.set_num_threads(args.threads)
     started = time.perf_counter()
     torch.manual_seed(args.seed)
     encoder, encoder_loss = train_grid_encoder(GridPatches(), steps=args.encoder_steps, seed=args.seed)
@@ -81,8 +85,8 @@ def run(args) -> int:
 
     config = {"command": "pretrain", "predictor": "lstm_grid", "seed": args.seed, "epochs": args.epochs,
               "stride": args.stride, "scenes": ",".join(scenes), "test_scenes": ",".join(test_scenes),
-              "encoder_steps": args.encoder_steps, "data": args.data, "tracking_uri": args.tracking_uri,
-              "experiment": args.experiment, "n_train": len(examples),
+              "encoder_steps": args.encoder_steps, "threads": torch.get_num_threads(), "data": args.data,
+              "tracking_uri": args.tracking_uri, "experiment": args.experiment, "n_train": len(examples),
               **{f"train.{k}": v for k, v in vars(PRETRAIN).items() if k != "steps"}}
     manager = build.plugin_manager([*build.build_plugins(["mlflow"]), EpochProgress(args.epochs)])
     hooks = manager.hook
