@@ -22,6 +22,8 @@ from typing import Callable, Literal
 import torch
 from tensordict import TensorDict, TensorDictBase
 
+from scl_framework.errors import UserError
+
 ExampleFn = Callable[[torch.nn.Module, TensorDictBase], torch.Tensor]
 """``fn(model, batch) -> [B]``: one scalar per example (a loss, an output norm)."""
 Method = Literal["auto", "vmap", "loop"]
@@ -98,6 +100,8 @@ def mean_gradient_statistic(model: torch.nn.Module, examples: TensorDictBase, fn
     normalisation layers) and restored afterwards. Results are detached and on
     the parameters' devices.
     """
+    if method not in ("auto", "vmap", "loop"):
+        raise UserError(f"per-example gradient method must be 'auto', 'vmap' or 'loop', got {method!r}")
     if len(examples) == 0:
         return {name: torch.zeros_like(p) for name, p in trainable_parameters(model).items()}
     was_training = model.training

@@ -18,6 +18,7 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 
 from scl_framework.buffers import contents, coreset_buffer
+from scl_framework.errors import UserError
 from scl_framework.hookspecs import hookimpl
 
 
@@ -26,7 +27,7 @@ class Coreset:
 
     def __init__(self, size: int = 100, update: int = 20, seed: int = 0) -> None:
         if size < 1 or not 0 <= update <= size:
-            raise ValueError(f"coreset needs size >= 1 and 0 <= update <= size, got {size}, {update}")
+            raise UserError(f"coreset needs size >= 1 and 0 <= update <= size, got {size}, {update}")
         self.size, self.update = int(size), int(update)
         self.generator = torch.Generator().manual_seed(seed)
         self.buffer = coreset_buffer(self.size, self.generator)

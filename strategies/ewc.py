@@ -33,6 +33,7 @@ from typing import Any, Literal
 import torch
 from tensordict import TensorDictBase
 
+from scl_framework.errors import UserError
 from scl_framework.hookspecs import LossFn, hookimpl
 from scl_framework.per_example import Method, mean_gradient_statistic, trainable_parameters
 
@@ -44,7 +45,7 @@ class EWC:
                  decay: float = 1.0, per_example: Method = "auto", fisher_examples: int | None = None,
                  seed: int = 0) -> None:
         if mode not in ("per_task", "online"):
-            raise ValueError(f"EWC mode must be 'per_task' or 'online', got {mode!r}")
+            raise UserError(f"EWC mode must be 'per_task' or 'online', got {mode!r}")
         self.lam, self.mode, self.decay, self.per_example = float(lam), mode, float(decay), per_example
         self.fisher_examples = fisher_examples
         self.generator = torch.Generator().manual_seed(seed)
