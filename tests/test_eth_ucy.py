@@ -73,13 +73,32 @@ def test_constant_velocity_is_exact_on_straight_lines(tmp_path):
     assert float(result.ade.max()) < 1e-5 and float(result.fde.max()) < 1e-5
 
 
-def test_evaluate_command_writes_the_contract_keys(tmp_path):
+@pytest.fixture(scope="module")
+def tracking(tmp_path_factory):
+    """One MLflow store for the CLI tests of this module (creating a sqlite store takes seconds)."""
+    return ["--tracking-uri", f"sqlite:///{tmp_path_factory.mktemp('mlflow') / 'mlflow.db'}"]
+
+
+def test_evaluate_command_writes_the_contract_keys(tmp_path, tracking):
     out = tmp_path / "r.json"
     code = main(["evaluate", "--predictor", "cv", "--data", str(straight_scene(tmp_path)), "--scenes", "line",
-                 "--json", str(out), "--tracking-uri", f"sqlite:///{tmp_path / 'mlflow.db'}"])
+                 "--json", str(out), *tracking])
     assert code == 0
     result = json.loads(out.read_text())
     assert {"ade", "fde", "ade_std", "fde_std", "n"} <= set(result) and result["ade"] < 1e-5
+
+
+def test_pretrain_writes_a_checkpoint_that_evaluate_loads(tmp_path, tracking):
+    data, ckpt = straight_scene(tmp_path), tmp_path / "m.pt"
+    assert main(["pretrain", "--data", str(data), "--scenes", "line", "--test-scenes", "line", "--epochs", "1",
+                 "--encoder-steps", "1", "--threads", "1", "--out", str(ckpt), "--json", str(tmp_path / "p.json"),
+                 *tracking]) == 0
+    summary = json.loads((tmp_path / "p.json").read_text())
+    assert summary["steps"] == 1 and summary["n_train"] > 0 and summary["mlflow_run_id"]
+    out = tmp_path / "e.json"
+    assert main(["evaluate", "--predictor", "lstm_grid", "--checkpoint", str(ckpt), "--data", str(data),
+                 "--scenes", "line", "--json", str(out), *tracking]) == 0
+    assert json.loads(out.read_text())["ade"] == pytest.approx(summary["test"]["ade"], abs=1e-4)
 
 
 def test_shipped_scenes_are_present():
