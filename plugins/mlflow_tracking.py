@@ -10,9 +10,21 @@
 The store is the configuration's ``tracking_uri`` (default ``sqlite:///mlflow.db``
 in the working directory). If a run is already active (``scl reproduce``'s
 parent run), this run is nested under it.
+
+A tracking server that is unreachable or restarts never stops learning and
+loses nothing: every write (run creation, params, metrics, result, end) goes
+through an ordered outbox that is sent when the server answers; a failed send
+keeps the rest for the next task boundary. At the end of the run the outbox is
+retried for up to ``SCL_MLFLOW_RETRY_S`` seconds (default 120); whatever is
+still unsent then is written to ``mlflow-spool-<run>.json`` in the working
+directory, with a warning. MLflow's own HTTP retries are capped
+(``MLFLOW_HTTP_REQUEST_MAX_RETRIES`` 1, timeout 10 s, unless set) so that a
+dead server costs seconds, not minutes, per task.
 """
 from __future__ import annotations
 
+import json
+import logging
 import os
 import subprocess
 import time
@@ -22,6 +34,9 @@ from typing import Any
 from scl_framework.hookspecs import hookimpl
 
 os.environ.setdefault("MLFLOW_DISABLE_TELEMETRY", "true")
+os.environ.setdefault("MLFLOW_HTTP_REQUEST_MAX_RETRIES", "1")
+os.environ.setdefault("MLFLOW_HTTP_REQUEST_TIMEOUT", "10")
+log = logging.getLogger(__name__)
 
 
 def git_commit() -> str:
@@ -41,16 +56,16 @@ class MlflowTracking:
         self._client = None
         self._run_id: str | None = None
         self._pending: list = []
+        self._outbox: list[tuple[str, Any]] = []
+        self._run_name = "run"
+        self.failed_sends = 0
 
     @hookimpl
     def scl_run_start(self, config: dict[str, Any], run_name: str) -> dict[str, Any]:
         import mlflow
         from mlflow.entities import Param
 
-        mlflow.set_tracking_uri(config.get("tracking_uri", "sqlite:///mlflow.db"))
-        experiment = mlflow.set_experiment(config.get("experiment", "scl"))
         parent = mlflow.active_run()
-        self._client = mlflow.MlflowClient()
         tags = {
             "strategy": str(config.get("strategy")), "predictor": str(config.get("predictor")),
             "seed": str(config.get("seed")), "tasks": str(config.get("tasks")), "git_commit": git_commit(),
@@ -58,11 +73,12 @@ class MlflowTracking:
         }
         if parent is not None:
             tags["mlflow.parentRunId"] = parent.info.run_id
-        run = self._client.create_run(experiment.experiment_id, run_name=run_name, tags=tags)
-        self._run_id = run.info.run_id
+        self._run_name = run_name
+        self._outbox.append(("create", (config.get("tracking_uri", "sqlite:///mlflow.db"),
+                                        config.get("experiment", "scl"), run_name, tags)))
         params = [Param(k, str(v)[:6000]) for k, v in sorted(config.items())]
-        for start in range(0, len(params), 100):
-            self._client.log_batch(self._run_id, params=params[start:start + 100])
+        self._outbox.extend(("params", params[start:start + 100]) for start in range(0, len(params), 100))
+        self._send()
         return {"mlflow_run_id": self._run_id}
 
     @hookimpl
@@ -83,17 +99,65 @@ class MlflowTracking:
 
     @hookimpl
     def scl_run_end(self, result: dict[str, Any]) -> None:
-        if self._run_id is None:
-            return
         summary = {k: result[k] for k in ("forgotten_ade", "forgotten_fde", "seq_end_ade", "seq_end_fde")
                    if isinstance(result.get(k), (int, float))}
         self.scl_log_metrics(summary, step=0)
-        self.flush()
-        self._client.log_dict(self._run_id, result, "result.json")
-        self._client.set_terminated(self._run_id, "FINISHED")
+        self._queue_metrics()
+        self._outbox.extend([("dict", result), ("end", "FINISHED")])
+        deadline = time.monotonic() + float(os.environ.get("SCL_MLFLOW_RETRY_S", "120"))
+        while not self._send() and time.monotonic() < deadline:
+            time.sleep(1.0)
+        result["mlflow_run_id"] = self._run_id
+        if self._outbox:
+            self._spool_to_disk()
 
     def flush(self) -> None:
-        """Send buffered metrics (log_batch accepts at most 1000 per call)."""
-        while self._pending and self._run_id is not None:
+        """Send buffered metrics (log_batch accepts at most 1000 per call); keep them if the server is away."""
+        self._queue_metrics()
+        self._send()
+
+    def _queue_metrics(self) -> None:
+        while self._pending:
             batch, self._pending = self._pending[:1000], self._pending[1000:]
-            self._client.log_batch(self._run_id, metrics=batch)
+            self._outbox.append(("metrics", batch))
+
+    def _send(self) -> bool:
+        """Send the outbox in order, as far as the server allows; True when it is empty."""
+        while self._outbox:
+            kind, payload = self._outbox[0]
+            try:
+                self._apply(kind, payload)
+            except Exception as exc:  # unreachable, restarting or failing server: keep it for later
+                self.failed_sends += 1
+                if self.failed_sends == 1 or self.failed_sends % 10 == 0:
+                    log.warning("MLflow not reachable (%s); %d writes kept to send later",
+                                str(exc).splitlines()[0][:200], len(self._outbox))
+                return False
+            self._outbox.pop(0)
+        return True
+
+    def _apply(self, kind: str, payload: Any) -> None:
+        if kind == "create":
+            import mlflow
+
+            uri, experiment_name, run_name, tags = payload
+            mlflow.set_tracking_uri(uri)
+            experiment = mlflow.set_experiment(experiment_name)
+            self._client = mlflow.MlflowClient()
+            self._run_id = self._client.create_run(experiment.experiment_id, run_name=run_name, tags=tags).info.run_id
+        elif kind == "params":
+            self._client.log_batch(self._run_id, params=payload)
+        elif kind == "metrics":
+            self._client.log_batch(self._run_id, metrics=payload)
+        elif kind == "dict":
+            self._client.log_dict(self._run_id, payload, "result.json")
+        elif kind == "end":
+            self._client.set_terminated(self._run_id, payload)
+
+    def _spool_to_disk(self) -> None:
+        path = Path(f"mlflow-spool-{self._run_name}-{int(time.time())}.json")
+        entries = [{"kind": kind, "payload": [vars(m) for m in payload]
+                    if kind in ("metrics", "params") else payload} for kind, payload in self._outbox]
+        path.write_text(json.dumps({"run_id": self._run_id, "outbox": entries}, default=str))
+        log.warning("MLflow still unreachable at the end of the run: %d writes saved to %s",
+                    len(self._outbox), path)
