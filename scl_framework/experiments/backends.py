@@ -5,7 +5,8 @@ and spec, and each cell sets its own torch thread count, seeds and data, so
 the backends give identical results. ``local`` with one worker runs the cells
 in this process (no pool start-up). A pool uses ``spawn`` (forking a process
 that already ran torch can deadlock in OpenMP); with 2 cores, 2 workers of 1
-thread each keep both cores busy without oversubscription.
+thread each keep both cores busy without oversubscription. (A script that calls
+the pool needs the usual ``if __name__ == "__main__":`` guard of ``spawn``.)
 """
 from __future__ import annotations
 
