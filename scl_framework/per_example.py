@@ -11,7 +11,7 @@ the per-example gradients:
   chunks whose per-example gradients fit a fixed memory budget;
 - ``"loop"``: one backward per example on the model itself.
 
-``"auto"`` uses vmap and falls back to the loop, once and with a warning, for a
+``"auto"`` uses vmap and falls back to the loop, with a logged warning, for a
 model whose forward does not run under vmap.
 """
 from __future__ import annotations
