@@ -34,7 +34,7 @@ import copy
 import logging
 import threading
 import time as _time
-from collections import Counter
+from collections import Counter, deque
 from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 from typing import Any, Sequence
@@ -73,7 +73,8 @@ class OnlineLearner:
         model = build.build_predictor(predictor, predictor_options) if isinstance(predictor, str) else predictor
         self.task_length = float(task_length)
         self.stats: Counter = Counter()
-        self.adapt_s: list[float] = []
+        self.adapt_s: deque[float] = deque(maxlen=1000)
+        """Wall seconds of the latest adaptations (bounded: the learner runs forever)."""
         self._strategies = build.build_strategies(strategy, strategy_options, seed)
         self._hooks = build.plugin_manager([*self._strategies, *plugins]).hook
         self._generator = torch.Generator().manual_seed(seed)
@@ -113,12 +114,12 @@ class OnlineLearner:
             self.stats["skipped_frames"] += 1
             return
         self._last_time = frame.time
+        if self._task_start is not None and frame.time - self._task_start >= self.task_length - 1e-6:
+            self.end_task()  # a task is [start, start + task_length): this frame opens the next one
         if self._task_start is None:
             self._task_start = frame.time
         self._aggregator.observe(frame)
         self._serve(clean_frame(frame, Counter()))
-        if frame.time - self._task_start >= self.task_length - 1e-6:
-            self.end_task()
 
     def predict(self) -> dict[int, np.ndarray]:
         """Predicted future positions [H, 2] (at t + dt, ..., t + H dt) of each pedestrian of the last frame."""
@@ -136,6 +137,7 @@ class OnlineLearner:
         if len(examples) == 0:
             return None
         index, self._tasks_closed = self._tasks_closed, self._tasks_closed + 1
+        self._pending = [f for f in self._pending if not f.done()]
         self._aggregator = self._new_aggregator()
         future = self._worker.submit(self._adapt, index, examples)
         self._pending.append(future)
@@ -257,4 +259,4 @@ class OnlineLearner:
         self._trainer.step = state["trainer_step"]
         self.tasks_learned = state["tasks_learned"]
         self.stats.update(state["stats"])
-        self.adapt_s = list(state["adapt_s"])
+        self.adapt_s.extend(state["adapt_s"])
