@@ -22,9 +22,14 @@ from scl_framework.trainer import TrainConfig
 
 
 def predict_latency_ms(pedestrians: int = 20, frames: int = 200, adapting: bool = True,
-                       predictor: str = "lstm", predictor_options: dict[str, Any] | None = None,
-                       seed: int = 0) -> dict[str, float]:
-    """``{"p50": ms, "p99": ms, "n": samples}`` of one observe + predict for ``pedestrians``."""
+                       predictor: str = "lstm_grid", predictor_options: dict[str, Any] | None = None,
+                       seed: int = 0, quick: bool = False) -> dict[str, float]:
+    """``{"p50": ms, "p99": ms, "n": samples}`` of one observe + predict for ``pedestrians``
+    (``quick``: 50 frames). By default the paper's model with random weights: latency does not
+    depend on their values, and the bench needs no pre-trained checkpoint."""
+    frames = min(frames, 50) if quick else frames
+    if predictor_options is None:
+        predictor_options = {"checkpoint": None} if predictor == "lstm_grid" else {}
     stream = list(build_environment("synthetic", agents=pedestrians, seed=seed).frames((frames + 60) * DT))
     warmup, measured = stream[:40], stream[40:]
     steps = _steps_outlasting(len(measured) * 0.004 + 2.0, predictor, predictor_options, warmup) if adapting else 1
@@ -76,4 +81,4 @@ if __name__ == "__main__":
     import json
     import sys
 
-    print(json.dumps(latency_report(predictor=sys.argv[1] if len(sys.argv) > 1 else "lstm")))
+    print(json.dumps(latency_report(predictor=sys.argv[1] if len(sys.argv) > 1 else "lstm_grid")))
