@@ -206,5 +206,5 @@ def test_end_task_without_examples_starts_nothing(strategy):
 def test_latency_bench_measures_while_an_adaptation_runs():
     from scl_framework.online_bench import predict_latency_ms
 
-    figures = predict_latency_ms(pedestrians=5, frames=20, adapting=True, predictor_options={"hidden": 8})
+    figures = predict_latency_ms(pedestrians=5, frames=20, predictor="lstm", predictor_options={"hidden": 8})
     assert set(figures) == {"p50", "p99", "n"} and figures["n"] > 0 and 0 < figures["p50"] <= figures["p99"]
