@@ -154,10 +154,43 @@ class MlflowTracking:
         elif kind == "end":
             self._client.set_terminated(self._run_id, payload)
 
-    def _spool_to_disk(self) -> None:
+    def _spool_to_disk(self) -> Path:
         path = Path(f"mlflow-spool-{self._run_name}-{int(time.time())}.json")
-        entries = [{"kind": kind, "payload": [vars(m) for m in payload]
-                    if kind in ("metrics", "params") else payload} for kind, payload in self._outbox]
+        entries = []
+        for kind, payload in self._outbox:
+            if kind == "metrics":
+                payload = [[m.key, m.value, m.timestamp, m.step] for m in payload]
+            elif kind == "params":
+                payload = [[p.key, p.value] for p in payload]
+            entries.append([kind, payload])
         path.write_text(json.dumps({"run_id": self._run_id, "outbox": entries}, default=str))
-        log.warning("MLflow still unreachable at the end of the run: %d writes saved to %s",
-                    len(self._outbox), path)
+        log.warning("MLflow still unreachable at the end of the run: %d writes saved to %s; "
+                    "send them with MlflowTracking.resend(path)", len(self._outbox), path)
+        return path
+
+    @classmethod
+    def resend(cls, path: str | Path, tracking_uri: str | None = None) -> str:
+        """Send a spool file written at the end of a run (to ``tracking_uri`` if given); returns the run id."""
+        from mlflow.entities import Metric, Param
+
+        spool = json.loads(Path(path).read_text())
+        plugin = cls()
+        plugin._run_id = spool["run_id"]
+        if plugin._run_id is not None:
+            import mlflow
+
+            if tracking_uri:
+                mlflow.set_tracking_uri(tracking_uri)
+            plugin._client = mlflow.MlflowClient()
+        for kind, payload in spool["outbox"]:
+            if kind == "metrics":
+                payload = [Metric(k, v, t, s) for k, v, t, s in payload]
+            elif kind == "params":
+                payload = [Param(k, v) for k, v in payload]
+            elif kind == "create" and tracking_uri:
+                payload = [tracking_uri, *payload[1:]]
+            plugin._outbox.append((kind, payload))
+        if not plugin._send():
+            raise ConnectionError(f"{path}: MLflow still unreachable, {len(plugin._outbox)} writes not sent")
+        Path(path).unlink()
+        return plugin._run_id

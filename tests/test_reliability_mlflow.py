@@ -104,3 +104,23 @@ def test_server_down_mid_run_then_back_loses_no_metric(server, tmp_path, monkeyp
         assert len(client.get_metric_history(run.info.run_id, f"ade/{label}")) == TASKS
     assert run.data.params["tracking_uri"] == server.uri
     assert "result.json" in [a.path for a in client.list_artifacts(run.info.run_id)]
+
+
+def test_writes_left_after_the_retry_window_are_spooled_and_resent(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setenv("SCL_MLFLOW_RETRY_S", "0")
+    from scl_framework.plugins.mlflow_tracking import MlflowTracking
+
+    config = RunConfig(predictor="lstm", strategy="vanilla", tasks=["synthetic"], task_length=16.0, val_size=8,
+                       stride=5, predictor_options={"hidden": 8}, plugins=["mlflow"],
+                       train=TrainConfig(steps=STEPS, batch_size=8, eval_every=0),
+                       tracking_uri=f"http://127.0.0.1:{free_port()}")  # nobody listens there
+    result = run_sequence(config).result
+    assert result["mlflow_run_id"] is None
+    [spool] = tmp_path.glob("mlflow-spool-*.json")
+    store = f"sqlite:///{tmp_path / 'later.db'}"
+    run_id = MlflowTracking.resend(spool, tracking_uri=store)
+    import mlflow
+    client = mlflow.MlflowClient(store)
+    assert len(client.get_metric_history(run_id, "loss/task")) == STEPS
+    assert client.get_run(run_id).info.status == "FINISHED" and not spool.exists()
