@@ -208,3 +208,16 @@ def test_latency_bench_measures_while_an_adaptation_runs():
 
     figures = predict_latency_ms(pedestrians=5, frames=20, predictor="lstm", predictor_options={"hidden": 8})
     assert set(figures) == {"p50", "p99", "n"} and figures["n"] > 0 and 0 < figures["p50"] <= figures["p99"]
+
+
+def test_simulator_as_live_source_with_the_grid_predictor_and_its_map():
+    env = build_environment("square", agents=4, seed=3)
+    tiny = {"checkpoint": None, "ego": 4, "grid": 4, "social": 4, "joint": 8, "head": 8}
+    with OnlineLearner("lstm_grid", "ewc+coreset", predictor_options=tiny, task_length=8.0,
+                       strategy_options={"ewc": {"mode": "online"}, "coreset": {"size": 20, "update": 5}},
+                       occupancy=env.occupancy, train=TrainConfig(steps=2, eval_every=0)) as learner:
+        for frame in env.frames(8.4):
+            learner.observe(frame.time, frame.ids, frame.positions, frame.velocities)
+        assert learner.wait(120) and learner.tasks_learned == 1 and learner.stats["rollbacks"] == 0
+        assert sorted(learner.predict()) == sorted(frame.ids.tolist())
+        assert all(np.isfinite(p).all() for p in learner.predict().values())
