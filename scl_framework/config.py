@@ -14,7 +14,21 @@ from pathlib import Path
 from typing import Any
 
 from scl_framework.errors import UserError
-from scl_framework.trainer import TrainConfig
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """How one task is learned."""
+
+    steps: int = 250
+    """Optimiser steps per task (the authors' driver: 250 steps of batch 20)."""
+    batch_size: int = 20
+    lr: float = 2e-3
+    weight_decay: float = 5e-4
+    grad_clip: float = 0.5
+    eval_every: int = 50
+    """Evaluate on every validation set every this many steps (0: only after the task)."""
+
 
 BUDGETS: dict[str, dict[str, Any]] = {
     # the authors' experiment driver: 250 optimiser steps of batch 20 per task, evaluated every 50

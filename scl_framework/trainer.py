@@ -19,32 +19,18 @@ that leaves a non-finite parameter is undone by restoring the last good state
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
 from typing import Mapping
 
 import torch
 from tensordict import TensorDictBase
 
 from scl_framework.buffers import task_buffer
+from scl_framework.config import TrainConfig
 from scl_framework.hookspecs import LossFn
 from scl_framework.metrics import evaluate, prediction_loss
 from scl_framework.records import EvalResult, TaskInfo
 
 log = logging.getLogger(__name__)
-
-
-@dataclass(frozen=True)
-class TrainConfig:
-    """How one task is learned."""
-
-    steps: int = 250
-    """Optimiser steps per task (the authors' driver: 250 steps of batch 20)."""
-    batch_size: int = 20
-    lr: float = 2e-3
-    weight_decay: float = 5e-4
-    grad_clip: float = 0.5
-    eval_every: int = 50
-    """Evaluate on every validation set every this many steps (0: only after the task)."""
 
 
 class Trainer:
