@@ -8,6 +8,7 @@ test scenes. Defaults are the seed paper's split and the authors' optimiser.
 """
 from __future__ import annotations
 
+import dataclasses
 import sys
 import time
 
@@ -17,6 +18,7 @@ from tqdm.auto import tqdm
 from scl_framework.commands._common import add_tracking_args, split_names, write_json
 from scl_framework.eth_ucy import DATA_DIR, TEST_SCENES, TRAIN_SCENES
 from scl_framework.hookspecs import hookimpl
+from scl_framework.pretraining import PRETRAIN
 
 DEFAULT_STRIDE = 10
 EVAL_STRIDE = 5
@@ -57,6 +59,8 @@ def register(subparsers) -> None:
                         help=f"steps between two training windows of a pedestrian (default {DEFAULT_STRIDE})")
     parser.add_argument("--threads", type=int, help="torch CPU threads (default: torch's; 1 is much faster "
                         "on a machine shared with other jobs)")
+    parser.add_argument("--weight-decay", type=float, default=PRETRAIN.weight_decay,
+                        help=f"Adam L2 weight decay (default {PRETRAIN.weight_decay}, the authors')")
     parser.add_argument("--encoder-steps", type=int, default=300, help="grid autoencoder training steps")
     add_tracking_args(parser)
     parser.set_defaults(func=run)
@@ -67,7 +71,7 @@ def run(args) -> int:
     from scl_framework.errors import UserError
     from scl_framework.features_grid import GridPatches
     from scl_framework.grid_encoder import train_grid_encoder
-    from scl_framework.pretraining import PRETRAIN, evaluate_scenes, pretrain, scene_examples
+    from scl_framework.pretraining import evaluate_scenes, pretrain, scene_examples
     from scl_framework.predictors.lstm_grid import LSTMGrid
     from scl_framework.records import TaskInfo
 
@@ -83,23 +87,25 @@ def run(args) -> int:
     examples, counts = scene_examples(args.data, scenes, model.feature_extractors(), args.stride)
     print(f"{len(examples)} training examples ({counts}); grid encoder loss {encoder_loss:.4f}", file=sys.stderr)
 
+    train_config = dataclasses.replace(PRETRAIN, weight_decay=args.weight_decay)
     config = {"command": "pretrain", "predictor": "lstm_grid", "seed": args.seed, "epochs": args.epochs,
               "stride": args.stride, "scenes": ",".join(scenes), "test_scenes": ",".join(test_scenes),
               "encoder_steps": args.encoder_steps, "threads": torch.get_num_threads(), "data": args.data,
               "tracking_uri": args.tracking_uri, "experiment": args.experiment, "n_train": len(examples),
-              **{f"train.{k}": v for k, v in vars(PRETRAIN).items() if k != "steps"}}
+              **{f"train.{k}": v for k, v in vars(train_config).items() if k != "steps"}}
     manager = build.plugin_manager([*build.build_plugins(["mlflow"]), EpochProgress(args.epochs)])
     hooks = manager.hook
     run_info: dict = {}
     for info in hooks.scl_run_start(config=config, run_name=f"pretrain-lstm_grid-e{args.epochs}-s{args.seed}"):
         run_info.update(info or {})
     train_started = time.perf_counter()
-    trainer = pretrain(model, examples, args.epochs, hooks, args.seed)
+    trainer = pretrain(model, examples, args.epochs, hooks, args.seed, train_config)
     train_s = time.perf_counter() - train_started
 
     result, test_counts = evaluate_scenes(model, args.data, test_scenes, EVAL_STRIDE)
     hooks.scl_evaluation(task=TaskInfo(0, "eth_ucy"), step=trainer.step, results={"test": result})
     summary = {"epochs": args.epochs, "steps": trainer.step, "seed": args.seed, "stride": args.stride,
+               "weight_decay": args.weight_decay,
                "n_train": len(examples), "train_counts": counts, "train_s": train_s,
                "step_s": train_s / max(1, trainer.step), "wall_s": time.perf_counter() - started,
                "encoder_loss": encoder_loss, "test": result.summary(), "test_counts": test_counts,
