@@ -124,22 +124,20 @@ class LSTMGrid(Predictor):
                    "joint": lstm(o["ego"] + o["grid"] + o["social"], o["joint"])}
         head = nn.Sequential(nn.Linear(o["joint"], o["head"]), nn.ReLU(), nn.Linear(o["head"], 2 * self.horizon))
         self.net = _Network(streams, head, self.horizon, o["frame"], bool(o["residual"]))
-        self.encoder = GridEncoder()
+        frozen = GridEncoder()
         if data is not None:
             self.net.load_state_dict(data["model"])
-            self.encoder.load_state_dict(data["encoder"])
+            frozen.load_state_dict(data["encoder"])
         else:
             if o["residual"]:  # start exactly as constant velocity
                 nn.init.zeros_(head[-1].weight)
                 nn.init.zeros_(head[-1].bias)
             if encoder is not None:
-                self.encoder.load_state_dict(encoder.state_dict())
-        self.encoder.requires_grad_(False).eval()
-        # plain attribute (not a submodule): the encoder is frozen feature extraction, not a model parameter
+                frozen.load_state_dict(encoder.state_dict())
+        # plain attributes, not submodules: the frozen encoder is feature extraction, not a model parameter
+        self.__dict__["encoder"] = frozen.requires_grad_(False).eval()
         self.__dict__["_extractors"] = (SocialFeatures(o["neighbours"], o["frame"]),
-                                        GridFeatures(self.encoder, GridPatches(frame=o["frame"])))
-        del self._modules["encoder"]
-        self.__dict__["encoder"] = self._extractors[1].encoder
+                                        GridFeatures(frozen, GridPatches(frame=o["frame"])))
 
     def feature_extractors(self) -> Sequence[FeatureExtractor]:
         return self._extractors
