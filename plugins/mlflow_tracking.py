@@ -7,6 +7,13 @@
   ``log_metric`` call costs ~8 ms on sqlite: a call per step would dominate);
 - artifacts: the run result as ``result.json``.
 
+A run resumed from a checkpoint (``scl stream --resume``) continues the MLflow
+run it was interrupted in. A task's metrics are sent at its end, before the
+checkpoint is written, and never before: after a kill the tasks before the
+checkpoint are all there, and the task being learned is sent once, by the
+resumed run (only a kill between that send and the checkpoint write repeats
+one task's metrics).
+
 The store is the configuration's ``tracking_uri`` (default ``sqlite:///mlflow.db``
 in the working directory). If a run is already active (``scl reproduce``'s
 parent run), this run is nested under it.
@@ -58,6 +65,7 @@ class MlflowTracking:
         self._pending: list = []
         self._outbox: list[tuple[str, Any]] = []
         self._run_name = "run"
+        self._task_ended = False
         self.failed_sends = 0
 
     @hookimpl
@@ -74,8 +82,10 @@ class MlflowTracking:
         if parent is not None:
             tags["mlflow.parentRunId"] = parent.info.run_id
         self._run_name = run_name
+        config = dict(config)
+        resumed = (config.pop("resume_run_info", None) or {}).get("mlflow_run_id")
         self._outbox.append(("create", (config.get("tracking_uri", "sqlite:///mlflow.db"),
-                                        config.get("experiment", "scl"), run_name, tags)))
+                                        config.get("experiment", "scl"), run_name, tags, resumed)))
         params = [Param(k, str(v)[:6000]) for k, v in sorted(config.items())]
         self._outbox.extend(("params", params[start:start + 100]) for start in range(0, len(params), 100))
         self._send()
@@ -92,9 +102,13 @@ class MlflowTracking:
     def scl_evaluation(self, task, step: int, results) -> None:
         self.scl_log_metrics({f"{m}/{label}": float(getattr(r, m).mean()) for label, r in results.items()
                               for m in ("ade", "fde")}, step)
+        if self._task_ended:  # the task's last evaluation: send before the runner's checkpoint
+            self._task_ended = False
+            self.flush()
 
     @hookimpl
     def scl_after_task(self) -> None:
+        self._task_ended = True
         self.flush()
 
     @hookimpl
@@ -140,11 +154,16 @@ class MlflowTracking:
         if kind == "create":
             import mlflow
 
-            uri, experiment_name, run_name, tags = payload
+            uri, experiment_name, run_name, tags, resumed = payload
             mlflow.set_tracking_uri(uri)
             experiment = mlflow.set_experiment(experiment_name)
             self._client = mlflow.MlflowClient()
-            self._run_id = self._client.create_run(experiment.experiment_id, run_name=run_name, tags=tags).info.run_id
+            if resumed:  # continue the interrupted run's record
+                self._client.update_run(resumed, status="RUNNING")
+                self._run_id = resumed
+            else:
+                self._run_id = self._client.create_run(experiment.experiment_id, run_name=run_name,
+                                                       tags=tags).info.run_id
         elif kind == "params":
             self._client.log_batch(self._run_id, params=payload)
         elif kind == "metrics":

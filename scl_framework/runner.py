@@ -80,8 +80,12 @@ def run_sequence(config: RunConfig, tasks: Sequence[TaskSpec] | None = None, run
     manager = build.plugin_manager([*strategies, *build.build_plugins(config.plugins), *extra_plugins, recorder])
     hooks = manager.hook
 
+    stamp = fingerprint(config.flat(), labels) if checkpoint else ""
+    saved = checkpoint.restore(stamp) if checkpoint else None
+    # a resumed run tells the trackers which run it continues ({"mlflow_run_id": ...})
+    resume = {"resume_run_info": saved["progress"].get("run_info", {})} if saved else {}
     run_info: dict[str, Any] = {}
-    for info in hooks.scl_run_start(config=config.flat(), run_name=run_name or _default_run_name(config)):
+    for info in hooks.scl_run_start(config=config.flat() | resume, run_name=run_name or _default_run_name(config)):
         run_info.update(info or {})
 
     extractors = predictor.feature_extractors()
@@ -107,8 +111,6 @@ def run_sequence(config: RunConfig, tasks: Sequence[TaskSpec] | None = None, run
     steps = config.train.steps if predictor.trainable else 0
     after_task: list[list[EvalResult]] = []
     adapt_s, n_train = [], []
-    stamp = fingerprint(config.flat(), labels) if checkpoint else ""
-    saved = checkpoint.restore(stamp) if checkpoint else None
     if saved is not None:
         predictor.load_state_dict(saved["model"])
         load_strategies(strategies, saved["strategies"])
@@ -133,7 +135,7 @@ def run_sequence(config: RunConfig, tasks: Sequence[TaskSpec] | None = None, run
         after_task.append([results[label_j] for label_j in labels])
         if checkpoint:
             checkpoint.save(stamp, index + 1, predictor, strategies, generator, trainer.step, after_task, {
-                "adapt_s": adapt_s, "n_train": n_train, "curve": recorder.curve,
+                "adapt_s": adapt_s, "n_train": n_train, "curve": recorder.curve, "run_info": run_info,
                 "data_stats": {k: v for k, v in data_stats.items() if k.endswith("/train")}})
 
     result: dict[str, Any] = {

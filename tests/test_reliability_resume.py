@@ -79,6 +79,16 @@ def test_sigkill_mid_adaptation_then_resume_gives_the_uninterrupted_result(recor
     assert len(got["timing"]["adapt_s"]) == 3  # every task learned once: no task lost or repeated
     assert got["curve"]["step"] == want["curve"]["step"]
 
+    import mlflow  # the resumed run continued the interrupted run's MLflow record, with no step twice
+    client = mlflow.MlflowClient(uri)
+    [killed_run] = [r for r in client.search_runs(client.get_experiment_by_name("scl").experiment_id)
+                    if r.info.run_id != want["mlflow_run_id"]]
+    assert got["mlflow_run_id"] == killed_run.info.run_id
+    assert client.get_run(got["mlflow_run_id"]).info.status == "FINISHED"
+    steps = [m.step for m in client.get_metric_history(got["mlflow_run_id"], "loss/task")]
+    assert sorted(steps) == [m.step for m in client.get_metric_history(want["mlflow_run_id"], "loss/task")]
+    assert len(steps) == len(set(steps)) == 3 * 200
+
 
 def test_resume_refuses_a_checkpoint_of_another_configuration(recorded):
     ckpt_dir = recorded / "ckpt"
