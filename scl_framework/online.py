@@ -96,6 +96,7 @@ class OnlineLearner:
         self._predictions: dict[int, np.ndarray] = {}
         self._lock = threading.Lock()  # guards the serving model's replacement
         self._pending: list[Future] = []
+        self._queued: tuple[Future, int, Any] | None = None  # the latest task handed to the worker
         self._worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="scl-adapt")
 
     # --- the live API -------------------------------------------------------------------------
@@ -130,17 +131,28 @@ class OnlineLearner:
         self._occupancy = occupancy
 
     def end_task(self) -> Future | None:
-        """Close the current task now and learn it in the background (None if it has no examples)."""
+        """Close the current task now and learn it in the background (None if it has no examples).
+
+        If the previous task is still waiting for the worker (adaptation slower than the
+        stream), both are learned as one task: the queue never holds more than one task.
+        """
         examples = self._aggregator.examples()
         self.stats.update(self._aggregator.stats)
         self._task_start = None
         if len(examples) == 0:
+            self._aggregator = self._new_aggregator()
             return None
-        index, self._tasks_closed = self._tasks_closed, self._tasks_closed + 1
+        waiting = self._queued
+        if waiting is not None and waiting[0].cancel():
+            index, examples = waiting[1], torch.cat([waiting[2], examples])
+            self.stats["merged_tasks"] += 1
+        else:
+            index, self._tasks_closed = self._tasks_closed, self._tasks_closed + 1
         self._pending = [f for f in self._pending if not f.done()]
         self._aggregator = self._new_aggregator()
         future = self._worker.submit(self._adapt, index, examples)
         self._pending.append(future)
+        self._queued = (future, index, examples)
         return future
 
     def wait(self, timeout: float | None = None) -> bool:

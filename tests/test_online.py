@@ -221,3 +221,15 @@ def test_simulator_as_live_source_with_the_grid_predictor_and_its_map():
         assert learner.wait(120) and learner.tasks_learned == 1 and learner.stats["rollbacks"] == 0
         assert sorted(learner.predict()) == sorted(frame.ids.tolist())
         assert all(np.isfinite(p).all() for p in learner.predict().values())
+
+
+def test_tasks_closing_faster_than_adaptation_merge_instead_of_queueing():
+    gate = Gate()
+    with OnlineLearner(task_length=6, plugins=[gate], **TINY) as learner:
+        for frame in frames(6 * 4 + 1):  # closes tasks at 6, 12, 18 and 24 s
+            learner.observe(frame)
+        assert gate.entered.wait(30)
+        gate.release.set()
+        assert learner.wait(60)
+        # task 0 was running; tasks 1, 2 and 3 waited and were learned as one
+        assert learner.stats["merged_tasks"] == 2 and learner.tasks_learned == 2
