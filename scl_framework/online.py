@@ -68,7 +68,8 @@ class OnlineLearner:
                  strategy_options: dict[str, dict[str, Any]] | None = None, plugins: Sequence[Any] = (),
                  occupancy: OccupancyMap | None = None, checkpoint: str | Path | None = None,
                  t_tbptt: int = 15, t_pred: int = 15, stride: int = 1, serving_threads: int = 1,
-                 training_threads: int = 1) -> None:
+                 training_threads: int = 1, tracking_uri: str = "sqlite:///mlflow.db",
+                 experiment: str = "scl") -> None:
         torch.manual_seed(seed)
         model = build.build_predictor(predictor, predictor_options) if isinstance(predictor, str) else predictor
         self.task_length = float(task_length)
@@ -98,6 +99,15 @@ class OnlineLearner:
         self._pending: list[Future] = []
         self._queued: tuple[Future, int, Any] | None = None  # the latest task handed to the worker
         self._worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="scl-adapt")
+        self._closed = False
+        name = predictor if isinstance(predictor, str) else type(predictor).__name__
+        self.run_info: dict[str, Any] = {}
+        """What tracking plugins returned at the start (e.g. ``{"mlflow_run_id": ...}``)."""
+        for info in self._hooks.scl_run_start(
+                config={"mode": "online", "predictor": name, "strategy": strategy, "seed": seed,
+                        "task_length": task_length, "tracking_uri": tracking_uri, "experiment": experiment},
+                run_name=f"online-{name}-{strategy}-s{seed}"):
+            self.run_info.update(info or {})
 
     # --- the live API -------------------------------------------------------------------------
 
@@ -175,7 +185,15 @@ class OnlineLearner:
         return self._serving.predictor
 
     def close(self) -> None:
+        """Finish the running adaptation, then end the tracking run (plugins' ``scl_run_end``); once."""
+        if self._closed:
+            return
+        self._closed = True
         self._worker.shutdown(wait=True)
+        result = {"tasks_learned": self.tasks_learned, "stats": dict(self.stats), "adapt_s": list(self.adapt_s),
+                  **self.run_info}
+        self._hooks.scl_run_end(result=result)
+        self.run_info.update({k: v for k, v in result.items() if k in self.run_info})
 
     def __enter__(self) -> "OnlineLearner":
         return self

@@ -233,3 +233,17 @@ def test_tasks_closing_faster_than_adaptation_merge_instead_of_queueing():
         assert learner.wait(60)
         # task 0 was running; tasks 1, 2 and 3 waited and were learned as one
         assert learner.stats["merged_tasks"] == 2 and learner.tasks_learned == 2
+
+
+def test_tracking_plugins_log_the_live_run(tmp_path):
+    import mlflow
+    from scl_framework.plugins.mlflow_tracking import MlflowTracking
+
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    learner = OnlineLearner(task_length=10, plugins=[MlflowTracking()], tracking_uri=uri, **TINY)
+    with learner:
+        for frame in frames(11):
+            learner.observe(frame)
+    run = mlflow.MlflowClient(uri).get_run(learner.run_info["mlflow_run_id"])
+    assert run.info.status == "FINISHED" and run.data.params["mode"] == "online"
+    assert len(mlflow.MlflowClient(uri).get_metric_history(run.info.run_id, "loss/task")) == 5
