@@ -64,7 +64,7 @@ def test_mlflow_parent_and_nested_cell_runs(tiny, tracking):
     assert {"table.md", "table.tex", "significance.md", "square_curve.png"} <= artifacts
     children = client.search_runs([parent.info.experiment_id],
                                   f"tags.mlflow.parentRunId = '{parent.info.run_id}'")
-    assert len(children) == len(data["cell_wall_s"]) == 4
+    assert len(children) == len(data["cells"]) == 4
     vanilla = next(r for r in children if r.data.tags["method"] == "vanilla")
     history = client.get_metric_history(vanilla.info.run_id, "ade/synthetic")
     assert len(history) > 2  # the learning curve as step metrics

@@ -128,7 +128,9 @@ def reproduce(job: Reproduction) -> dict[str, Any]:
     wall_s = time.perf_counter() - started
     data = {"rows": rows, "significance": tests, "profile": job.profile, "seeds": job.seeds,
             "backend": job.backend, "workers": workers, "wall_s": wall_s,
-            "cell_wall_s": {c.cell.name: c.wall_s for c in results}, "mlflow_parent_run_id": parent_id,
+            "cells": [{"cell": c.cell.name, "wall_s": c.wall_s, "adapt_s": c.result["timing"]["adapt_s"],
+                       "n_train": c.result["n_train"], "n_val": c.result["n_val"]} for c in results],
+            "mlflow_parent_run_id": parent_id,
             "tracking_uri": tracking_uri, "experiment": job.experiment}
     (out / "table.md").write_text(tables.markdown_table(rows, agents))
     (out / "table.tex").write_text(tables.latex_table(rows, agents))
