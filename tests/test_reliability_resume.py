@@ -12,6 +12,7 @@ import pytest
 import torch
 
 from scl_framework import checkpoint
+from scl_framework.hookspecs import hookimpl
 from test_recorded import COLUMNS, ONE_THREAD, write_20hz_ms
 
 # enough optimiser steps per task that the kill lands inside an adaptation
@@ -105,3 +106,38 @@ def test_resume_refuses_a_checkpoint_of_another_configuration(recorded):
                                        f"sqlite:///{recorded / 'mlflow.db'}"), cwd=recorded, capture_output=True,
                            text=True, timeout=300, env=ONE_THREAD)
     assert again.returncode == 2 and "checkpoint of another configuration" in again.stderr
+
+
+class Crash:
+    """Interrupts the run when task ``at`` starts (the process dies there; its checkpoint stays)."""
+
+    def __init__(self, at: int) -> None:
+        self.at = at
+
+    @hookimpl
+    def scl_before_task(self, task) -> None:
+        if task.index == self.at:
+            raise KeyboardInterrupt
+
+
+@pytest.mark.parametrize("strategy", ["ewc+coreset", "si"])
+def test_resume_restores_strategy_state(tmp_path, strategy):
+    from scl_framework.config import RunConfig
+    from scl_framework.resume import RunCheckpoint
+    from scl_framework.runner import run_sequence
+    from scl_framework.trainer import TrainConfig
+
+    def config():
+        return RunConfig(predictor="lstm", strategy=strategy, tasks=["synthetic"] * 3, task_length=16.0,
+                         val_size=8, stride=5, predictor_options={"hidden": 8}, plugins=[],
+                         strategy_options={"coreset": {"size": 10, "update": 4}} if "coreset" in strategy else {},
+                         train=TrainConfig(steps=6, batch_size=8, eval_every=3))
+
+    path = tmp_path / "run.pt"
+    with pytest.raises(KeyboardInterrupt):
+        run_sequence(config(), checkpoint=RunCheckpoint(path), extra_plugins=[Crash(at=2)])
+    assert checkpoint.load(path)["next_task"] == 2
+    resumed = run_sequence(config(), checkpoint=RunCheckpoint(path, resume=True)).result
+    straight = run_sequence(config()).result
+    for key in ("ade", "fde", "before_ade", "n_train", "seq_end_ade"):
+        assert resumed[key] == straight[key], key
