@@ -18,13 +18,6 @@ def tracking(tmp_path_factory):
     return f"sqlite:///{tmp_path_factory.mktemp('mlflow') / 'mlflow.db'}"
 
 
-def tiny_job(out, tracking, **overrides) -> Reproduction:
-    options = dict(out=out, profile="quick", seeds=1, methods=["cv", "vanilla"], orders=ORDERS,
-                   predictor="lstm", workers=1, run_options=TINY, tracking_uri=tracking,
-                   experiment="test-experiments", progress=False)
-    return Reproduction(**(options | overrides))
-
-
 @pytest.fixture(scope="module")
 def tiny(tmp_path_factory, tracking):
     out = tmp_path_factory.mktemp("repro")
