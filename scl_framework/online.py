@@ -41,6 +41,7 @@ from typing import Any, Sequence
 
 import numpy as np
 import torch
+from tensordict import TensorDictBase
 
 from scl_framework import checkpoint as ckpt
 from scl_framework import plugin_manager as build
@@ -135,6 +136,10 @@ class OnlineLearner:
     def predict(self) -> dict[int, np.ndarray]:
         """Predicted future positions [H, 2] (at t + dt, ..., t + H dt) of each pedestrian of the last frame."""
         return dict(self._predictions)
+
+    def task_examples(self) -> TensorDictBase:
+        """The examples aggregated so far in the current task (what its adaptation will learn), [N]."""
+        return self._aggregator.examples()
 
     def set_map(self, occupancy: OccupancyMap) -> None:
         """Give or replace the occupancy map (a robot builds its map as it drives)."""

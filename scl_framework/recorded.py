@@ -226,12 +226,15 @@ def _resample(t: np.ndarray, values: np.ndarray, has_vel: bool, dt: float, max_g
             yield int(k), p, v
 
 
-def _empty_map(positions: np.ndarray, margin: float = 5.0, resolution: float = 0.1) -> OccupancyMap:
-    """No map given: an empty grid covering the tracks (plus ``margin``)."""
+def _empty_map(positions: np.ndarray, margin: float = 5.0, resolution: float = 0.1,
+               max_cells: int = 2000) -> OccupancyMap:
+    """No map given: an empty grid covering the tracks (plus ``margin``), at most ``max_cells``
+    a side (coarser cells for a huge extent: a stray 1e6 m coordinate must not allocate terabytes)."""
     finite = positions[np.isfinite(positions).all(1)] if len(positions) else positions
     if len(finite) == 0:
         return OccupancyMap.empty(resolution=resolution)
     low, high = finite.min(0) - margin, finite.max(0) + margin
+    resolution = max(resolution, float((high - low).max()) / max_cells)
     return OccupancyMap.empty(high[0] - low[0], high[1] - low[1], resolution, (low[0], low[1]))
 
 

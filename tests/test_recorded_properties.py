@@ -88,7 +88,7 @@ def test_live_frames_never_crash_and_examples_stay_plausible(script):
             learner.observe(math.nan if math.isnan(step) else time, ids, pos[:len(pos) - mismatch], velocities)
             for predicted in learner.predict().values():
                 assert predicted.shape == (15, 2) and np.isfinite(predicted).all()
-        examples = learner._aggregator.examples()
+        examples = learner.task_examples()
     if len(examples):
         obs, target = examples.get(schema.OBS_VEL), examples.get(schema.TARGET_VEL)
         assert torch.isfinite(obs).all() and torch.isfinite(target).all()
