@@ -42,7 +42,8 @@ BUDGETS: dict[str, dict[str, Any]] = {
 class RunConfig:
     """Everything that determines one continual-learning sequence."""
 
-    predictor: str = "cv"
+    predictor: str = "lstm_grid"
+    """A registered predictor; ``lstm_grid`` starts from the shipped ETH/UCY checkpoint."""
     strategy: str = "vanilla"
     tasks: list[str] = field(default_factory=lambda: ["square", "obstacle", "hall"])
     agents: int | None = None

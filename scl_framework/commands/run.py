@@ -7,7 +7,7 @@ from scl_framework.config import BUDGETS, RunConfig
 
 def register(subparsers) -> None:
     parser = subparsers.add_parser("run", help="one continual-learning sequence over simulated environments")
-    parser.add_argument("--predictor", help="predictor name (see `scl list`)")
+    parser.add_argument("--predictor", help="predictor name (see `scl list`; default lstm_grid)")
     parser.add_argument("--strategy", help="strategy name or +-joined combination, e.g. si+coreset")
     parser.add_argument("--tasks", help="comma-separated environment names, e.g. square,obstacle,hall")
     parser.add_argument("--agents", type=int, help="pedestrians per environment (default: each environment's)")
