@@ -6,7 +6,7 @@ from tensordict import TensorDict
 from scl_framework.errors import UserError
 from scl_framework.metrics import prediction_loss
 from scl_framework.predictors.cv import ConstantVelocity
-from scl_framework.predictors.lstm_grid import LSTMGrid
+from scl_framework.predictors.lstm_grid import DEFAULT_CHECKPOINT, LSTMGrid
 
 SMALL = dict(ego=4, grid=8, social=8, joint=16, head=16, neighbours=2)
 
@@ -118,3 +118,10 @@ def test_checkpoint_round_trip_and_bad_files(tmp_path):
         LSTMGrid(tmp_path / "missing.pt")
     with pytest.raises(UserError, match="unknown lstm_grid option"):
         LSTMGrid(None, colour="red")
+
+
+def test_shipped_checkpoint_loads_safely_with_its_provenance():
+    data = torch.load(DEFAULT_CHECKPOINT, weights_only=True)
+    assert data["meta"]["seed"] == 0 and data["meta"]["epochs"] == 8 and data["meta"]["stride"] == 10
+    model = LSTMGrid()  # "default"
+    assert model.options["frame"] == "ego" and 2.3e6 < sum(p.numel() for p in model.parameters()) < 2.6e6

@@ -16,12 +16,12 @@ import torch
 from tqdm.auto import tqdm
 
 from scl_framework.commands._common import add_tracking_args, split_names, write_json
+from scl_framework.commands.evaluate import DEFAULT_STRIDE as EVAL_STRIDE
 from scl_framework.eth_ucy import DATA_DIR, TEST_SCENES, TRAIN_SCENES
 from scl_framework.hookspecs import hookimpl
 from scl_framework.pretraining import PRETRAIN
 
 DEFAULT_STRIDE = 10
-EVAL_STRIDE = 5
 
 
 class EpochProgress:
