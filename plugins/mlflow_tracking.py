@@ -22,9 +22,11 @@ A tracking server that is unreachable or restarts never stops learning and
 loses nothing: every write (run creation, params, metrics, result, end) goes
 through an ordered outbox that is sent when the server answers; a failed send
 keeps the rest for the next task boundary. At the end of the run the outbox is
-retried for up to ``SCL_MLFLOW_RETRY_S`` seconds (default 120); whatever is
-still unsent then is written to ``mlflow-spool-<run>.json`` in the working
-directory, with a warning. MLflow's own HTTP retries are capped
+retried for up to ``SCL_MLFLOW_RETRY_S`` seconds (default 120). While anything
+is unsent it is also on disk, in ``mlflow-spool-<run>-<time>.json`` in the
+working directory (rewritten atomically after every failed send, removed once
+everything arrived), so neither the end of the run nor a kill during an outage
+loses it; :meth:`MlflowTracking.resend` delivers such a file later. MLflow's own HTTP retries are capped
 (``MLFLOW_HTTP_REQUEST_MAX_RETRIES`` 1, timeout 10 s, unless set) so that a
 dead server costs seconds, not minutes, per task.
 """
@@ -65,6 +67,7 @@ class MlflowTracking:
         self._pending: list = []
         self._outbox: list[tuple[str, Any]] = []
         self._run_name = "run"
+        self._spool_path: Path | None = None
         self._task_ended = False
         self.failed_sends = 0
 
@@ -82,6 +85,7 @@ class MlflowTracking:
         if parent is not None:
             tags["mlflow.parentRunId"] = parent.info.run_id
         self._run_name = run_name
+        self._spool_path = Path.cwd() / f"mlflow-spool-{run_name}-{int(time.time())}.json"
         config = dict(config)
         resumed = (config.pop("resume_run_info", None) or {}).get("mlflow_run_id")
         self._outbox.append(("create", (config.get("tracking_uri", "sqlite:///mlflow.db"),
@@ -123,7 +127,8 @@ class MlflowTracking:
             time.sleep(1.0)
         result["mlflow_run_id"] = self._run_id
         if self._outbox:
-            self._spool_to_disk()
+            log.warning("MLflow still unreachable at the end of the run: %d writes are in %s; "
+                        "send them with MlflowTracking.resend(path)", len(self._outbox), self._spool_path)
 
     def flush(self) -> None:
         """Send buffered metrics (log_batch accepts at most 1000 per call); keep them if the server is away."""
@@ -146,8 +151,11 @@ class MlflowTracking:
                 if self.failed_sends == 1 or self.failed_sends % 10 == 0:
                     log.warning("MLflow not reachable (%s); %d writes kept to send later",
                                 str(exc).splitlines()[0][:200], len(self._outbox))
+                self._write_spool()
                 return False
             self._outbox.pop(0)
+        if self._spool_path is not None:
+            self._spool_path.unlink(missing_ok=True)
         return True
 
     def _apply(self, kind: str, payload: Any) -> None:
@@ -173,8 +181,10 @@ class MlflowTracking:
         elif kind == "end":
             self._client.set_terminated(self._run_id, payload)
 
-    def _spool_to_disk(self) -> Path:
-        path = Path(f"mlflow-spool-{self._run_name}-{int(time.time())}.json")
+    def _write_spool(self) -> None:
+        """The unsent outbox on disk, written atomically (temporary file, rename)."""
+        if self._spool_path is None:
+            return
         entries = []
         for kind, payload in self._outbox:
             if kind == "metrics":
@@ -182,10 +192,9 @@ class MlflowTracking:
             elif kind == "params":
                 payload = [[p.key, p.value] for p in payload]
             entries.append([kind, payload])
-        path.write_text(json.dumps({"run_id": self._run_id, "outbox": entries}, default=str))
-        log.warning("MLflow still unreachable at the end of the run: %d writes saved to %s; "
-                    "send them with MlflowTracking.resend(path)", len(self._outbox), path)
-        return path
+        temporary = self._spool_path.with_name(f".{self._spool_path.name}.tmp")
+        temporary.write_text(json.dumps({"run_id": self._run_id, "outbox": entries}, default=str))
+        os.replace(temporary, self._spool_path)
 
     @classmethod
     def resend(cls, path: str | Path, tracking_uri: str | None = None) -> str:
@@ -194,7 +203,7 @@ class MlflowTracking:
 
         spool = json.loads(Path(path).read_text())
         plugin = cls()
-        plugin._run_id = spool["run_id"]
+        plugin._run_id, plugin._spool_path = spool["run_id"], Path(path)
         if plugin._run_id is not None:
             import mlflow
 
@@ -211,5 +220,4 @@ class MlflowTracking:
             plugin._outbox.append((kind, payload))
         if not plugin._send():
             raise ConnectionError(f"{path}: MLflow still unreachable, {len(plugin._outbox)} writes not sent")
-        Path(path).unlink()
         return plugin._run_id

@@ -70,6 +70,8 @@ class Outage:
         if self.tasks == 1:
             self.server.stop()
         elif self.tasks == 2:
+            # the first task's metrics could not be sent: they wait on disk too (a kill now loses nothing)
+            self.spooled = [p.read_text() for p in Path.cwd().glob("mlflow-spool-*.json")]
             self.server.start()  # not waited for: it takes ~20 s, learning goes on meanwhile
 
 
@@ -91,6 +93,7 @@ def test_server_down_mid_run_then_back_loses_no_metric(server, tmp_path, monkeyp
     outage = Outage(server)
     result = run_sequence(config, extra_plugins=[outage]).result
     assert outage.tasks == TASKS  # every task was learned while the server was away
+    assert len(outage.spooled) == 1 and "loss/task" in outage.spooled[0]
     assert any("MLflow not reachable" in r.getMessage() for r in caplog.records)  # the outage was real
     assert result["mlflow_run_id"] and not list(tmp_path.glob("mlflow-spool-*.json"))
 
