@@ -78,3 +78,13 @@ def test_grid_cells_and_their_configuration():
     assert (cv.predictor, cv.strategy) == ("cv", "vanilla")
     assert (vanilla.predictor, vanilla.strategy, vanilla.agents) == ("lstm", "vanilla", 10)
     assert vanilla.train.steps == 3 and vanilla.task_length == 16.0 and "progress" not in vanilla.plugins
+
+
+def test_parent_metric_names_are_valid_for_mlflow():
+    import re
+
+    from scl_framework.experiments.reproduce import metric_name
+
+    name = metric_name({"order": "square,obstacle,hall", "method": "si+coreset", "agents": 6}, "forgotten_ade")
+    assert name == "square-obstacle-hall/si_coreset-6/forgotten_ade"
+    assert re.fullmatch(r"[\w\-. :/]+", name)

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
 import tempfile
 import time
@@ -143,7 +144,7 @@ def reproduce(job: Reproduction) -> dict[str, Any]:
     from mlflow.entities import Metric
 
     now = int(time.time() * 1000)
-    metrics = [Metric(f"{r['order'].replace(',', '-')}/{r['method']}-{r['agents']}/{key}", float(r[key]), now, 0)
+    metrics = [Metric(metric_name(r, key), float(r[key]), now, 0)
                for r in rows for key in r if key.startswith(("forgotten_", "seq_end_"))]
     metrics.append(Metric("wall_s", wall_s, now, 0))
     for start in range(0, len(metrics), 1000):
@@ -153,6 +154,11 @@ def reproduce(job: Reproduction) -> dict[str, Any]:
             client.log_artifact(parent_id, str(out / file))
     client.set_terminated(parent_id, "FINISHED")
     return data
+
+
+def metric_name(row: dict[str, Any], key: str) -> str:
+    """``square-obstacle-hall/si_coreset-6/forgotten_ade``: MLflow allows no ``,`` or ``+`` in names."""
+    return re.sub(r"[^\w\-. :/]", "_", f"{row['order'].replace(',', '-')}/{row['method']}-{row['agents']}/{key}")
 
 
 def _params(job: Reproduction, run_options: dict[str, Any], workers: int) -> list:

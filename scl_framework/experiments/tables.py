@@ -85,7 +85,8 @@ def significance_markdown(tests: Sequence[dict[str, Any]], alpha: float = 0.05) 
         envs = list(dict.fromkeys(t["env"] for t in subset))
         head = ["Method"] + [f"{env} {m.upper()}" for env in envs for m in ("ade", "fde")]
         out += [f"\n### {order.replace(',', ' → ')}\n", "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-        for baseline in dict.fromkeys(t["baseline"] for t in subset):
+        rank = {m: i for i, m in enumerate(METHODS)}
+        for baseline in sorted(dict.fromkeys(t["baseline"] for t in subset), key=lambda m: rank.get(m, len(rank))):
             p = {(t["env"], t["metric"]): t["p"] for t in subset if t["baseline"] == baseline}
             cells = []
             for env in envs:
