@@ -9,9 +9,10 @@ seeds (168 adaptations of the learned methods plus 8 CV cells): one Adam step of
 the full model costs ~92 ms on 2 threads, ~160 ms on 1, so the training steps
 per task are the lever; shorter tasks and a larger stride cut simulation,
 aggregation, EWC importances and the offline method's joint data, fewer
-validation examples cut evaluation. The learning rate is raised so that the
-few steps still move the model far enough for forgetting (and its absence)
-to show.
+validation examples cut evaluation; the paper's learning rate is kept. Measured
+(README): the 64 cells took 12 min of CPU in all (~6 min spread over 2 free
+cores). 15 steps per task are enough for Vanilla to forget and SCL not to, but
+not for the model to improve on the task it learns.
 """
 from __future__ import annotations
 
