@@ -9,15 +9,18 @@ over the whole set instead of a fixed number of steps).
 from __future__ import annotations
 
 import math
+import sys
 from pathlib import Path
 from typing import Sequence
 
 import torch
 from tensordict import TensorDict
+from tqdm.auto import tqdm
 
 from scl_framework.aggregation import TaskAggregator
 from scl_framework.eth_ucy import load_scene, scene_path
 from scl_framework.features import FeatureExtractor
+from scl_framework.hookspecs import hookimpl
 from scl_framework.metrics import evaluate
 from scl_framework.records import EvalResult, TaskInfo
 from scl_framework.trainer import Trainer, TrainConfig
@@ -56,3 +59,25 @@ def pretrain(model: torch.nn.Module, examples: TensorDict, epochs: int, hooks, s
     trainer = Trainer(model, hooks, config, generator=torch.Generator().manual_seed(seed))
     trainer.adapt(TaskInfo(index=0, name="eth_ucy", n_tasks=1, steps=steps), examples)
     return trainer
+
+
+class EpochProgress:
+    """One tqdm bar over the epochs of pre-training, with the last epoch's mean loss."""
+
+    def __init__(self, epochs: int) -> None:
+        self.bar = tqdm(total=epochs, desc="pretrain", unit="epoch", file=sys.stderr, mininterval=0)
+        self._losses: list[float] = []
+
+    @hookimpl
+    def scl_after_batch(self, losses: dict[str, float]) -> None:
+        self._losses.append(losses["task"])
+
+    @hookimpl
+    def scl_after_epoch(self, epoch: int) -> None:
+        self.bar.set_postfix(loss=f"{sum(self._losses) / max(1, len(self._losses)):.4f}")
+        self.bar.update(1)
+        self._losses.clear()
+
+    @hookimpl
+    def scl_after_task(self) -> None:
+        self.bar.close()

@@ -12,38 +12,11 @@ import dataclasses
 import sys
 import time
 
-import torch
-from tqdm.auto import tqdm
-
 from scl_framework.commands._common import add_tracking_args, split_names, write_json
 from scl_framework.commands.evaluate import DEFAULT_STRIDE as EVAL_STRIDE
 from scl_framework.eth_ucy import DATA_DIR, TEST_SCENES, TRAIN_SCENES
-from scl_framework.hookspecs import hookimpl
-from scl_framework.pretraining import PRETRAIN
 
 DEFAULT_STRIDE = 10
-
-
-class EpochProgress:
-    """One tqdm bar over the epochs of pre-training, with the last epoch's mean loss."""
-
-    def __init__(self, epochs: int) -> None:
-        self.bar = tqdm(total=epochs, desc="pretrain", unit="epoch", file=sys.stderr, mininterval=0)
-        self._losses: list[float] = []
-
-    @hookimpl
-    def scl_after_batch(self, losses: dict[str, float]) -> None:
-        self._losses.append(losses["task"])
-
-    @hookimpl
-    def scl_after_epoch(self, epoch: int) -> None:
-        self.bar.set_postfix(loss=f"{sum(self._losses) / max(1, len(self._losses)):.4f}")
-        self.bar.update(1)
-        self._losses.clear()
-
-    @hookimpl
-    def scl_after_task(self) -> None:
-        self.bar.close()
 
 
 def register(subparsers) -> None:
@@ -59,22 +32,26 @@ def register(subparsers) -> None:
                         help=f"steps between two training windows of a pedestrian (default {DEFAULT_STRIDE})")
     parser.add_argument("--threads", type=int, help="torch CPU threads (default: torch's; 1 is much faster "
                         "on a machine shared with other jobs)")
-    parser.add_argument("--weight-decay", type=float, default=PRETRAIN.weight_decay,
-                        help=f"Adam L2 weight decay (default {PRETRAIN.weight_decay}, the authors')")
+    parser.add_argument("--weight-decay", type=float,
+                        help="Adam L2 weight decay (default: the authors' 5e-4, scl_framework.pretraining.PRETRAIN)")
     parser.add_argument("--encoder-steps", type=int, default=300, help="grid autoencoder training steps")
     add_tracking_args(parser)
     parser.set_defaults(func=run)
 
 
 def run(args) -> int:
+    import torch
+
     from scl_framework import plugin_manager as build
     from scl_framework.errors import UserError
     from scl_framework.features_grid import GridPatches
     from scl_framework.grid_encoder import train_grid_encoder
-    from scl_framework.pretraining import evaluate_scenes, pretrain, scene_examples
+    from scl_framework.pretraining import PRETRAIN, EpochProgress, evaluate_scenes, pretrain, scene_examples
     from scl_framework.predictors.lstm_grid import LSTMGrid
     from scl_framework.records import TaskInfo
 
+    if args.weight_decay is None:
+        args.weight_decay = PRETRAIN.weight_decay
     if args.epochs < 0 or args.stride < 1:
         raise UserError("--epochs must be >= 0 and --stride >= 1")
     scenes, test_scenes = split_names(args.scenes), split_names(args.test_scenes)

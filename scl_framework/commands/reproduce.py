@@ -4,7 +4,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from scl_framework.commands._common import split_names, write_json
-from scl_framework.experiments.backends import BACKENDS
+from scl_framework.experiments import BACKENDS
 
 
 def register(subparsers) -> None:

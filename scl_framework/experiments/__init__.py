@@ -5,3 +5,6 @@ continual-learning sequence (:func:`scl_framework.runner.run_sequence`), locally
 in a process pool or as Ray tasks, and turns the per-example errors into the
 paper's table, significance tests and figures.
 """
+
+BACKENDS = ("local", "ray")
+"""Where the cells of a reproduction run: a local process pool, or Ray tasks."""

@@ -14,11 +14,11 @@ import queue as queue_module
 from typing import Any, Callable, Sequence
 
 from scl_framework.errors import UserError
+from scl_framework.experiments import BACKENDS
 from scl_framework.experiments.cell import CellResult, CellSpec, run_cell
 from scl_framework.experiments.grid import Cell
 from scl_framework.experiments.progress import GridProgress
 
-BACKENDS = ("local", "ray")
 
 
 def run_cells(cells: Sequence[Cell], spec: CellSpec, progress: GridProgress, backend: str = "local",
