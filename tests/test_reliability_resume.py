@@ -16,7 +16,7 @@ from scl_framework.hookspecs import hookimpl
 from test_recorded import COLUMNS, ONE_THREAD, write_20hz_ms
 
 # enough optimiser steps per task that the kill lands inside an adaptation
-CONFIG = 'predictor_options = {hidden = 8}\nval_size = 10\n[train]\nsteps = 200\neval_every = 50\n'
+CONFIG = 'predictor_options = {hidden = 8}\nval_size = 10\n[train]\nsteps = 1000\neval_every = 250\n'
 
 
 def stream_args(tmp_path, *extra):
@@ -56,7 +56,7 @@ def test_sigkill_mid_adaptation_then_resume_gives_the_uninterrupted_result(recor
             assert victim.poll() is None, victim.stderr.read().decode()
             assert time.monotonic() < deadline, "no checkpoint written"
             time.sleep(0.05)
-        time.sleep(1.0)  # now inside the adaptation to task 1 (200 steps take seconds)
+        time.sleep(0.5)  # now inside the adaptation to task 1 (aggregating it takes ~0.1 s, 1000 steps seconds)
         os.kill(victim.pid, signal.SIGKILL)
         victim.wait(30)
     finally:
@@ -88,12 +88,12 @@ def test_sigkill_mid_adaptation_then_resume_gives_the_uninterrupted_result(recor
     assert client.get_run(got["mlflow_run_id"]).info.status == "FINISHED"
     steps = [m.step for m in client.get_metric_history(got["mlflow_run_id"], "loss/task")]
     assert sorted(steps) == [m.step for m in client.get_metric_history(want["mlflow_run_id"], "loss/task")]
-    assert len(steps) == len(set(steps)) == 3 * 200
+    assert len(steps) == len(set(steps)) == 3 * 1000
 
 
 def test_resume_refuses_a_checkpoint_of_another_configuration(recorded):
     ckpt_dir = recorded / "ckpt"
-    (recorded / "c.toml").write_text(CONFIG.replace("steps = 200", "steps = 2"))
+    (recorded / "c.toml").write_text(CONFIG.replace("steps = 1000", "steps = 2"))
     first = subprocess.run(stream_args(recorded, "--checkpoint-dir", str(ckpt_dir), "--tracking-uri",
                                        f"sqlite:///{recorded / 'mlflow.db'}"), cwd=recorded, capture_output=True,
                            text=True, timeout=300, env=ONE_THREAD)
