@@ -44,3 +44,11 @@ def format_matrix(labels: list[str], matrix: list[list[float]], title: str) -> s
     rows = [f"{'after ' + labels[i]:<{width}}" + "".join(f"{v:>{width}.3f}" for v in row)
             for i, row in enumerate(matrix)]
     return "\n".join([head, *rows])
+
+
+def print_run_summary(result: dict[str, Any], tracking_uri: str, extra: str = "") -> None:
+    """The error matrix, forgotten and seq-end errors, and where the MLflow run is."""
+    print(format_matrix(result["tasks"], result["ade"], "ADE (m)"))
+    print(f"forgotten ADE {result['forgotten_ade']:+.3f} m   seq-end ADE {result['seq_end_ade']:.3f} m   "
+          f"seq-end FDE {result['seq_end_fde']:.3f} m")
+    print(f"MLflow run {result['mlflow_run_id']} in {tracking_uri}{extra}")

@@ -1,7 +1,7 @@
 """``scl run``: one continual-learning sequence over simulated environments."""
 from __future__ import annotations
 
-from scl_framework.commands._common import add_tracking_args, format_matrix, split_names, write_json
+from scl_framework.commands._common import add_tracking_args, print_run_summary, split_names, write_json
 from scl_framework.config import BUDGETS, RunConfig
 
 
@@ -30,8 +30,5 @@ def run(args) -> int:
     )
     result = run_sequence(config).result
     write_json(args.json_out, result)
-    print(format_matrix(result["tasks"], result["ade"], "ADE (m)"))
-    print(f"forgotten ADE {result['forgotten_ade']:+.3f} m   seq-end ADE {result['seq_end_ade']:.3f} m   "
-          f"seq-end FDE {result['seq_end_fde']:.3f} m")
-    print(f"MLflow run {result['mlflow_run_id']} in {config.tracking_uri}")
+    print_run_summary(result, config.tracking_uri)
     return 0

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from scl_framework.commands._common import add_tracking_args, format_matrix, split_names, write_json
+from scl_framework.commands._common import add_tracking_args, print_run_summary, split_names, write_json
 from scl_framework.config import BUDGETS, RunConfig
 from scl_framework.errors import UserError
 
@@ -62,8 +62,5 @@ def run(args) -> int:
     result = run_sequence(config, tasks, checkpoint=checkpoint).result
     result["data_stats"] = {**result.get("data_stats", {}), **{f"{k}/ingest": v for k, v in ingest.items()}}
     write_json(args.json_out, result)
-    print(format_matrix(result["tasks"], result["ade"], "ADE (m)"))
-    print(f"forgotten ADE {result['forgotten_ade']:+.3f} m   seq-end ADE {result['seq_end_ade']:.3f} m   "
-          f"seq-end FDE {result['seq_end_fde']:.3f} m")
-    print(f"MLflow run {result['mlflow_run_id']} in {config.tracking_uri}   checkpoint {checkpoint.path}")
+    print_run_summary(result, config.tracking_uri, f"   checkpoint {checkpoint.path}")
     return 0
