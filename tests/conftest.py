@@ -5,10 +5,13 @@ import os
 
 import numpy as np
 import pytest
+import torch
 
 from scl_framework.frames import DT, Frame
 
 os.environ.setdefault("MLFLOW_DISABLE_TELEMETRY", "true")
+# the tests' models are tiny: one intra-op thread is faster than two and does not fight parallel jobs
+torch.set_num_threads(1)
 
 
 def straight_walk(steps: int, agent: int = 0, start=(0.0, 0.0), velocity=(1.0, 0.0), t0: float = 0.0):
