@@ -120,7 +120,7 @@ def _train_flops_per_step(model, data, batch_size: int) -> float:
 
 
 def run_bench(quick: bool = False) -> dict[str, Any]:
-    steps, repeats = (10, 2) if quick else (40, 3)
+    steps, repeats = (40, 2) if quick else (100, 3)  # enough steps that one-off setup (buffers) is amortised as in a task
     predictor_name, model, data = _setup(quick)
     config = TrainConfig(steps=steps, eval_every=0)
     result: dict[str, Any] = {"predictor": predictor_name, "examples": len(data), "steps": steps,
