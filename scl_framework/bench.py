@@ -11,7 +11,7 @@ import time
 from typing import Any, Callable
 
 import torch
-from torch.utils.flop_counter import FlopCounterMode
+from torch import nn
 
 from scl_framework import registry
 from scl_framework.hookspecs import hookimpl
@@ -110,13 +110,28 @@ def _matmul_flops_per_s(size: int = 1024, repeats: int = 10) -> float:
     return 2 * size ** 3 * repeats / (time.perf_counter() - start)
 
 
-def _train_flops_per_step(model, data, batch_size: int) -> float:
-    """FLOPs of one training step: 3x the forward FLOPs of the vmappable (matmul) twin."""
-    batch = data[:batch_size].clone()
-    with FlopCounterMode(display=False) as counter:
+def _train_flops_per_step(model: torch.nn.Module, data, batch_size: int) -> float:
+    """FLOPs of one training step, counted from the shapes the LSTM and Linear layers see
+    in a forward pass (multiply-adds of the gate and output projections), times 3 for
+    forward + backward. (torch's FlopCounterMode does not count the fused nn.LSTM.)"""
+    flops = 0
+
+    def count(module, inputs, _output) -> None:
+        nonlocal flops
+        positions = inputs[0].shape[:-1].numel()  # batch x time
+        if isinstance(module, nn.LSTM):
+            flops += 2 * 4 * module.hidden_size * (module.input_size + module.hidden_size) * positions
+        else:
+            flops += 2 * module.in_features * module.out_features * positions
+
+    handles = [m.register_forward_hook(count) for m in model.modules() if isinstance(m, (nn.LSTM, nn.Linear))]
+    try:
         with torch.no_grad():
-            model.vmappable()(batch)
-    return 3.0 * counter.get_total_flops()
+            model(data[:batch_size].clone())
+    finally:
+        for handle in handles:
+            handle.remove()
+    return 3.0 * flops
 
 
 def run_bench(quick: bool = False) -> dict[str, Any]:
