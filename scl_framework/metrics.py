@@ -13,7 +13,6 @@ from __future__ import annotations
 
 from typing import Sequence
 
-import numpy as np
 import torch
 from tensordict import TensorDictBase
 
@@ -86,6 +85,3 @@ def sequence_summary(after_task: list[list[EvalResult]]) -> dict[str, object]:
         out[f"seq_end_{metric}"], out[f"seq_end_{metric}_std"] = _mean_std([getattr(r, metric) for r in last])
     return out
 
-
-def as_numpy(result: EvalResult) -> dict[str, np.ndarray]:
-    return {"ade": result.ade.numpy(), "fde": result.fde.numpy()}
