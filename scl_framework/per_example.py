@@ -50,6 +50,13 @@ def trainable_parameters(model: torch.nn.Module) -> dict[str, torch.nn.Parameter
     return {name: p for name, p in model.named_parameters() if p.requires_grad}
 
 
+def weighted_squared_distance(model: torch.nn.Module, importance: dict[str, torch.Tensor],
+                              anchor: dict[str, torch.Tensor]) -> torch.Tensor:
+    """sum over parameters of importance * (theta - anchor)^2: the quadratic penalty of EWC, SI and MAS."""
+    return sum((importance[name] * (p - anchor[name]).pow(2)).sum()
+               for name, p in trainable_parameters(model).items())
+
+
 def chunk_size(model: torch.nn.Module, budget: int = MEMORY_BUDGET) -> int:
     """Examples per vmap chunk so that their gradients take at most ``budget`` bytes."""
     values = sum(p.numel() * p.element_size() for p in trainable_parameters(model).values())

@@ -35,7 +35,7 @@ from tensordict import TensorDictBase
 
 from scl_framework.errors import UserError
 from scl_framework.hookspecs import LossFn, hookimpl
-from scl_framework.per_example import Method, mean_gradient_statistic, trainable_parameters
+from scl_framework.per_example import Method, mean_gradient_statistic, trainable_parameters, weighted_squared_distance
 
 
 class EWC:
@@ -69,9 +69,7 @@ class EWC:
     def scl_loss_penalty(self, model: torch.nn.Module) -> torch.Tensor | None:
         if not self.entries:
             return None
-        params = trainable_parameters(model)
-        total = sum((entry["importance"][name] * (p - entry["anchor"][name]).pow(2)).sum()
-                    for entry in self.entries for name, p in params.items())
+        total = sum(weighted_squared_distance(model, e["importance"], e["anchor"]) for e in self.entries)
         return 0.5 * self.lam * total
 
     def state_dict(self) -> dict[str, Any]:

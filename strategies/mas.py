@@ -21,7 +21,7 @@ from tensordict import TensorDictBase
 
 from scl_framework import schema
 from scl_framework.hookspecs import hookimpl
-from scl_framework.per_example import Method, mean_gradient_statistic, trainable_parameters
+from scl_framework.per_example import Method, mean_gradient_statistic, trainable_parameters, weighted_squared_distance
 
 
 def output_sq_norm(model: torch.nn.Module, batch: TensorDictBase) -> torch.Tensor:
@@ -47,9 +47,7 @@ class MAS:
     def scl_loss_penalty(self, model: torch.nn.Module) -> torch.Tensor | None:
         if not self.omega:
             return None
-        params = trainable_parameters(model)
-        return self.lam * sum((self.omega[name] * (p - self.anchor[name]).pow(2)).sum()
-                              for name, p in params.items())
+        return self.lam * weighted_squared_distance(model, self.omega, self.anchor)
 
     def state_dict(self) -> dict[str, Any]:
         return {"omega": self.omega, "anchor": self.anchor}

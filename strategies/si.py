@@ -24,7 +24,7 @@ from typing import Any
 import torch
 
 from scl_framework.hookspecs import hookimpl
-from scl_framework.per_example import trainable_parameters
+from scl_framework.per_example import trainable_parameters, weighted_squared_distance
 
 
 class SI:
@@ -79,9 +79,7 @@ class SI:
     def scl_loss_penalty(self, model: torch.nn.Module) -> torch.Tensor | None:
         if not self.omega:
             return None
-        params = trainable_parameters(model)
-        return self.c * sum((self.omega[name] * (p - self.anchor[name]).pow(2)).sum()
-                            for name, p in params.items())
+        return self.c * weighted_squared_distance(model, self.omega, self.anchor)
 
     def state_dict(self) -> dict[str, Any]:
         return {"omega": self.omega, "anchor": self.anchor, "path": self.path, "start": self.start}
