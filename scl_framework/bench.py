@@ -65,9 +65,9 @@ def _setup(quick: bool):
 
 
 def bare_loop(model: torch.nn.Module, data, steps: int, config: TrainConfig, seed: int = 0) -> None:
-    """A plain PyTorch loop: the same optimiser steps as the trainer, nothing else."""
+    """A plain PyTorch loop: the same optimiser steps as the trainer (fused Adam, clipping), nothing else."""
     params = [p for p in model.parameters() if p.requires_grad]
-    optimizer = torch.optim.Adam(params, lr=config.lr, weight_decay=config.weight_decay)
+    optimizer = torch.optim.Adam(params, lr=config.lr, weight_decay=config.weight_decay, fused=True)
     generator = torch.Generator().manual_seed(seed)
     order = torch.randperm(len(data), generator=generator)
     for step in range(steps):

@@ -7,8 +7,9 @@ the split, the predictor's features, the window, the stride or validation
 draw); the task index stored in the examples is not part of it and is set on
 retrieval, so one cached task serves every position in every order.
 
-Entries live in memory or, given a ``directory``, on disk (written atomically),
-so worker processes of one reproduction share them and none holds them all.
+Entries live in memory or, given a ``directory``, on disk (written atomically,
+as plain tensors read back with ``weights_only=True``: a cache file never runs
+code), so worker processes of one reproduction share them and none holds them all.
 """
 from __future__ import annotations
 
@@ -53,7 +54,10 @@ class ExampleCache:
         if self.directory is None:
             return self._memory.get(digest)
         path = self.directory / f"{digest}.pt"
-        return torch.load(path, weights_only=False) if path.is_file() else None
+        if not path.is_file():
+            return None
+        entry = torch.load(path, weights_only=True)
+        return TensorDict(entry["examples"], batch_size=[entry["size"]]), entry["stats"]
 
     def _store(self, digest: str, entry: Examples) -> None:
         if self.directory is None:
@@ -61,5 +65,6 @@ class ExampleCache:
             return
         self.directory.mkdir(parents=True, exist_ok=True)
         tmp = self.directory / f"{digest}.{os.getpid()}.tmp"
-        torch.save(entry, tmp)
+        examples, stats = entry
+        torch.save({"examples": examples.to_dict(), "size": len(examples), "stats": dict(stats)}, tmp)
         os.replace(tmp, self.directory / f"{digest}.pt")

@@ -51,13 +51,9 @@ from scl_framework.maps import OccupancyMap
 from scl_framework.records import TaskInfo
 from scl_framework.resume import load_strategies, rng_state, set_rng_state
 from scl_framework.streaming import StreamingPredictor
-from scl_framework.trainer import TrainConfig, Trainer
+from scl_framework.trainer import TrainConfig, Trainer, all_finite
 
 log = logging.getLogger(__name__)
-
-
-def all_finite(model: torch.nn.Module) -> bool:
-    return all(bool(torch.isfinite(p).all()) for p in model.parameters())
 
 
 class OnlineLearner:
@@ -256,7 +252,7 @@ class OnlineLearner:
         started = _time.perf_counter()
         try:
             self._trainer.adapt(info, examples)
-            sound = all_finite(model)
+            sound = all_finite(model.parameters())
         except Exception:  # never let one task stop the learner
             log.exception("adaptation to %s failed", info.name)
             self.stats["failed_adaptations"] += 1

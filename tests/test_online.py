@@ -11,7 +11,8 @@ from tensordict import TensorDict
 from scl_framework.frames import DT, Frame
 from scl_framework.hookspecs import hookimpl
 from scl_framework.maps import OccupancyMap
-from scl_framework.online import OnlineLearner, all_finite
+from scl_framework.online import OnlineLearner
+from scl_framework.trainer import all_finite as finite_parameters
 from scl_framework.plugin_manager import build_environment
 from scl_framework.predictors.lstm import VelocityLSTM
 from scl_framework.trainer import TrainConfig
@@ -110,7 +111,7 @@ def test_nan_parameter_mid_task_is_rolled_back_and_learning_goes_on():
             learner.observe(frame)
         assert learner.wait(60)
         assert learner.stats["guard_rollbacks"] == 1 and learner.tasks_learned == 1
-        assert all_finite(learner.model) and all_finite(learner._trainer.model)
+        assert finite_parameters(learner.model.parameters()) and finite_parameters(learner._trainer.model.parameters())
         assert all(np.isfinite(p).all() for p in learner.predict().values())
 
 
@@ -121,7 +122,7 @@ def test_broken_model_after_adaptation_is_never_served():
             learner.observe(frame)
         assert learner.wait(60)
         assert learner.stats["rollbacks"] == 2 and learner.model is served
-        assert all_finite(learner._trainer.model)  # rolled back to the serving model, ready for the next task
+        assert finite_parameters(learner._trainer.model.parameters())  # rolled back to the serving model, ready for the next task
         assert all(np.isfinite(p).all() for p in learner.predict().values())
 
 
@@ -143,7 +144,20 @@ def test_non_finite_loss_step_is_skipped():
     data, _ = aggregate_task(frames(10), (), 0, 15, 15, 1)
     trainer = Trainer(model, plugin_manager([]).hook, TrainConfig(steps=4, eval_every=0), loss_fn=sometimes_nan)
     trainer.adapt(TaskInfo(0, "t", 1, 4), data)
-    assert trainer.skipped_steps == 1 and trainer.rollbacks == 0 and all_finite(model)
+    assert trainer.skipped_steps == 1 and trainer.rollbacks == 0 and finite_parameters(model.parameters())
+
+
+def test_non_finite_parameter_after_the_last_step_is_rolled_back_at_task_end():
+    from scl_framework.plugin_manager import plugin_manager
+    from scl_framework.records import TaskInfo
+    from scl_framework.tasks import aggregate_task
+    from scl_framework.trainer import Trainer
+
+    model = VelocityLSTM(hidden=8)
+    data, _ = aggregate_task(frames(10), (), 0, 15, 15, 1)
+    trainer = Trainer(model, plugin_manager([PoisonAfterStep(at=4)]).hook, TrainConfig(steps=4, eval_every=0))
+    trainer.adapt(TaskInfo(0, "t", 1, 4), data)
+    assert trainer.rollbacks == 1 and trainer.skipped_steps == 0 and finite_parameters(model.parameters())
 
 
 class MapSpy:

@@ -27,6 +27,8 @@ def add_reproduce_args(parser, out: str = "reproduction") -> None:
     parser.add_argument("--workers", type=int, help="cells at once (default: one per CPU core)")
     parser.add_argument("--threads", type=int, default=1, help="torch threads per cell (default 1)")
     parser.add_argument("--out", default=out, help=f"output directory (default {out})")
+    parser.add_argument("--fresh", action="store_true",
+                        help="recompute every cell (default: resume from the finished cells in OUT/cells)")
     parser.add_argument("--json", dest="json_out", help="also write the reproduction JSON here")
     parser.add_argument("--tracking-uri", default="sqlite:///mlflow.db",
                         help="MLflow tracking URI (default: sqlite:///mlflow.db in the working directory)")
@@ -43,7 +45,7 @@ def job_from_args(args):
         seeds=args.seeds if args.seeds is not None else (2 if args.quick else 5), agents=args.agents,
         methods=split_names(args.methods) or list(METHODS), orders=orders, predictor=args.predictor,
         backend=args.backend, address=args.address, workers=args.workers, threads=args.threads,
-        tracking_uri=args.tracking_uri, experiment=args.experiment,
+        tracking_uri=args.tracking_uri, experiment=args.experiment, fresh=args.fresh,
     )
 
 

@@ -21,13 +21,18 @@ from scl_framework.experiments.progress import GridProgress
 
 
 
+OnResult = Callable[[CellResult], None]
+
+
 def run_cells(cells: Sequence[Cell], spec: CellSpec, progress: GridProgress, backend: str = "local",
-              workers: int = 1, address: str | None = None) -> list[CellResult]:
-    """Every cell's result, in the order of ``cells``."""
+              workers: int = 1, address: str | None = None, on_result: OnResult | None = None
+              ) -> list[CellResult]:
+    """Every cell's result, in the order of ``cells``; ``on_result`` sees each as soon as it finishes."""
+    on_result = on_result or (lambda result: None)
     if backend == "local":
-        return _run_local(cells, spec, progress, workers)
+        return _run_local(cells, spec, progress, workers, on_result)
     if backend == "ray":
-        return _run_ray(cells, spec, progress, workers, address)
+        return _run_ray(cells, spec, progress, workers, address, on_result)
     raise UserError(f"unknown backend '{backend}'; known: {', '.join(BACKENDS)}")
 
 
@@ -40,12 +45,14 @@ def _drain(queue: Any, progress: GridProgress) -> None:
         progress.advance(index, steps)
 
 
-def _run_local(cells: Sequence[Cell], spec: CellSpec, progress: GridProgress, workers: int) -> list[CellResult]:
+def _run_local(cells: Sequence[Cell], spec: CellSpec, progress: GridProgress, workers: int,
+               on_result: OnResult) -> list[CellResult]:
     if workers <= 1:
         inline = _InlineQueue(progress)
         results = []
         for index, cell in enumerate(cells):
             results.append(run_cell(cell, spec, index, inline))
+            on_result(results[-1])
             progress.finish(index)
         return results
 
@@ -63,12 +70,13 @@ def _run_local(cells: Sequence[Cell], spec: CellSpec, progress: GridProgress, wo
             _drain(queue, progress)
             for future in done:
                 results[futures[future]] = future.result()
+                on_result(future.result())
                 progress.finish(futures[future])
     return results  # type: ignore[return-value]
 
 
 def _run_ray(cells: Sequence[Cell], spec: CellSpec, progress: GridProgress, workers: int,
-             address: str | None) -> list[CellResult]:
+             address: str | None, on_result: OnResult) -> list[CellResult]:
     try:
         import ray
         from ray.util.queue import Queue
@@ -89,6 +97,7 @@ def _run_ray(cells: Sequence[Cell], spec: CellSpec, progress: GridProgress, work
             _drain(queue, progress)
             for ref in done:
                 results[refs[ref]] = ray.get(ref)
+                on_result(results[refs[ref]])
                 progress.finish(refs[ref])
         queue.shutdown()
         return results  # type: ignore[return-value]

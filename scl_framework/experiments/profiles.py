@@ -2,7 +2,11 @@
 
 ``paper`` is the paper's setting (T = 200 s per task, 100 validation examples
 per environment, every example of a track (stride 1), the authors' driver's
-250 optimiser steps per task, evaluated every 50).
+250 optimiser steps per task, evaluated every 50). EWC's importances, the mean
+of per-example squared gradients over the task's ~5,800 examples, are estimated
+on 1,000 of them drawn at random (seeded): over all of them they cost ~2.5 min
+per task on one core, as much as the rest of the cell, for an estimate of a
+mean over windows that overlap 29 steps in 30.
 
 ``quick`` is what fits in 10 minutes on 2 cores for 4 orders x 8 methods x 2
 seeds (168 adaptations of the learned methods plus 8 CV cells): one Adam step of
@@ -19,7 +23,8 @@ from __future__ import annotations
 from typing import Any
 
 PROFILES: dict[str, dict[str, Any]] = {
-    "paper": {"budget": "paper", "task_length": 200.0, "val_size": 100, "stride": 1},
+    "paper": {"budget": "paper", "task_length": 200.0, "val_size": 100, "stride": 1,
+              "strategy_options": {"ewc": {"fisher_examples": 1000}}},
     "quick": {"budget": "quick", "task_length": 30.0, "val_size": 30, "stride": 6,
               "environment_options": {"val_duration": 60.0},
               "train": {"steps": 15, "eval_every": 8}},

@@ -2,10 +2,11 @@
 
 One MLflow parent run per reproduction holds the configuration, the rows as
 metrics and every output file as an artifact; each cell is a run nested
-under it (see :mod:`scl_framework.experiments.cell`). The aggregated examples
-are cached in a temporary directory for the duration of the reproduction, so
-each (environment, seed) is simulated and aggregated once per predictor, not
-once per method and order.
+under it (see :mod:`scl_framework.experiments.cell`). Finished cells are kept
+in ``OUT/cells/`` and a re-run with the same ``--out`` resumes (see
+:mod:`scl_framework.experiments.store`); the aggregated examples are cached
+there until the reproduction is complete, so each (environment, seed) is
+simulated and aggregated once per predictor, not once per method and order.
 """
 from __future__ import annotations
 
@@ -13,7 +14,7 @@ import json
 import os
 import re
 import shutil
-import tempfile
+import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -28,6 +29,7 @@ from scl_framework.experiments.cell import CellSpec
 from scl_framework.experiments.grid import METHODS, ORDERS, build_cells
 from scl_framework.experiments.profiles import PROFILES
 from scl_framework.experiments.progress import GridProgress
+from scl_framework.experiments.store import CellStore
 from scl_framework.plugin_manager import build_environment, strategy_parts
 
 OUTPUTS = ("table.md", "table.tex", "significance.md", "square_curve.png", "trajectories.png", "reproduction.json")
@@ -55,6 +57,8 @@ class Reproduction:
     experiment: str = "scl-reproduce"
     progress: bool | None = None
     """Progress bars: None = when stderr is a terminal."""
+    fresh: bool = False
+    """Discard the finished cells in ``out/cells`` instead of resuming from them."""
 
     def validate(self) -> None:
         if self.profile not in PROFILES:
@@ -99,29 +103,39 @@ def reproduce(job: Reproduction) -> dict[str, Any]:
     run_options = {**profile, **job.run_options,
                    "train": {**profile.get("train", {}), **job.run_options.get("train", {})}}
     cells = build_cells(job.orders, job.methods, job.seeds, job.agents)
+    store = CellStore(out / "cells", fingerprint(job, run_options), fresh=job.fresh)
+    finished = {cell: store.load(cell) for cell in cells}
+    pending = [cell for cell in cells if finished[cell] is None]
+    if len(pending) < len(cells):
+        print(f"resuming: {len(cells) - len(pending)} of {len(cells)} cells already finished in {store.directory}"
+              " (--fresh recomputes them)", file=sys.stderr)
     on_cluster = job.backend == "ray" and job.address is not None
-    workers = job.workers or (len(cells) if on_cluster else min(len(cells), os.cpu_count() or 1))
+    workers = job.workers or max(1, len(pending) if on_cluster else min(len(pending), os.cpu_count() or 1))
 
     client = mlflow.MlflowClient(tracking_uri)
-    experiment = client.get_experiment_by_name(job.experiment)
-    experiment_id = experiment.experiment_id if experiment else client.create_experiment(job.experiment)
-    name = f"reproduce-{job.profile}-{time.strftime('%Y%m%d-%H%M%S')}"
-    parent = client.create_run(experiment_id, run_name=name, tags={"kind": "reproduction", "profile": job.profile})
-    parent_id = parent.info.run_id
-    cache_dir = tempfile.mkdtemp(prefix="scl-cache-")
+    parent_id, name = _parent_run(client, job, store)
     spec = CellSpec(predictor=job.predictor, run_options=run_options, tracking_uri=tracking_uri,
-                    experiment=job.experiment, parent_run_id=parent_id, cache_dir=cache_dir,
+                    experiment=job.experiment, parent_run_id=parent_id, cache_dir=str(store.examples_dir),
                     threads=job.threads, qualitative_order=plots.figure_order(job.orders), reproduction=name)
-    steps = [0 if c.method == "cv" else run_options["train"].get("steps", 0) * len(c.order) for c in cells]
-    progress = GridProgress(cells, steps, disable=None if job.progress is None else not job.progress)
+    steps = [0 if c.method == "cv" else run_options["train"].get("steps", 0) * len(c.order) for c in pending]
+    progress = GridProgress(pending, steps, disable=None if job.progress is None else not job.progress)
+
+    def keep(result) -> None:
+        store.save(result)
+        finished[result.cell] = result
+
     try:
-        results = run_cells(cells, spec, progress, job.backend, workers, job.address)
+        if pending:
+            run_cells(pending, spec, progress, job.backend, workers, job.address, on_result=keep)
     except BaseException:
         client.set_terminated(parent_id, "FAILED")
         raise
     finally:
         progress.close()
-        shutil.rmtree(cache_dir, ignore_errors=True)
+        store.record_session(time.perf_counter() - started, cells_run=sum(1 for c in pending if finished[c]),
+                             cells_loaded=len(cells) - len(pending))
+    shutil.rmtree(store.examples_dir, ignore_errors=True)
+    results = [finished[cell] for cell in cells]
 
     agents = job.agents or default_agents(job.orders[0][0])
     rows = summary.rows(results, agents)
@@ -129,6 +143,8 @@ def reproduce(job: Reproduction) -> dict[str, Any]:
     wall_s = time.perf_counter() - started
     data = {"rows": rows, "significance": tests, "profile": job.profile, "seeds": job.seeds,
             "backend": job.backend, "workers": workers, "wall_s": wall_s,
+            "wall_s_all_sessions": store.total_wall_s, "sessions": len(store.state["sessions"]),
+            "cells_wall_s_sum": sum(c.wall_s for c in results),
             "cells": [{"cell": c.cell.name, "wall_s": c.wall_s, "adapt_s": c.result["timing"]["adapt_s"],
                        "n_train": c.result["n_train"], "n_val": c.result["n_val"]} for c in results],
             "mlflow_parent_run_id": parent_id,
@@ -154,6 +170,38 @@ def reproduce(job: Reproduction) -> dict[str, Any]:
             client.log_artifact(parent_id, str(out / file))
     client.set_terminated(parent_id, "FINISHED")
     return data
+
+
+def fingerprint(job: Reproduction, run_options: dict[str, Any]) -> dict[str, Any]:
+    """What a finished cell's result depends on beyond its (order, method, seed, agents)."""
+    from scl_framework import __version__
+
+    return {"profile": job.profile, "predictor": job.predictor, "threads": job.threads,
+            "run_options": run_options, "version": __version__}
+
+
+def _parent_run(client, job: Reproduction, store: CellStore) -> tuple[str, str]:
+    """The MLflow parent run: the one an interrupted run of this grid started, else a new one (a grown
+    grid, e.g. more seeds, is a new reproduction whose parent run has the new parameters)."""
+    from mlflow.exceptions import MlflowException
+
+    grid = json.loads(json.dumps({"seeds": job.seeds, "agents": job.agents, "methods": job.methods,
+                                  "orders": job.orders}))
+    known = store.state.get("parent_run_id")
+    if known and store.state.get("parent_grid") == grid:
+        try:
+            run = client.get_run(known)
+            client.update_run(known, status="RUNNING")
+            return known, run.info.run_name
+        except MlflowException:
+            pass
+    experiment = client.get_experiment_by_name(job.experiment)
+    experiment_id = experiment.experiment_id if experiment else client.create_experiment(job.experiment)
+    name = f"reproduce-{job.profile}-{time.strftime('%Y%m%d-%H%M%S')}"
+    parent = client.create_run(experiment_id, run_name=name, tags={"kind": "reproduction", "profile": job.profile})
+    store.state |= {"parent_run_id": parent.info.run_id, "parent_grid": grid}
+    store.write_state()
+    return parent.info.run_id, name
 
 
 def metric_name(row: dict[str, Any], key: str) -> str:

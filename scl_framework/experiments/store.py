@@ -1,0 +1,118 @@
+"""Finished cells on disk, so a reproduction that stops resumes where it stopped.
+
+The paper-budget grid takes hours; a kill, a reboot or the end of a working
+day must not throw finished cells away. Every cell that finishes is written to
+``OUT/cells/`` (a JSON file with the run result, then an ``.npz`` of its
+per-example errors, the JSON last and atomically: a cell is either whole on
+disk or absent). A later ``scl reproduce`` with the same ``--out`` and the same
+configuration loads those cells instead of running them, so an interrupted
+reproduction gives the same outputs as an uninterrupted one. ``state.json``
+holds the configuration's fingerprint (another configuration is refused, not
+mixed in), the MLflow parent run (the resumed reproduction keeps it) and the
+wall time of every session. Loading never unpickles: JSON and ``numpy.load``
+with ``allow_pickle=False``.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import re
+import shutil
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from scl_framework.errors import UserError
+from scl_framework.experiments.cell import CellResult
+from scl_framework.experiments.grid import Cell
+
+
+def _write_atomic(path: Path, write) -> None:
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    write(tmp)
+    os.replace(tmp, path)
+
+
+class CellStore:
+    """``load(cell)`` / ``save(result)`` of finished cells under ``directory``, for one configuration."""
+
+    def __init__(self, directory: str | Path, fingerprint: dict[str, Any], fresh: bool = False) -> None:
+        self.directory = Path(directory)
+        self.fingerprint = json.loads(json.dumps(fingerprint, sort_keys=True, default=str))
+        if fresh and self.directory.exists():
+            shutil.rmtree(self.directory)
+        self.directory.mkdir(parents=True, exist_ok=True)
+        self.state_path = self.directory / "state.json"
+        if self.state_path.is_file():
+            try:
+                self.state = json.loads(self.state_path.read_text())
+            except json.JSONDecodeError as exc:
+                raise UserError(f"{self.state_path}: not valid JSON ({exc}); pass --fresh to start over") from None
+            if self.state.get("fingerprint") != self.fingerprint:
+                raise UserError(f"{self.directory} holds cells of another configuration "
+                                f"({_difference(self.state.get('fingerprint') or {}, self.fingerprint)}); "
+                                "pass another --out, or --fresh to discard them")
+        else:
+            self.state = {"fingerprint": self.fingerprint, "parent_run_id": None, "sessions": []}
+            self.write_state()
+
+    @property
+    def examples_dir(self) -> Path:
+        """Where the reproduction's aggregated examples are cached while it is unfinished."""
+        return self.directory / "examples"
+
+    def write_state(self) -> None:
+        _write_atomic(self.state_path, lambda p: p.write_text(json.dumps(self.state, indent=1)))
+
+    def _stem(self, cell: Cell) -> Path:
+        readable = re.sub(r"[^\w.-]+", "_", cell.name)
+        return self.directory / f"{readable}-{hashlib.sha256(cell.name.encode()).hexdigest()[:8]}"
+
+    def save(self, cell_result: CellResult) -> None:
+        stem = self._stem(cell_result.cell)
+        arrays = {f"{metric}_{i}_{j}": values
+                  for metric, matrix in (("ade", cell_result.after_ade), ("fde", cell_result.after_fde))
+                  for i, row in enumerate(matrix) for j, values in enumerate(row)}
+        arrays |= {f"trajectory_{key}": values for key, values in cell_result.trajectories.items()}
+        _write_atomic(stem.with_suffix(".npz"), lambda p: np.savez(open(p, "wb"), **arrays))
+        cell = cell_result.cell
+        record = {"cell": {"order": list(cell.order), "method": cell.method, "seed": cell.seed,
+                           "agents": cell.agents},
+                  "tasks": len(cell_result.after_ade), "wall_s": cell_result.wall_s,
+                  "result": cell_result.result}
+        _write_atomic(stem.with_suffix(".json"), lambda p: p.write_text(json.dumps(record)))
+
+    def load(self, cell: Cell) -> CellResult | None:
+        """The finished cell, or None when it has not finished (or its files are incomplete)."""
+        stem = self._stem(cell)
+        json_path, npz_path = stem.with_suffix(".json"), stem.with_suffix(".npz")
+        if not (json_path.is_file() and npz_path.is_file()):
+            return None
+        try:
+            record = json.loads(json_path.read_text())
+            with np.load(npz_path, allow_pickle=False) as arrays:
+                tasks = record["tasks"]
+                after = {metric: [[arrays[f"{metric}_{i}_{j}"] for j in range(tasks)] for i in range(tasks)]
+                         for metric in ("ade", "fde")}
+                trajectories = {name[len("trajectory_"):]: arrays[name] for name in arrays.files
+                                if name.startswith("trajectory_")}
+        except (OSError, KeyError, ValueError) as exc:
+            raise UserError(f"{json_path}: unreadable finished cell ({exc}); delete it to run the cell again"
+                            ) from None
+        return CellResult(cell=cell, result=record["result"], after_ade=after["ade"], after_fde=after["fde"],
+                          wall_s=float(record["wall_s"]), trajectories=trajectories)
+
+    def record_session(self, wall_s: float, cells_run: int, cells_loaded: int) -> None:
+        self.state["sessions"].append({"wall_s": wall_s, "cells_run": cells_run, "cells_loaded": cells_loaded})
+        self.write_state()
+
+    @property
+    def total_wall_s(self) -> float:
+        return float(sum(s["wall_s"] for s in self.state["sessions"]))
+
+
+def _difference(old: dict[str, Any], new: dict[str, Any]) -> str:
+    keys = sorted(k for k in set(old) | set(new) if old.get(k) != new.get(k))
+    return "; ".join(f"{k}: {old.get(k)!r} there, {new.get(k)!r} now" for k in keys[:3]) or "unknown"

@@ -1,0 +1,100 @@
+"""An interrupted reproduction resumes from its finished cells and gives the uninterrupted result."""
+from __future__ import annotations
+
+import json
+
+import mlflow
+import pytest
+
+from scl_framework.errors import UserError
+from scl_framework.experiments import backends
+from scl_framework.experiments.reproduce import reproduce
+
+from _experiments_tiny import TINY, tiny_job
+
+ORDERS = [("synthetic", "synthetic")]
+
+
+def rows(data: dict) -> list:
+    """The table's rows without their wall times."""
+    return sorted(({k: v for k, v in r.items() if k != "wall_s"} for r in data["rows"]),
+                  key=lambda r: (r["order"], r["method"]))
+
+
+@pytest.fixture(scope="module")
+def tracking(tmp_path_factory):
+    return f"sqlite:///{tmp_path_factory.mktemp('mlflow') / 'mlflow.db'}"
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(tmp_path_factory, tracking):
+    return reproduce(tiny_job(tmp_path_factory.mktemp("whole"), tracking, orders=ORDERS, seeds=2))
+
+
+class Interrupt(Exception):
+    pass
+
+
+def counting_run_cell(monkeypatch, fail_at: int | None = None) -> list:
+    """Replace the backends' run_cell by one that records its cells (and raises at call ``fail_at``)."""
+    calls, real = [], backends.run_cell
+
+    def run_cell(cell, *args, **kwargs):
+        calls.append(cell)
+        if fail_at is not None and len(calls) == fail_at:
+            raise Interrupt
+        return real(cell, *args, **kwargs)
+
+    monkeypatch.setattr(backends, "run_cell", run_cell)
+    return calls
+
+
+def test_interrupted_reproduction_resumes_to_the_same_result(tmp_path, tracking, uninterrupted, monkeypatch):
+    calls = counting_run_cell(monkeypatch, fail_at=3)
+    with pytest.raises(Interrupt):
+        reproduce(tiny_job(tmp_path, tracking, orders=ORDERS, seeds=2))
+    state = json.loads((tmp_path / "cells" / "state.json").read_text())
+    parent = state["parent_run_id"]
+    assert mlflow.MlflowClient(tracking).get_run(parent).info.status == "FAILED"
+    assert len(list((tmp_path / "cells").glob("*.npz"))) == 2  # the two cells before the interruption
+
+    calls = counting_run_cell(monkeypatch)
+    data = reproduce(tiny_job(tmp_path, tracking, orders=ORDERS, seeds=2))
+    assert len(calls) == 2  # only the unfinished cells ran
+    assert rows(data) == rows(uninterrupted)
+    assert data["significance"] == uninterrupted["significance"]
+    assert data["mlflow_parent_run_id"] == parent  # one parent run for the whole reproduction
+    assert mlflow.MlflowClient(tracking).get_run(parent).info.status == "FINISHED"
+    assert data["sessions"] == 2 and data["wall_s_all_sessions"] >= data["wall_s"]
+    assert not (tmp_path / "cells" / "examples").exists()  # the example cache goes once complete
+
+
+def test_more_seeds_reuse_the_finished_ones(tmp_path, tracking, uninterrupted, monkeypatch):
+    reproduce(tiny_job(tmp_path, tracking, orders=ORDERS, seeds=1))
+    calls = counting_run_cell(monkeypatch)
+    data = reproduce(tiny_job(tmp_path, tracking, orders=ORDERS, seeds=2))
+    assert {c.seed for c in calls} == {1}
+    assert rows(data) == rows(uninterrupted)
+
+
+def test_another_configuration_is_refused_and_fresh_starts_over(tmp_path, tracking, monkeypatch):
+    reproduce(tiny_job(tmp_path, tracking, orders=ORDERS))
+    longer = {**TINY, "train": {"steps": 5, "eval_every": 2}}
+    with pytest.raises(UserError, match=r"another configuration.*run_options"):
+        reproduce(tiny_job(tmp_path, tracking, orders=ORDERS, run_options=longer))
+    calls = counting_run_cell(monkeypatch)
+    reproduce(tiny_job(tmp_path, tracking, orders=ORDERS, run_options=longer, fresh=True))
+    assert len(calls) == 2
+
+
+def test_incomplete_cell_runs_again_and_corrupt_cell_is_named(tmp_path, tracking, monkeypatch):
+    reproduce(tiny_job(tmp_path, tracking, orders=ORDERS))
+    vanilla_npz = next((tmp_path / "cells").glob("*vanilla*.npz"))
+    vanilla_npz.with_suffix(".json").unlink()  # as if killed between writing the two files
+    calls = counting_run_cell(monkeypatch)
+    reproduce(tiny_job(tmp_path, tracking, orders=ORDERS))
+    assert [c.method for c in calls] == ["vanilla"]
+
+    vanilla_npz.write_bytes(b"not an npz")
+    with pytest.raises(UserError, match=vanilla_npz.with_suffix(".json").name):
+        reproduce(tiny_job(tmp_path, tracking, orders=ORDERS))
