@@ -130,6 +130,15 @@ class MlflowTracking:
             log.warning("MLflow still unreachable at the end of the run: %d writes are in %s; "
                         "send them with MlflowTracking.resend(path)", len(self._outbox), self._spool_path)
 
+    @hookimpl
+    def scl_run_failed(self, error: BaseException) -> None:
+        """Close the record as KILLED (interrupted) or FAILED, with what was logged so far; one try
+        only (the run is already failing: no waiting for an absent server, the spool keeps it)."""
+        self._queue_metrics()
+        status = "KILLED" if isinstance(error, KeyboardInterrupt) else "FAILED"
+        self._outbox.extend([("tags", {"error": f"{type(error).__name__}: {error}"[:5000]}), ("end", status)])
+        self._send()
+
     def flush(self) -> None:
         """Send buffered metrics (log_batch accepts at most 1000 per call); keep them if the server is away."""
         self._queue_metrics()
@@ -178,6 +187,9 @@ class MlflowTracking:
             self._client.log_batch(self._run_id, metrics=payload)
         elif kind == "dict":
             self._client.log_dict(self._run_id, payload, "result.json")
+        elif kind == "tags":
+            for key, value in payload.items():
+                self._client.set_tag(self._run_id, key, value)
         elif kind == "end":
             self._client.set_terminated(self._run_id, payload)
 

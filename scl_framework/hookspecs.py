@@ -28,7 +28,7 @@ Order of calls in one run::
         scl_after_task                         (the task boundary: importances, memories)
         scl_evaluation                         (after the task, on every validation set)
         scl_log_metrics                        (any time: metrics for trackers)
-    scl_run_end
+    scl_run_end                                (or scl_run_failed, if the run raised)
 """
 from __future__ import annotations
 
@@ -59,6 +59,12 @@ def scl_run_start(config: dict[str, Any], run_name: str) -> dict[str, Any] | Non
 @hookspec
 def scl_run_end(result: dict[str, Any]) -> None:
     """A run ended with ``result`` (the run result of CLI_CONTRACT.md)."""
+
+
+@hookspec
+def scl_run_failed(error: BaseException) -> None:
+    """The run raised ``error`` after :func:`scl_run_start` (it propagates after this hook);
+    trackers close their record as failed rather than leaving it running."""
 
 
 @hookspec

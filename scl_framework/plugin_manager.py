@@ -11,7 +11,8 @@ no combination needs code of its own.
 from __future__ import annotations
 
 import inspect
-from typing import Any, Iterable, Mapping
+from contextlib import contextmanager
+from typing import Any, Iterable, Iterator, Mapping
 
 import pluggy
 
@@ -83,3 +84,18 @@ def plugin_manager(objects: Iterable[Any]) -> pluggy.PluginManager:
     for obj in objects:
         manager.register(obj)
     return manager
+
+
+@contextmanager
+def tracked_run(hooks, config: dict[str, Any], run_name: str) -> Iterator[dict[str, Any]]:
+    """``scl_run_start``, yielding the plugins' merged run info (e.g. ``{"mlflow_run_id": ...}``);
+    if the body raises, ``scl_run_failed`` before the exception propagates. The body ends a
+    successful run itself with ``scl_run_end(result=...)``."""
+    info: dict[str, Any] = {}
+    for part in hooks.scl_run_start(config=config, run_name=run_name):
+        info.update(part or {})
+    try:
+        yield info
+    except BaseException as error:
+        hooks.scl_run_failed(error=error)
+        raise

@@ -84,77 +84,75 @@ def run_sequence(config: RunConfig, tasks: Sequence[TaskSpec] | None = None, run
     saved = checkpoint.restore(stamp) if checkpoint else None
     # a resumed run tells the trackers which run it continues ({"mlflow_run_id": ...})
     resume = {"resume_run_info": saved["progress"].get("run_info", {})} if saved else {}
-    run_info: dict[str, Any] = {}
-    for info in hooks.scl_run_start(config=config.flat() | resume, run_name=run_name or _default_run_name(config)):
-        run_info.update(info or {})
+    with build.tracked_run(hooks, config.flat() | resume, run_name or _default_run_name(config)) as run_info:
+        extractors = predictor.feature_extractors()
+        window = dict(t_tbptt=config.t_tbptt, t_pred=config.t_pred)
+        features = f"{config.predictor}|{sorted(config.predictor_options.items())}|{sorted(window.items())}"
 
-    extractors = predictor.feature_extractors()
-    window = dict(t_tbptt=config.t_tbptt, t_pred=config.t_pred)
-    features = f"{config.predictor}|{sorted(config.predictor_options.items())}|{sorted(window.items())}"
+        def examples(task: TaskSpec, split: str, index: int, make):
+            if cache is None or task.key is None:
+                return make()
+            return cache.get(f"{task.key}|{split}|{features}", index, make)
 
-    def examples(task: TaskSpec, split: str, index: int, build):
-        if cache is None or task.key is None:
-            return build()
-        return cache.get(f"{task.key}|{split}|{features}", index, build)
+        validation, data_stats = {}, {}
+        for index, (label, task) in enumerate(zip(labels, tasks)):
+            validation[label], data_stats[f"{label}/val"] = examples(task, f"val|size={config.val_size}", index, (
+                lambda task=task, label=label, index=index: validation_set(
+                    task.val_frames(), extractors, index, size=config.val_size,
+                    seed=stream_seed(label, config.seed, "val-draw"), **window)))
+        validation = {k: v.to(config.device) for k, v in validation.items()}
+        before = [evaluate(predictor, validation[label]) for label in labels]
+        recorder.record(0, -1, dict(zip(labels, before)))
 
-    validation, data_stats = {}, {}
-    for index, (label, task) in enumerate(zip(labels, tasks)):
-        validation[label], data_stats[f"{label}/val"] = examples(task, f"val|size={config.val_size}", index, (
-            lambda task=task, label=label, index=index: validation_set(
-                task.val_frames(), extractors, index, size=config.val_size,
-                seed=stream_seed(label, config.seed, "val-draw"), **window)))
-    validation = {k: v.to(config.device) for k, v in validation.items()}
-    before = [evaluate(predictor, validation[label]) for label in labels]
-    recorder.record(0, -1, dict(zip(labels, before)))
+        trainer = Trainer(predictor, hooks, config.train, generator=generator)
+        steps = config.train.steps if predictor.trainable else 0
+        after_task: list[list[EvalResult]] = []
+        adapt_s, n_train = [], []
+        if saved is not None:
+            predictor.load_state_dict(saved["model"])
+            load_strategies(strategies, saved["strategies"])
+            set_rng_state(saved["rng"], generator)
+            trainer.step, after_task = saved["trainer_step"], saved["after_task"]
+            adapt_s, n_train = saved["progress"]["adapt_s"], saved["progress"]["n_train"]
+            data_stats.update(saved["progress"]["data_stats"])
+            recorder.curve = saved["progress"]["curve"]
+        for index, (label, task) in enumerate(zip(labels, tasks)):
+            if index < len(after_task):
+                continue  # learned before the run was interrupted
+            task_data, data_stats[f"{label}/train"] = examples(task, f"train|stride={config.stride}", index, (
+                lambda task=task, index=index: aggregate_task(
+                    task.train_frames(), extractors, index, stride=config.stride, **window)))
+            n_train.append(len(task_data))
+            stats = data_stats[f"{label}/train"]
+            hooks.scl_log_metrics(metrics={f"data/{label}/{k}": float(v) for k, v in stats.items()}
+                                  | {f"data/{label}/examples": float(len(task_data))}, step=trainer.step)
+            info = TaskInfo(index=index, name=label, n_tasks=len(tasks), steps=steps)
+            started = time.perf_counter()
+            results = trainer.adapt(info, task_data.to(config.device), validation)
+            adapt_s.append(time.perf_counter() - started)
+            after_task.append([results[label_j] for label_j in labels])
+            if checkpoint:
+                checkpoint.save(stamp, index + 1, predictor, strategies, generator, trainer.step, after_task, {
+                    "adapt_s": adapt_s, "n_train": n_train, "curve": recorder.curve, "run_info": run_info,
+                    "data_stats": {k: v for k, v in data_stats.items() if k.endswith("/train")}})
 
-    trainer = Trainer(predictor, hooks, config.train, generator=generator)
-    steps = config.train.steps if predictor.trainable else 0
-    after_task: list[list[EvalResult]] = []
-    adapt_s, n_train = [], []
-    if saved is not None:
-        predictor.load_state_dict(saved["model"])
-        load_strategies(strategies, saved["strategies"])
-        set_rng_state(saved["rng"], generator)
-        trainer.step, after_task = saved["trainer_step"], saved["after_task"]
-        adapt_s, n_train = saved["progress"]["adapt_s"], saved["progress"]["n_train"]
-        data_stats.update(saved["progress"]["data_stats"])
-        recorder.curve = saved["progress"]["curve"]
-    for index, (label, task) in enumerate(zip(labels, tasks)):
-        if index < len(after_task):
-            continue  # learned before the run was interrupted
-        task_data, data_stats[f"{label}/train"] = examples(task, f"train|stride={config.stride}", index, (
-            lambda task=task, index=index: aggregate_task(
-                task.train_frames(), extractors, index, stride=config.stride, **window)))
-        n_train.append(len(task_data))
-        hooks.scl_log_metrics(metrics={f"data/{label}/{k}": float(v) for k, v in data_stats[f"{label}/train"].items()}
-                              | {f"data/{label}/examples": float(len(task_data))}, step=trainer.step)
-        info = TaskInfo(index=index, name=label, n_tasks=len(tasks), steps=steps)
-        started = time.perf_counter()
-        results = trainer.adapt(info, task_data.to(config.device), validation)
-        adapt_s.append(time.perf_counter() - started)
-        after_task.append([results[label_j] for label_j in labels])
-        if checkpoint:
-            checkpoint.save(stamp, index + 1, predictor, strategies, generator, trainer.step, after_task, {
-                "adapt_s": adapt_s, "n_train": n_train, "curve": recorder.curve, "run_info": run_info,
-                "data_stats": {k: v for k, v in data_stats.items() if k.endswith("/train")}})
-
-    result: dict[str, Any] = {
-        "predictor": config.predictor,
-        "strategy": config.strategy,
-        "tasks": labels,
-        "seed": config.seed,
-        **sequence_summary(after_task),
-        "before_ade": [float(r.ade.mean()) for r in before],
-        "before_fde": [float(r.fde.mean()) for r in before],
-        "n_train": n_train,
-        "n_val": [len(validation[label]) for label in labels],
-        "timing": {"adapt_s": adapt_s, "task_s": config.task_length},
-        "data_stats": data_stats,
-        "curve": recorder.curve,
-        "mlflow_run_id": None,
-        **run_info,
-    }
-    hooks.scl_run_end(result=result)
+        result: dict[str, Any] = {
+            "predictor": config.predictor,
+            "strategy": config.strategy,
+            "tasks": labels,
+            "seed": config.seed,
+            **sequence_summary(after_task),
+            "before_ade": [float(r.ade.mean()) for r in before],
+            "before_fde": [float(r.fde.mean()) for r in before],
+            "n_train": n_train,
+            "n_val": [len(validation[label]) for label in labels],
+            "timing": {"adapt_s": adapt_s, "task_s": config.task_length},
+            "data_stats": data_stats,
+            "curve": recorder.curve,
+            "mlflow_run_id": None,
+            **run_info,
+        }
+        hooks.scl_run_end(result=result)
     return RunOutcome(result, after_task, before, recorder.curve, predictor, validation)
 
 

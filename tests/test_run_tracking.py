@@ -7,6 +7,7 @@ import mlflow
 import pytest
 
 from scl_framework.cli import main
+from scl_framework.hookspecs import hookimpl as scl_hookimpl
 
 
 @pytest.fixture(scope="module")
@@ -57,3 +58,27 @@ def test_the_run_is_in_the_sqlite_store(tracked_run, tmp_path):
     logged = json.loads(open(path).read())
     assert logged["seq_end_ade"] == pytest.approx(result["seq_end_ade"])
     assert run.info.status == "FINISHED"
+
+
+class Boom:
+    """A plugin that makes the second task's adaptation raise."""
+
+    @scl_hookimpl
+    def scl_before_task(self, task) -> None:
+        if task.index == 1:
+            raise RuntimeError("boom in task 2")
+
+
+def test_a_run_that_raises_is_marked_failed_with_its_error(tmp_path):
+    from scl_framework.config import RunConfig
+    from scl_framework.runner import run_sequence
+
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    config = RunConfig(predictor="lstm", tasks=["synthetic", "synthetic"], task_length=16.0, val_size=8, stride=5,
+                       train={"steps": 2, "eval_every": 0}, plugins=["mlflow"], tracking_uri=uri, experiment="f")
+    with pytest.raises(RuntimeError, match="boom"):
+        run_sequence(config, extra_plugins=[Boom()])
+    (run,) = mlflow.MlflowClient(uri).search_runs([mlflow.MlflowClient(uri).get_experiment_by_name("f").experiment_id])
+    assert run.info.status == "FAILED"
+    assert run.data.tags["error"] == "RuntimeError: boom in task 2"
+    assert [m.step for m in mlflow.MlflowClient(uri).get_metric_history(run.info.run_id, "loss/task")] == [1, 2]

@@ -48,11 +48,9 @@ def run(args) -> int:
               "data": args.data, "scenes": ",".join(scenes), "stride": args.stride,
               "tracking_uri": args.tracking_uri, "experiment": args.experiment}
     hooks = build.plugin_manager(build.build_plugins(["mlflow"])).hook
-    run_info: dict = {}
-    for info in hooks.scl_run_start(config=config, run_name=f"evaluate-{args.predictor}-{'-'.join(scenes)}"):
-        run_info.update(info or {})
-    hooks.scl_evaluation(task=TaskInfo(0, "eth_ucy"), step=0, results={"eth_ucy": result})
-    hooks.scl_run_end(result={**summary, "counts": counts, **config})
+    with build.tracked_run(hooks, config, f"evaluate-{args.predictor}-{'-'.join(scenes)}") as run_info:
+        hooks.scl_evaluation(task=TaskInfo(0, "eth_ucy"), step=0, results={"eth_ucy": result})
+        hooks.scl_run_end(result={**summary, "counts": counts, **config})
     write_json(args.json_out, {**summary, "counts": counts, **run_info})
     print(f"{args.predictor} on {','.join(scenes)}: ADE {summary['ade']:.3f} m (std {summary['ade_std']:.3f}), "
           f"FDE {summary['fde']:.3f} m (std {summary['fde_std']:.3f}), n={summary['n']}")

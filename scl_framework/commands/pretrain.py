@@ -72,23 +72,21 @@ def run(args) -> int:
               **{f"train.{k}": v for k, v in vars(train_config).items() if k != "steps"}}
     manager = build.plugin_manager([*build.build_plugins(["mlflow"]), EpochProgress(args.epochs)])
     hooks = manager.hook
-    run_info: dict = {}
-    for info in hooks.scl_run_start(config=config, run_name=f"pretrain-lstm_grid-e{args.epochs}-s{args.seed}"):
-        run_info.update(info or {})
-    train_started = time.perf_counter()
-    trainer = pretrain(model, examples, args.epochs, hooks, args.seed, train_config)
-    train_s = time.perf_counter() - train_started
+    with build.tracked_run(hooks, config, f"pretrain-lstm_grid-e{args.epochs}-s{args.seed}") as run_info:
+        train_started = time.perf_counter()
+        trainer = pretrain(model, examples, args.epochs, hooks, args.seed, train_config)
+        train_s = time.perf_counter() - train_started
 
-    result, test_counts = evaluate_scenes(model, args.data, test_scenes, EVAL_STRIDE)
-    hooks.scl_evaluation(task=TaskInfo(0, "eth_ucy"), step=trainer.step, results={"test": result})
-    summary = {"epochs": args.epochs, "steps": trainer.step, "seed": args.seed, "stride": args.stride,
-               "weight_decay": args.weight_decay,
-               "n_train": len(examples), "train_counts": counts, "train_s": train_s,
-               "step_s": train_s / max(1, trainer.step), "wall_s": time.perf_counter() - started,
-               "encoder_loss": encoder_loss, "test": result.summary(), "test_counts": test_counts,
-               "out": args.out, **run_info}
-    model.save(args.out, **{k: v for k, v in summary.items() if isinstance(v, (int, float, str))})
-    hooks.scl_run_end(result=summary)
+        result, test_counts = evaluate_scenes(model, args.data, test_scenes, EVAL_STRIDE)
+        hooks.scl_evaluation(task=TaskInfo(0, "eth_ucy"), step=trainer.step, results={"test": result})
+        summary = {"epochs": args.epochs, "steps": trainer.step, "seed": args.seed, "stride": args.stride,
+                   "weight_decay": args.weight_decay,
+                   "n_train": len(examples), "train_counts": counts, "train_s": train_s,
+                   "step_s": train_s / max(1, trainer.step), "wall_s": time.perf_counter() - started,
+                   "encoder_loss": encoder_loss, "test": result.summary(), "test_counts": test_counts,
+                   "out": args.out, **run_info}
+        model.save(args.out, **{k: v for k, v in summary.items() if isinstance(v, (int, float, str))})
+        hooks.scl_run_end(result=summary)
     write_json(args.json_out, summary)
     print(f"saved {args.out}: {trainer.step} steps in {train_s:.0f} s; test ADE {result.summary()['ade']:.3f} m "
           f"FDE {result.summary()['fde']:.3f} m on {result.n} windows")
