@@ -38,13 +38,13 @@ class _StepTimer:
         self.times.append(time.perf_counter() - self._start)
 
 
-def _alternate(a: Callable[[], float], b: Callable[[], float], repeats: int) -> float:
-    """median(a) / median(b), measuring a and b alternately."""
+def _alternate(a: Callable[[], float], b: Callable[[], float], repeats: int) -> tuple[float, float]:
+    """(median(a), median(b)), measuring a and b alternately."""
     ta, tb = [], []
     for _ in range(repeats):
         ta.append(a())
         tb.append(b())
-    return statistics.median(ta) / statistics.median(tb)
+    return statistics.median(ta), statistics.median(tb)
 
 
 def _timed(fn: Callable[[], Any]) -> float:
@@ -53,10 +53,10 @@ def _timed(fn: Callable[[], Any]) -> float:
     return time.perf_counter() - start
 
 
-def _setup(quick: bool):
-    predictor_name = "lstm_grid" if "lstm_grid" in registry.names("predictors") else "lstm"
+def _setup(quick: bool, predictor_name: str | None = None):
+    predictor_name = predictor_name or ("lstm_grid" if "lstm_grid" in registry.names("predictors") else "lstm")
     env_name = "square" if "square" in registry.names("environments") else "synthetic"
-    model = build_predictor(predictor_name, {"checkpoint": None})
+    model = build_predictor(predictor_name, {"checkpoint": None} if predictor_name == "lstm_grid" else {})
     env = registry.get("environments", env_name)(seed=0)
     # a real task (T = 200 s, stride 1) or, for --quick, a fifth of its examples
     data, _ = aggregate_task(env.frames(200.0), model.feature_extractors(), 0,
@@ -80,8 +80,12 @@ def bare_loop(model: torch.nn.Module, data, steps: int, config: TrainConfig, see
         optimizer.step()
 
 
-def _strategy_step_times(model, data, strategy: str, steps: int, config: TrainConfig) -> tuple[float, float]:
-    """(median step time on a second task, time of the first task boundary's consolidation)."""
+def _strategy_step_times(model, data, strategy: str, steps: int, config: TrainConfig,
+                         first_steps: int | None = None) -> tuple[float, float]:
+    """(median step time on a second task, time of the first task boundary's consolidation).
+
+    The first task (``first_steps``, default ``steps``) gives the strategy its state (importances,
+    a memory); only the second task's steps are timed."""
     timer = _StepTimer()
     strategies = build_strategies(strategy, seed=0)
     manager = plugin_manager([*strategies, timer])
@@ -94,20 +98,43 @@ def _strategy_step_times(model, data, strategy: str, steps: int, config: TrainCo
             boundary["start"] = time.perf_counter()
 
     manager.register(_BoundaryTimer())
-    trainer.adapt(TaskInfo(0, "a", 2, steps=steps), data)
+    trainer.adapt(TaskInfo(0, "a", 2, steps=steps if first_steps is None else first_steps), data)
     consolidation = time.perf_counter() - boundary["start"]
     timer.times.clear()
     trainer.adapt(TaskInfo(1, "b", 2, steps=steps), data)
     return statistics.median(timer.times), consolidation
 
 
-def _matmul_flops_per_s(size: int = 1024, repeats: int = 10) -> float:
+def _matmul_flops_per_s(size: int = 1024, repeats: int = 10, rounds: int = 5) -> float:
+    """fp32 matrix-multiply FLOP/s: the best of ``rounds`` (the ceiling, not a noisy average)."""
     a, b = torch.randn(size, size), torch.randn(size, size)
     a @ b
-    start = time.perf_counter()
-    for _ in range(repeats):
-        a @ b
-    return 2 * size ** 3 * repeats / (time.perf_counter() - start)
+    best = 0.0
+    for _ in range(rounds):
+        start = time.perf_counter()
+        for _ in range(repeats):
+            a @ b
+        best = max(best, 2 * size ** 3 * repeats / (time.perf_counter() - start))
+    return best
+
+
+def machine() -> dict[str, Any]:
+    """What the absolute figures were measured on."""
+    import os
+    import platform
+
+    model = next((line.split(":", 1)[1].strip() for line in _read_lines("/proc/cpuinfo")
+                  if line.startswith("model name")), platform.processor() or platform.machine())
+    return {"cpu": model, "cores": os.cpu_count(), "torch": torch.__version__,
+            "torch_threads": torch.get_num_threads(), "gpu": torch.cuda.is_available()}
+
+
+def _read_lines(path: str) -> list[str]:
+    try:
+        with open(path) as file:
+            return file.readlines()
+    except OSError:
+        return []
 
 
 def _train_flops_per_step(model: torch.nn.Module, data, batch_size: int) -> float:
@@ -134,12 +161,19 @@ def _train_flops_per_step(model: torch.nn.Module, data, batch_size: int) -> floa
     return 3.0 * flops
 
 
-def run_bench(quick: bool = False) -> dict[str, Any]:
-    steps, repeats = (40, 2) if quick else (100, 3)  # enough steps that one-off setup (buffers) is amortised as in a task
-    predictor_name, model, data = _setup(quick)
+def run_bench(quick: bool = False, predictor: str | None = None, steps: int | None = None) -> dict[str, Any]:
+    """Every key of CLI_CONTRACT.md's benchmark result, plus the absolute figures behind the ratios.
+
+    ``predictor`` (default: the paper's ``lstm_grid``, random weights) and ``steps`` per measurement
+    (default 30 quick, 100 full: enough that one-off setup is amortised as in a task) are for tests.
+    """
+    default_steps, repeats = (30, 2) if quick else (100, 3)
+    steps = steps or default_steps
+    predictor_name, model, data = _setup(quick, predictor)
     config = TrainConfig(steps=steps, eval_every=0)
     result: dict[str, Any] = {"predictor": predictor_name, "examples": len(data), "steps": steps,
-                              "threads": torch.get_num_threads()}
+                              "machine": machine(), "absolute": {}}
+    absolute = result["absolute"]
 
     initial = {k: v.clone() for k, v in model.state_dict().items()}
 
@@ -153,28 +187,46 @@ def run_bench(quick: bool = False) -> dict[str, Any]:
         model.load_state_dict(initial)
         return _timed(lambda: bare_loop(model, data, steps, config))
 
-    result["trainer_vs_bare_loop"] = _alternate(trainer_run, bare_run, repeats)
+    trainer_s, bare_s = _alternate(trainer_run, bare_run, repeats)
+    result["trainer_vs_bare_loop"] = trainer_s / bare_s
+    absolute |= {"trainer_step_ms": 1e3 * trainer_s / steps, "bare_loop_step_ms": 1e3 * bare_s / steps}
 
-    vanilla_step, _ = _strategy_step_times(model, data, "vanilla", steps, config)
+    # each strategy against a vanilla run just before it, so that drifts of the machine cancel
+    vanilla_steps = []
     for name in ("ewc", "si", "coreset"):
         key = f"{name}_step_vs_vanilla"
         if name not in registry.names("strategies"):
             result[key] = None
             continue
         model.load_state_dict(initial)
+        vanilla_step, _ = _strategy_step_times(model, data, "vanilla", steps, config, first_steps=5)
+        model.load_state_dict(initial)
         step, consolidation = _strategy_step_times(model, data, name, steps, config)
+        vanilla_steps.append(vanilla_step)
         result[key] = step / vanilla_step
+        absolute[f"{name}_step_ms"] = 1e3 * step
         if name == "ewc":
             epoch = vanilla_step * len(data) / config.batch_size
             result["fisher_vs_epoch"] = consolidation / epoch
+            absolute |= {"fisher_s": consolidation, "epoch_s": epoch}
     result.setdefault("fisher_vs_epoch", None)
+    vanilla_step = statistics.median(vanilla_steps) if vanilla_steps else trainer_s / steps
+    absolute["vanilla_step_ms"] = 1e3 * vanilla_step
 
-    paper_steps, task_length = 250, 200.0
-    result["adapt_realtime_factor"] = vanilla_step * paper_steps / task_length
+    paper_steps, task_length = TrainConfig().steps, 200.0
+    if quick:  # estimated from the step time
+        adapt_s = vanilla_step * paper_steps
+    else:  # measured: one task's adaptation at the default budget
+        model.load_state_dict(initial)
+        trainer = Trainer(model, plugin_manager(build_strategies("vanilla")).hook,
+                          TrainConfig(steps=paper_steps, eval_every=0), generator=torch.Generator().manual_seed(0))
+        adapt_s = _timed(lambda: trainer.adapt(TaskInfo(0, "bench", 1, steps=paper_steps), data))
+    result["adapt_realtime_factor"] = adapt_s / task_length
+    absolute |= {"adapt_s": adapt_s, "adapt_measured": not quick}
     flops = _train_flops_per_step(model, data, config.batch_size)
     peak = _matmul_flops_per_s()
     result["train_flops_fraction_of_peak"] = (flops / vanilla_step) / peak
-    result["matmul_gflops"] = peak / 1e9
+    absolute |= {"matmul_gflops": peak / 1e9, "train_gflops": flops / vanilla_step / 1e9}
 
     try:
         from scl_framework.simulation.bench import sim_realtime_factor
@@ -189,4 +241,6 @@ def run_bench(quick: bool = False) -> dict[str, Any]:
         result["predict_latency_ms"] = None
     else:
         result["predict_latency_ms"] = predict_latency_ms(quick=quick)
+        if not quick:
+            absolute["predict_latency_ms_idle"] = predict_latency_ms(adapting=False)
     return result
