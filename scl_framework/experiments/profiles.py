@@ -4,7 +4,7 @@
 per environment, every example of a track (stride 1), the authors' driver's
 250 optimiser steps per task, evaluated every 50). EWC's importances, the mean
 of per-example squared gradients over the task's ~5,800 examples, are estimated
-on 1,000 of them drawn at random (seeded): over all of them they cost ~2.5 min
+on 1,000 of them drawn at random (seeded): over all of them they would cost ~2.5 min
 per task on one core, as much as the rest of the cell, for an estimate of a
 mean over windows that overlap 29 steps in 30.
 
