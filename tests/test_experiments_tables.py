@@ -88,3 +88,17 @@ def test_parent_metric_names_are_valid_for_mlflow():
     name = metric_name({"order": "square,obstacle,hall", "method": "si+coreset", "agents": 6}, "forgotten_ade")
     assert name == "square-obstacle-hall/si_coreset-6/forgotten_ade"
     assert re.fullmatch(r"[\w\-. :/]+", name)
+
+
+def test_comparison_with_the_paper_puts_our_row_beside_its_row():
+    from scl_framework.experiments.paper import PAPER_ROWS, comparison_markdown
+
+    ours = {"order": "obstacle,hall,square", "method": "scl", "agents": 6, "forgotten_ade": 0.10,
+            "seq_end_ade": 0.30, "forgotten_fde": 0.20, "seq_end_fde": 0.50}
+    assert PAPER_ROWS[("obstacle,hall,square", "scl")] == {"forgotten_ade": 0.04, "seq_end_ade": 0.17,
+                                                           "forgotten_fde": 0.08, "seq_end_fde": 0.36}
+    text = comparison_markdown([ours, {**ours, "agents": 10}, {**ours, "method": "si"}], default_agents=6)
+    (line,) = [l for l in text.splitlines() if "SCL" in l]
+    assert line.startswith("| obstacle → hall → square | SCL | +0.10 / +0.04 / +0.06 | 0.30 / 0.17 / +0.13 |")
+    assert len(text.splitlines()) == 3  # head, rule, one row: the dense and the SI rows are not in the paper
+    assert "No (order, method)" in comparison_markdown([{**ours, "order": "synthetic,synthetic"}], 6)

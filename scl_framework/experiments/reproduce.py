@@ -23,7 +23,7 @@ from typing import Any
 from scl_framework import registry
 from scl_framework.commands._common import write_json
 from scl_framework.errors import UserError
-from scl_framework.experiments import plots, summary, tables
+from scl_framework.experiments import paper, plots, summary, tables
 from scl_framework.experiments.backends import BACKENDS, run_cells
 from scl_framework.experiments.cell import CellSpec
 from scl_framework.experiments.grid import METHODS, ORDERS, build_cells
@@ -32,7 +32,8 @@ from scl_framework.experiments.progress import GridProgress
 from scl_framework.experiments.store import CellStore
 from scl_framework.plugin_manager import build_environment, strategy_parts
 
-OUTPUTS = ("table.md", "table.tex", "significance.md", "square_curve.png", "trajectories.png", "reproduction.json")
+OUTPUTS = ("table.md", "table.tex", "paper_comparison.md", "significance.md", "square_curve.png", "trajectories.png",
+           "reproduction.json")
 
 
 @dataclass
@@ -152,6 +153,7 @@ def reproduce(job: Reproduction) -> dict[str, Any]:
     (out / "table.md").write_text(tables.markdown_table(rows, agents))
     (out / "table.tex").write_text(tables.latex_table(rows, agents))
     (out / "significance.md").write_text(tables.significance_markdown(tests))
+    (out / "paper_comparison.md").write_text(paper.comparison_markdown(rows, agents))
     plots.square_curve(results, str(out / "square_curve.png"))
     plots.trajectories(results, str(out / "trajectories.png"))
     write_json(out / "reproduction.json", data)

@@ -1,0 +1,50 @@
+"""The paper's own numbers, and a table of ours beside them.
+
+``PAPER_ROWS`` is the paper's Table orders-sim (means only; metres), copied
+from ``scl_paper.tex``: per (order, method), forgotten and seq-end ADE / FDE.
+:func:`comparison_markdown` writes, per order and method of a reproduction
+that the paper also reports, our value, the paper's, and the difference, so
+agreement and disagreement are read off one table instead of two.
+"""
+from __future__ import annotations
+
+from typing import Any, Sequence
+
+from scl_framework.experiments.tables import LABELS
+
+ORDER_KEYS = ("square,obstacle,hall", "obstacle,square,hall", "hall,obstacle,square", "obstacle,hall,square")
+
+# (forgotten ADE, seq-end ADE, forgotten FDE, seq-end FDE) per order, in ORDER_KEYS' order
+_TABLE: dict[str, tuple[tuple[float, float, float, float], ...]] = {
+    "cv": ((0.00, 1.12, 0.00, 1.09), (0.00, 1.25, 0.00, 1.10), (0.00, 1.12, 0.00, 1.16), (0.00, 1.26, 0.00, 1.24)),
+    "vanilla": ((0.12, 0.21, 0.31, 0.49), (0.10, 0.21, 0.27, 0.47), (0.20, 0.27, 0.51, 0.62),
+                (0.18, 0.26, 0.52, 0.63)),
+    "ewc": ((0.10, 0.19, 0.28, 0.46), (0.05, 0.17, 0.12, 0.37), (0.12, 0.22, 0.33, 0.51), (0.10, 0.21, 0.27, 0.48)),
+    "coreset": ((0.03, 0.16, 0.09, 0.36), (0.05, 0.17, 0.12, 0.38), (0.03, 0.17, 0.08, 0.36),
+                (0.04, 0.19, 0.12, 0.40)),
+    "scl": ((0.02, 0.16, 0.07, 0.36), (0.01, 0.15, 0.04, 0.34), (0.03, 0.17, 0.07, 0.37), (0.04, 0.17, 0.08, 0.36)),
+}
+KEYS = ("forgotten_ade", "seq_end_ade", "forgotten_fde", "seq_end_fde")
+
+PAPER_ROWS: dict[tuple[str, str], dict[str, float]] = {
+    (order, method): dict(zip(KEYS, values))
+    for method, per_order in _TABLE.items() for order, values in zip(ORDER_KEYS, per_order)
+}
+"""``PAPER_ROWS[(order, method)]["forgotten_ade"]`` etc., for the paper's default density (6)."""
+
+
+def comparison_markdown(rows: Sequence[dict[str, Any]], default_agents: int) -> str:
+    """Our row beside the paper's for every (order, method) both have, at the default density."""
+    head = ["order", "method"] + [f"{key.replace('_', ' ')} (ours / paper / diff)" for key in KEYS]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for row in rows:
+        paper = PAPER_ROWS.get((row["order"], row["method"]))
+        if paper is None or row["agents"] != default_agents:
+            continue
+        values = [f"{row[key]:+.2f} / {paper[key]:+.2f} / {row[key] - paper[key]:+.2f}" if key.startswith("forgotten")
+                  else f"{row[key]:.2f} / {paper[key]:.2f} / {row[key] - paper[key]:+.2f}" for key in KEYS]
+        lines.append("| " + " | ".join([row["order"].replace(",", " → "), LABELS.get(row["method"], row["method"]),
+                                        *values]) + " |")
+    if len(lines) == 2:
+        return "No (order, method) of this reproduction is in the paper's table.\n"
+    return "\n".join(lines) + "\n"
