@@ -66,15 +66,31 @@ class _Network(nn.Module):
         ego_vel = rotate_torch(vel, cos, -sin)
         ego_in = torch.cat([ego_vel, rotate_torch(previous, cos, -sin)], dim=-1)
         out, new = {}, {}
-        out["ego"], new["ego"] = self.ego(ego_in, states.get("ego"))
-        out["grid"], new["grid"] = self.grid(grid, states.get("grid"))
-        out["social"], new["social"] = self.social(social.flatten(-2), states.get("social"))
-        joint, new["joint"] = self.joint(torch.cat([out["ego"], out["grid"], out["social"]], -1),
-                                         states.get("joint"))
+        out["ego"], new["ego"] = self._stream("ego", ego_in, states.get("ego"))
+        out["grid"], new["grid"] = self._stream("grid", grid, states.get("grid"))
+        out["social"], new["social"] = self._stream("social", social.flatten(-2), states.get("social"))
+        joint, new["joint"] = self._stream("joint", torch.cat([out["ego"], out["grid"], out["social"]], -1),
+                                           states.get("joint"))
         pred = self.head(joint).unflatten(-1, (self.horizon, 2))  # ego frame [..., T, H, 2]
         if self.residual:
             pred = pred + ego_vel.unsqueeze(-2)
         return rotate_torch(pred, cos.unsqueeze(-1), sin.unsqueeze(-1)), new
+
+    def _stream(self, name: str, x: torch.Tensor, state: tuple[torch.Tensor, torch.Tensor] | None
+                ) -> tuple[torch.Tensor, tuple[torch.Tensor, torch.Tensor]]:
+        """One stream's LSTM on ``x`` [n, T, in] from ``state`` ([1, n, hidden] h and c).
+
+        A single step without autograd (streaming inference) runs ``torch.lstm_cell`` on
+        the same weights: the same cell, ~20% faster than ``nn.LSTM``'s oneDNN layer for
+        a batch of 20 pedestrians (equal to float rounding, ~1e-7).
+        """
+        lstm = getattr(self, name)
+        if (state is None or x.dim() != 3 or x.shape[1] != 1 or torch.is_grad_enabled()
+                or not isinstance(lstm, nn.LSTM)):
+            return lstm(x, state)
+        h, c = torch.lstm_cell(x[:, 0], (state[0][0], state[1][0]), lstm.weight_ih_l0, lstm.weight_hh_l0,
+                               lstm.bias_ih_l0, lstm.bias_hh_l0)
+        return h.unsqueeze(1), (h.unsqueeze(0), c.unsqueeze(0))
 
 
 def _read_checkpoint(checkpoint: str | Path) -> dict[str, Any]:

@@ -23,7 +23,7 @@ Streams are imperfect; each defect has a defined outcome, counted in
 """
 from __future__ import annotations
 
-from collections import Counter, deque
+from collections import Counter
 from dataclasses import dataclass, field
 from typing import Iterable, Sequence
 
@@ -51,9 +51,34 @@ def clean_frame(frame: Frame, stats: Counter) -> Frame:
 
 @dataclass
 class _Track:
-    steps: deque
+    """One pedestrian's rolling buffer of its last ``t_buff`` steps of inputs.
+
+    Each input is a ring of ``2 t_buff`` rows in which every step is written twice
+    (at ``i`` and ``i + t_buff``), so the last ``t_buff`` steps are always one
+    contiguous slice: an example is a few slice copies, not a stack of step rows.
+    """
+
+    t_buff: int
     last_position: np.ndarray
     length: int = 0
+    rings: dict[str, np.ndarray] = field(default_factory=dict)
+
+    def append(self, step: dict[str, np.ndarray]) -> None:
+        """Add one step's inputs (the same keys, shapes and dtypes at every step)."""
+        if not self.rings:
+            self.rings = {key: np.empty((2 * self.t_buff, *np.shape(value)), np.asarray(value).dtype)
+                          for key, value in step.items()}
+        slot = self.length % self.t_buff
+        for key, value in step.items():
+            ring = self.rings[key]
+            ring[slot] = ring[slot + self.t_buff] = value
+        self.length += 1
+
+    def window(self) -> dict[str, np.ndarray]:
+        """The last ``min(length, t_buff)`` steps of each input, oldest first (views into the rings)."""
+        end = (self.length - 1) % self.t_buff + 1 + self.t_buff
+        start = end - min(self.length, self.t_buff)
+        return {key: ring[start:end] for key, ring in self.rings.items()}
 
 
 @dataclass
@@ -75,6 +100,8 @@ class TaskAggregator:
         self._tracks: dict[int, _Track] = {}
         self._examples: list[dict] = []
         self._last_time: float | None = None
+        self._future = np.arange(self.t_tbptt)[:, None] + np.arange(1, self.t_pred + 1)[None, :]
+        """[t_tbptt, t_pred] window rows of the targets: step k's target is velocities k + 1 ... k + t_pred."""
 
     @property
     def t_buff(self) -> int:
@@ -100,10 +127,9 @@ class TaskAggregator:
         for row, agent in enumerate(frame.ids.tolist()):
             track = self._tracks.get(agent)
             if track is None:
-                track = self._tracks[agent] = _Track(deque(maxlen=self.t_buff), frame.positions[row])
-            track.steps.append({key: value[row] for key, value in flat.items()})
+                track = self._tracks[agent] = _Track(self.t_buff, frame.positions[row])
+            track.append({key: value[row] for key, value in flat.items()})
             track.last_position = frame.positions[row]
-            track.length += 1
             if track.length >= self.t_buff and (track.length - self.t_buff) % self.stride == 0:
                 self._examples.append(self._window(track, agent, frame.time))
         return len(self._examples) - before
@@ -151,13 +177,10 @@ class TaskAggregator:
         return Frame(frame.time, frame.ids[keep], frame.positions[keep], frame.velocities[keep], frame.occupancy)
 
     def _window(self, track: _Track, agent: int, time: float) -> dict:
-        steps = list(track.steps)
-        T, H = self.t_tbptt, self.t_pred
-        obs = {key: np.stack([s[key] for s in steps[:T]]) for key in steps[0]}
-        vel = np.stack([s[_VEL] for s in steps])  # [t_buff, 2]
-        future = np.stack([vel[k + 1:k + 1 + H] for k in range(T)])  # [T, H, 2]
-        example = dict(obs)
-        example[_TARGET] = future.astype(np.float32)
+        steps = track.window()  # [t_buff, ...] per input
+        T = self.t_tbptt
+        example = {key: value[:T].copy() for key, value in steps.items()}
+        example[_TARGET] = steps[_VEL][self._future].astype(np.float32)  # [T, H, 2]
         example[_TASK] = np.int64(self.task_index)
         example[_AGENT] = np.int64(agent)
         example[_TIME] = np.float64(time - (self.t_buff - 1) * self.dt)

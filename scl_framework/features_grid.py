@@ -13,7 +13,11 @@ the map. A frame without a map gives all-free patches.
 :class:`~scl_framework.grid_encoder.GridEncoder` at aggregation time, so
 examples store the 64-d embedding ``("obs", "grid")`` and training never runs
 the encoder. All-free patches (most of them in open spaces) share one cached
-embedding instead of going through the encoder.
+embedding instead of going through the encoder, and a pedestrian with no
+occupied cell within the patch's reach (a summed-area-table test on the map)
+is not even sampled. A pedestrian seen again with the same map, position and
+velocity reuses the previous call's embedding: the live API embeds each
+pedestrian once per frame, for aggregation and serving together.
 """
 from __future__ import annotations
 
@@ -25,6 +29,7 @@ from scl_framework.ego_frame import heading
 from scl_framework.features_social import FRAMES
 from scl_framework.frames import Frame
 from scl_framework.grid_encoder import GridEncoder
+from scl_framework.maps import OccupancyMap
 
 GRID = ("obs", "grid")
 
@@ -41,16 +46,30 @@ class GridPatches:
         centres = (np.arange(self.cells) + 0.5) * (self.extent / self.cells) - self.extent / 2
         # local[row, col] = (ahead, left): columns along the heading, rows to the left
         self._local = np.stack(np.meshgrid(centres, centres, indexing="xy"), axis=-1)  # [cells, cells, 2]
+        self._reach = self.extent / 2 * np.sqrt(2.0)
+        """Half the patch's diagonal: no cell centre is farther from the pedestrian."""
 
     def patches(self, frame: Frame) -> np.ndarray:
         n = len(frame)
+        patches = np.zeros((n, self.cells, self.cells), bool)
         if frame.occupancy is None or n == 0:
-            return np.zeros((n, self.cells, self.cells), bool)
-        angle = heading(frame.velocities) if self.frame == "ego" else np.zeros(n)
+            return patches
+        if self.outside_occupied:
+            sampled = np.ones(n, bool)
+        else:  # a patch without an occupied cell within its reach stays all-free: no sampling
+            sampled = frame.occupancy.any_occupied_near(frame.positions, self._reach)
+        if sampled.any():
+            patches[sampled] = self._sample(frame.positions[sampled], frame.velocities[sampled], frame.occupancy)
+        return patches
+
+    def _sample(self, positions: np.ndarray, velocities: np.ndarray, occupancy: OccupancyMap) -> np.ndarray:
+        """[n, cells, cells] occupancy at the rotated cell centres of each pedestrian's patch."""
+        angle = heading(velocities) if self.frame == "ego" else np.zeros(len(positions))
         c, s = np.cos(angle)[:, None, None], np.sin(angle)[:, None, None]
         u, v = self._local[..., 0], self._local[..., 1]
-        world = np.stack([c * u - s * v, s * u + c * v], axis=-1) + frame.positions[:, None, None, :]
-        return frame.occupancy.is_occupied(world, outside=self.outside_occupied)
+        x = c * u - s * v + positions[:, 0, None, None]
+        y = s * u + c * v + positions[:, 1, None, None]
+        return occupancy.is_occupied_xy(x, y, outside=self.outside_occupied)
 
 
 class GridFeatures:
@@ -63,12 +82,49 @@ class GridFeatures:
         self.patcher = patcher or GridPatches()
         with torch.no_grad():
             self._empty = self.encoder(torch.zeros(1, self.patcher.cells, self.patcher.cells))[0]
+        self._last: tuple[OccupancyMap | None, dict[bytes, torch.Tensor]] = (None, {})
+        """The map and the embeddings by row key of the previous call (see :meth:`embed`)."""
 
     def __call__(self, frame: Frame) -> TensorDict:
+        return TensorDict({GRID: self.embed(frame)}, batch_size=[len(frame)])
+
+    def embed(self, frame: Frame) -> torch.Tensor:
+        """[n, 64] embeddings; rows already embedded by the previous call are reused.
+
+        An embedding is a function of the map, the position and the velocity alone, so a
+        row of the previous call with the same map and the same (bit-identical) position
+        and velocity has it already: the live API embeds every pedestrian once per frame,
+        for the aggregated examples, and serving reuses it.
+        """
+        keys = _row_keys(frame)
+        occupancy, previous = self._last
+        known = previous if occupancy is frame.occupancy else {}
+        missing = np.array([k not in known for k in keys], bool)
+        if missing.all():
+            grid = self._encode(frame)
+        else:
+            grid = torch.stack([known[k] if k in known else self._empty for k in keys])
+            if missing.any():
+                grid[torch.from_numpy(missing)] = self._encode(_rows(frame, missing))
+        self._last = (frame.occupancy, dict(zip(keys, grid.clone())))  # one assignment; a copy the caller cannot edit
+        return grid
+
+    def _encode(self, frame: Frame) -> torch.Tensor:
+        """[n, 64]: the encoder on the occupied patches, the cached embedding for all-free ones."""
         patches = self.patcher.patches(frame)
         grid = self._empty.expand(len(frame), -1).clone()
         busy = patches.reshape(len(frame), -1).any(1)
         if busy.any():
             with torch.no_grad():
                 grid[torch.from_numpy(busy)] = self.encoder(torch.from_numpy(patches[busy].astype(np.float32)))
-        return TensorDict({GRID: grid}, batch_size=[len(frame)])
+        return grid
+
+
+def _row_keys(frame: Frame) -> list[bytes]:
+    """One hashable key per row: its position and velocity, bit for bit."""
+    return [row.tobytes() for row in np.concatenate([frame.positions, frame.velocities], axis=1)]
+
+
+def _rows(frame: Frame, mask: np.ndarray) -> Frame:
+    """The rows of ``frame`` where ``mask`` is true (same time and map)."""
+    return Frame(frame.time, frame.ids[mask], frame.positions[mask], frame.velocities[mask], frame.occupancy)

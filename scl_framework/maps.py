@@ -11,6 +11,7 @@ flip accordingly. Black pixels are occupied (``negate: 0``).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
@@ -58,18 +59,63 @@ class OccupancyMap:
     def world_to_cell(self, points: np.ndarray) -> np.ndarray:
         """[..., 2] world points -> [..., 2] integer (row, col); may lie outside the grid."""
         pts = np.asarray(points, dtype=np.float64)
-        col = np.floor((pts[..., 0] - self.origin[0]) / self.resolution)
-        row = np.floor((pts[..., 1] - self.origin[1]) / self.resolution)
+        row, col = self._cell_floor(pts[..., 0], pts[..., 1])
         return np.stack([row, col], axis=-1).astype(np.int64)
 
     def is_occupied(self, points: np.ndarray, outside: bool = False) -> np.ndarray:
         """Occupancy at [..., 2] world points; points off the map get ``outside``."""
-        cells = self.world_to_cell(points)
+        pts = np.asarray(points, dtype=np.float64)
+        return self.is_occupied_xy(pts[..., 0], pts[..., 1], outside)
+
+    def is_occupied_xy(self, x: np.ndarray, y: np.ndarray, outside: bool = False) -> np.ndarray:
+        """:meth:`is_occupied` at points given as two coordinate arrays of one shape.
+
+        The grid-patch hot path (72 000 points a frame for 20 pedestrians): no [..., 2]
+        stack, no integer cast before the bounds test, one flat gather instead of a
+        masked fancy index.
+        """
+        row, col = self._cell_floor(x, y)
         rows, cols = self.occupied.shape
-        inside = (cells[..., 0] >= 0) & (cells[..., 0] < rows) & (cells[..., 1] >= 0) & (cells[..., 1] < cols)
-        result = np.full(cells.shape[:-1], outside, dtype=bool)
-        result[inside] = self.occupied[cells[..., 0][inside], cells[..., 1][inside]]
-        return result
+        inside = (row >= 0) & (row < rows) & (col >= 0) & (col < cols)
+        flat = np.where(inside, row * cols + col, 0).astype(np.intp)  # exact: integers far below 2**53
+        occupied = self._flat_occupied[flat]
+        return occupied | ~inside if outside else occupied & inside
+
+    def _cell_floor(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(row, col) of the cells holding world points, as floats (floor of the scaled offset)."""
+        return (np.floor((np.asarray(y, np.float64) - self.origin[1]) / self.resolution),
+                np.floor((np.asarray(x, np.float64) - self.origin[0]) / self.resolution))
+
+    def any_occupied_near(self, points: np.ndarray, radius: float) -> np.ndarray:
+        """[n] whether the square of half-side ``radius`` (plus one cell) around each of the
+        [n, 2] ``points`` may hold an occupied cell (never False where one does).
+
+        O(1) per point with a summed-area table, so that a pedestrian in free space skips
+        the sampling of its patch altogether.
+        """
+        pts = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+        finite = np.isfinite(pts).all(1)
+        pts = np.where(finite[:, None], pts, 0.0)
+        rows, cols = self.occupied.shape
+        lo_row, lo_col = self._cell_floor(pts[:, 0] - radius, pts[:, 1] - radius)
+        hi_row, hi_col = self._cell_floor(pts[:, 0] + radius, pts[:, 1] + radius)
+        r0, c0 = (np.clip(v - 1, 0, n).astype(np.intp) for v, n in ((lo_row, rows), (lo_col, cols)))
+        r1, c1 = (np.clip(v + 2, 0, n).astype(np.intp) for v, n in ((hi_row, rows), (hi_col, cols)))
+        table = self._summed_area
+        count = table[r1, c1] - table[r0, c1] - table[r1, c0] + table[r0, c0]
+        return (count > 0) | ~finite  # a non-finite point: unknown, so maybe
+
+    @cached_property
+    def _summed_area(self) -> np.ndarray:
+        """[rows + 1, cols + 1] occupied-cell counts of every [0, r) x [0, c) block (once per map)."""
+        table = np.zeros((self.occupied.shape[0] + 1, self.occupied.shape[1] + 1), np.int64)
+        table[1:, 1:] = self.occupied.cumsum(0, dtype=np.int64).cumsum(1)
+        return table
+
+    @cached_property
+    def _flat_occupied(self) -> np.ndarray:
+        """The grid as one contiguous row-major vector (computed once per map)."""
+        return np.ascontiguousarray(self.occupied).reshape(-1)
 
 
 def _parse_simple_yaml(path: Path) -> dict:

@@ -20,8 +20,19 @@ default: a batch of 20 pedestrians gains nothing from more, and on a loaded
 2-core machine two OpenMP threads made one step ~9x slower, 98 ms against
 11 ms) and the worker trains with ``training_threads`` (1), so an adaptation
 does not take the core the predictions need. Intra-op thread counts are per
-OS thread, so neither setting changes the other's; see
-:mod:`scl_framework.online_bench`.
+OS thread, so neither setting changes the other's. The worker thread also
+runs ``training_nice`` (10) nice levels below the caller (Linux): on the
+2-core development machine shared with another busy process, an
+equal-priority worker made the serving thread wait for a core about as long
+as it computed (p50 23 ms against 10.4 ms niced). The serving model shares
+the learning model's feature extractors, so each pedestrian's occupancy
+patch is sampled and encoded once per frame, for the examples and the
+prediction together. With ``lstm_grid`` and 20 pedestrians one observe +
+predict costs ~10.5 ms of CPU, ~7 of them the LSTM step (its matrix
+products, ~47 M multiply-adds); measured with
+:mod:`scl_framework.online_bench` on that machine, p50 / p99 = 10.4 / 15-19 ms
+idle and 10.6 / 18-19 ms with an adaptation running. Where patches hold
+obstacles (``hall``), encoding them adds ~12 ms a frame (24 / 34 ms).
 
 Input defects never raise: rows with non-finite values or duplicate ids are
 left out of predictions and examples, frames that go back in time or come
@@ -32,6 +43,8 @@ from __future__ import annotations
 
 import copy
 import logging
+import os
+import sys
 import threading
 import time as _time
 from collections import Counter, deque
@@ -65,7 +78,7 @@ class OnlineLearner:
                  strategy_options: dict[str, dict[str, Any]] | None = None, plugins: Sequence[Any] = (),
                  occupancy: OccupancyMap | None = None, checkpoint: str | Path | None = None,
                  t_tbptt: int = 15, t_pred: int = 15, stride: int = 1, serving_threads: int = 1,
-                 training_threads: int = 1, tracking_uri: str = "sqlite:///mlflow.db",
+                 training_threads: int = 1, training_nice: int = 10, tracking_uri: str = "sqlite:///mlflow.db",
                  experiment: str = "scl") -> None:
         torch.manual_seed(seed)
         model = build.build_predictor(predictor, predictor_options) if isinstance(predictor, str) else predictor
@@ -80,6 +93,7 @@ class OnlineLearner:
         self._window = dict(t_tbptt=t_tbptt, t_pred=t_pred, stride=stride)
         self._occupancy = occupancy
         self._serving_threads, self._training_threads = serving_threads, training_threads
+        self._training_nice = training_nice
         self._checkpoint = Path(checkpoint) if checkpoint is not None else None
         self.tasks_learned = 0
         """Tasks whose adaptation ended (successfully or rolled back): the stream position."""
@@ -95,7 +109,8 @@ class OnlineLearner:
         self._lock = threading.Lock()  # guards the serving model's replacement
         self._pending: list[Future] = []
         self._queued: tuple[Future, int, Any] | None = None  # the latest task handed to the worker
-        self._worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="scl-adapt")
+        self._worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="scl-adapt",
+                                          initializer=self._lower_worker_priority)
         self._closed = False
         name = predictor if isinstance(predictor, str) else type(predictor).__name__
         self.run_info: dict[str, Any] = {}
@@ -238,10 +253,31 @@ class OnlineLearner:
 
     @staticmethod
     def _frozen_copy(model: torch.nn.Module) -> torch.nn.Module:
-        frozen = copy.deepcopy(model).eval()
+        """A frozen deep copy of ``model`` that shares its feature extractors.
+
+        Extractors hold no trained parameters (the grid encoder is frozen), and sharing
+        them lets serving reuse the grid embeddings the aggregator computed for the same
+        frame (see :meth:`~scl_framework.features_grid.GridFeatures.embed`).
+        """
+        shared = {id(extractor): extractor for extractor in model.feature_extractors()}
+        frozen = copy.deepcopy(model, shared).eval()
         for parameter in frozen.parameters():
             parameter.requires_grad_(False)
         return frozen
+
+    def _lower_worker_priority(self) -> None:
+        """Raise the worker thread's niceness by ``training_nice`` (Linux; runs once in the worker).
+
+        On a machine with more runnable threads than cores, an equal-priority worker takes
+        half of the serving thread's core and doubles the prediction latency; niced, it
+        gets the CPU the predictions leave. Linux nice values are per thread.
+        """
+        if self._training_nice > 0 and sys.platform.startswith("linux"):
+            try:
+                tid = threading.get_native_id()
+                os.setpriority(os.PRIO_PROCESS, tid, os.getpriority(os.PRIO_PROCESS, tid) + self._training_nice)
+            except OSError as exc:
+                log.warning("could not lower the adaptation thread's priority: %s", exc)
 
     def _adapt(self, index: int, examples) -> bool:
         """Learn one task on the learning model; publish it if it is sound. Runs in the worker."""

@@ -45,8 +45,10 @@ class StreamingPredictor:
             if known.any():
                 state[torch.from_numpy(np.flatnonzero(known))] = self._state[torch.from_numpy(order[slot[known]])]
         was_training = self.predictor.training
-        self.predictor.eval()
+        if was_training:  # a recursive train()/eval() costs ~0.5 ms: only when needed
+            self.predictor.eval()
         pred, new_state = self.predictor.step(obs, state)
-        self.predictor.train(was_training)
+        if was_training:
+            self.predictor.train()
         self._ids, self._state = frame.ids.copy(), new_state
         return pred

@@ -42,6 +42,17 @@ def test_stride_and_window_count():
         np.testing.assert_allclose(np.diff(starts), stride * DT, atol=1e-9)
 
 
+def test_windows_stay_exact_when_the_rolling_buffer_wraps_around():
+    T, H, steps = 4, 3, 5 * (4 + 3) + 2
+    td = aggregate(ramp_stream(steps), t_tbptt=T, t_pred=H)
+    vel = np.array([[0.01 * k + 0.7, 0.02 * k] for k in range(steps)], dtype=np.float32)
+    assert len(td) == steps - (T + H) + 1
+    for start in range(len(td)):
+        assert np.array_equal(td[schema.OBS_VEL][start].numpy(), vel[start:start + T])
+        for k in range(T):
+            assert np.array_equal(td[schema.TARGET_VEL][start, k].numpy(), vel[start + k + 1:start + k + 1 + H])
+
+
 def test_only_complete_windows_of_appearing_and_disappearing_pedestrians():
     T, H = 3, 2
     frames = []

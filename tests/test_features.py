@@ -81,3 +81,64 @@ def test_grid_features_encode_busy_patches_and_cache_empty_ones():
 def test_random_maps_have_obstacles_and_free_space():
     occupied = random_map(np.random.default_rng(3)).occupied
     assert 0 < occupied.mean() < 1
+
+
+def reference_patches(patcher, f):
+    """Every cell centre rotated and looked up one by one in the map: what the patches must equal."""
+    from scl_framework.ego_frame import heading
+    angle = heading(f.velocities) if patcher.frame == "ego" else np.zeros(len(f))
+    c, s = np.cos(angle)[:, None, None], np.sin(angle)[:, None, None]
+    u, v = patcher._local[..., 0], patcher._local[..., 1]
+    world = np.stack([c * u - s * v, s * u + c * v], axis=-1) + f.positions[:, None, None, :]
+    cells = f.occupancy.world_to_cell(world)
+    rows, cols = f.occupancy.shape
+    out = np.full(world.shape[:-1], patcher.outside_occupied)
+    for index in np.ndindex(*out.shape):
+        r, k = cells[index]
+        if 0 <= r < rows and 0 <= k < cols:
+            out[index] = f.occupancy.occupied[r, k]
+    return out
+
+
+@pytest.mark.parametrize("outside_occupied", [False, True])
+@pytest.mark.parametrize("grid_frame", ["ego", "world"])
+def test_grid_patches_equal_the_cell_by_cell_lookup(outside_occupied, grid_frame):
+    rng = np.random.default_rng(5)
+    occupancy = OccupancyMap(random_map(rng, size_m=24.0).occupied, 0.1, (-12.0, -12.0))
+    positions = np.concatenate([rng.uniform(-16, 16, (10, 2)),  # in the open, by walls, off the map
+                                [[0.0, 0.0], [40.0, 40.0], [-11.95, 11.95]]])
+    velocities = np.concatenate([rng.normal(0, 1, (10, 2)), [[0.05, 0.0], [1.0, 1.0], [0.0, -1.0]]])
+    patcher = GridPatches(cells=20, frame=grid_frame, outside_occupied=outside_occupied)
+    f = frame(positions, velocities, occupancy)
+    assert np.array_equal(patcher.patches(f), reference_patches(patcher, f))
+
+
+def test_any_occupied_near_never_misses_an_occupied_cell():
+    rng = np.random.default_rng(1)
+    occupancy = random_map(rng, size_m=12.0)
+    points = np.concatenate([rng.uniform(-3, 15, (200, 2)), [[np.nan, 1.0]]])
+    near = occupancy.any_occupied_near(points, 1.0)
+    assert near[-1]  # unknown: maybe
+    for point, flagged in zip(points[:-1], near[:-1]):
+        offsets = np.stack(np.meshgrid(np.linspace(-1, 1, 41), np.linspace(-1, 1, 41)), -1).reshape(-1, 2)
+        assert flagged or not occupancy.is_occupied(point + offsets).any()
+
+
+def test_grid_features_reuse_the_previous_rows_exactly():
+    torch.manual_seed(0)
+    encoder = GridEncoder()
+    f = frame([[0, 0], [-9, 9], [1, 0.5], [2.5, -0.2]], [[1, 0], [1, 0], [0, 1], [-1, 0.3]], wall_map())
+    fresh = GridFeatures(encoder).embed(f)
+    features = GridFeatures(encoder)
+    assert torch.equal(features.embed(f), fresh)
+    assert torch.equal(features.embed(f), fresh)  # every row reused: the very same values
+    moved = Frame(0.0, f.ids, f.positions + 0.5, f.velocities, f.occupancy)
+    assert torch.equal(features.embed(moved), GridFeatures(encoder).embed(moved))
+    other_map = Frame(0.0, f.ids, f.positions, f.velocities, OccupancyMap(np.zeros((10, 10), bool), 0.1))
+    assert torch.equal(features.embed(other_map), GridFeatures(encoder).embed(other_map))  # not reused
+    # rows 0 and 2 reused, 1 and 3 encoded in a batch of their own: the conv encoder's
+    # result depends on the batch at float rounding only
+    subset = Frame(0.0, f.ids[[0, 2]], f.positions[[0, 2]], f.velocities[[0, 2]], f.occupancy)
+    reused = features.embed(subset)
+    assert torch.equal(features.embed(f)[[0, 2]], reused)
+    assert torch.allclose(features.embed(f), fresh, atol=1e-6)

@@ -78,6 +78,22 @@ def test_streaming_steps_equal_the_window_forward():
         assert torch.allclose(pred, window[:, t], atol=1e-5)
 
 
+
+def test_inference_steps_on_lstm_cells_equal_the_lstm_layers():
+    """Without autograd a step runs torch.lstm_cell (faster); with it, nn.LSTM: the same cell."""
+    torch.manual_seed(3)
+    model = perturbed(LSTMGrid(None, **SMALL)).eval()
+    td = batch(B=4, T=5)
+    layer_state = cell_state = None
+    for t in range(5):
+        obs = td[:, t].exclude("target")
+        layer_pred, layer_state = model.step(obs, layer_state)
+        with torch.no_grad():
+            cell_pred, cell_state = model.step(obs, cell_state)
+        assert torch.allclose(cell_pred, layer_pred, atol=1e-6)
+        assert all(torch.allclose(cell_state.get(k), layer_state.get(k), atol=1e-6) for k in layer_state.keys())
+
+
 @pytest.fixture
 def one_thread():
     """Tiny models run faster on one thread, and far faster on a busy machine."""

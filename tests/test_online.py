@@ -224,6 +224,45 @@ def test_latency_bench_measures_while_an_adaptation_runs():
     assert set(figures) == {"p50", "p99", "n"} and figures["n"] > 0 and 0 < figures["p50"] <= figures["p99"]
 
 
+def test_serving_reuses_the_aggregated_grid_features_and_predicts_exactly_as_alone():
+    """Serving shares the aggregator's extractors (the grid is embedded once a frame): same predictions."""
+    import copy
+    from collections import Counter
+
+    from scl_framework.aggregation import clean_frame
+    from scl_framework.streaming import StreamingPredictor
+
+    env = build_environment("hall", agents=6, seed=1)
+    tiny = {"checkpoint": None, "ego": 4, "grid": 4, "social": 4, "joint": 8, "head": 8, "residual": False}
+    with OnlineLearner("lstm_grid", predictor_options=tiny, task_length=1000, occupancy=env.occupancy,
+                       train=TrainConfig(steps=1, eval_every=0)) as learner:
+        shared = learner.model.feature_extractors()
+        assert all(a is b for a, b in zip(shared, learner._trainer.model.feature_extractors()))
+        alone = StreamingPredictor(copy.deepcopy(learner.model))  # its own extractors
+        assert all(a is not b for a, b in zip(shared, alone.predictor.feature_extractors()))
+        for frame in env.frames(6.0):
+            learner.observe(frame)
+            frame = clean_frame(Frame(frame.time, frame.ids, frame.positions, frame.velocities, env.occupancy),
+                                Counter())
+            velocity = alone(frame).double().numpy()
+            expected = frame.positions[:, None, :] + np.cumsum(velocity, axis=1) * DT
+            predicted = learner.predict()
+            assert all(np.array_equal(predicted[i], expected[row]) for row, i in enumerate(frame.ids.tolist()))
+
+
+def test_the_adaptation_thread_runs_niced_on_linux():
+    import os
+    import sys
+
+    if not sys.platform.startswith("linux"):
+        pytest.skip("per-thread nice values are a Linux feature")
+    def nice():
+        return os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
+
+    with OnlineLearner(task_length=1000, training_nice=3, **TINY) as learner:
+        assert learner._worker.submit(nice).result() == min(nice() + 3, 19)
+
+
 def test_simulator_as_live_source_with_the_grid_predictor_and_its_map():
     env = build_environment("square", agents=4, seed=3)
     tiny = {"checkpoint": None, "ego": 4, "grid": 4, "social": 4, "joint": 8, "head": 8}
