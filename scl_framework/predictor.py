@@ -12,7 +12,9 @@ Besides ``forward`` a predictor provides:
   (beyond position and velocity), used by the task aggregator;
 - ``vmappable()``: a module with the *same parameters* whose forward works
   under ``torch.func.vmap`` (for per-example gradients; ``nn.LSTM`` does not
-  vectorise in torch 2.13, an LSTM written with Linear layers does);
+  vectorise in torch 2.13, an LSTM written with Linear layers does); a twin
+  made of ``nn.Linear`` and ``LoopLSTM`` modules also gets the faster
+  activations path of :mod:`scl_framework.per_example`;
 - ``step(obs, state)``: one step of streaming inference for n tracked
   pedestrians (obs [n]), returning ([n, H, 2] velocities, new state [n] or None);
   the per-track bookkeeping of states lives in :mod:`scl_framework.streaming`.

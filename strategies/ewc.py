@@ -14,10 +14,13 @@ authors' code squared the gradient of the task's mean loss instead). The pair
 Scale: the paper writes the Fisher of log f. With L_pred the squared velocity
 error, log f of a Gaussian of variance 1/2 per output is -L_pred + const, so the
 empirical Fisher of the L_pred gradient *is* that Fisher (another variance only
-rescales lambda). The per-example gradients come from ``torch.func.vmap`` over
-the predictor's vmappable twin, in chunks (see :mod:`scl_framework.per_example`).
-They cost a few training epochs of the task; ``fisher_examples`` estimates the
-mean on that many examples drawn at random (seeded) instead of all of them.
+rescales lambda). The per-example gradients come from one batched forward and
+backward per chunk of examples, as products of the recorded inputs and output
+gradients of the predictor's linear maps (its vmappable twin; other models use
+``torch.func.vmap``, see :mod:`scl_framework.per_example`). They cost about 1.4
+training epochs of the task (``scl bench``'s ``fisher_vs_epoch``);
+``fisher_examples`` estimates the mean on that many examples drawn at random
+(seeded) instead of all of them.
 
 Modes:
 

@@ -96,10 +96,16 @@ def test_vmap_over_the_twin_equals_a_per_example_loop():
 
 
 class NotVmappable(Linear):
+    """A forward vmap cannot run, with a parameter outside linear maps (no activations path either)."""
+
+    def __init__(self, dim: int) -> None:
+        super().__init__(dim)
+        self.scale = nn.Parameter(torch.ones(()))
+
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if x.sum().item() > 1e9:  # data-dependent control flow: vmap cannot run it
             return x
-        return super().forward(x)
+        return self.scale * super().forward(x)
 
 
 def test_auto_falls_back_to_the_loop_for_a_forward_that_does_not_vmap():
