@@ -21,18 +21,19 @@ default: a batch of 20 pedestrians gains nothing from more, and on a loaded
 11 ms) and the worker trains with ``training_threads`` (1), so an adaptation
 does not take the core the predictions need. Intra-op thread counts are per
 OS thread, so neither setting changes the other's. The worker thread also
-runs ``training_nice`` (10) nice levels below the caller (Linux): on the
+runs ``training_nice`` (19) nice levels below the caller (Linux): on the
 2-core development machine shared with another busy process, an
 equal-priority worker made the serving thread wait for a core about as long
-as it computed (p50 23 ms against 10.4 ms niced). The serving model shares
-the learning model's feature extractors, so each pedestrian's occupancy
-patch is sampled and encoded once per frame, for the examples and the
-prediction together. With ``lstm_grid`` and 20 pedestrians one observe +
-predict costs ~10.5 ms of CPU, ~7 of them the LSTM step (its matrix
-products, ~47 M multiply-adds); measured with
-:mod:`scl_framework.online_bench` on that machine, p50 / p99 = 10.4 / 15-19 ms
-idle and 10.6 / 18-19 ms with an adaptation running. Where patches hold
-obstacles (``hall``), encoding them adds ~12 ms a frame (24 / 34 ms).
+as it computed (p50 23 ms against 10.4 ms niced; nice 10 still left 1-2 ms of
+run-queue wait a frame, 19 leaves 0.3 ms, and adaptations took as long). The
+serving model shares the learning model's feature extractors, so each
+pedestrian's occupancy patch is sampled and encoded once per frame, for the
+examples and the prediction together. With ``lstm_grid`` and 20 pedestrians
+one observe + predict costs ~9.5 ms of CPU, ~6.5 of them the LSTM step (its
+matrix products, ~47 M multiply-adds, 5.2 ms); measured with
+:mod:`scl_framework.online_bench` on that machine, p50 / p99 = 8.6-10.6 /
+14-18 ms idle and 9.4-11 / 15-19 ms with an adaptation running. Where patches
+hold obstacles (``hall``), encoding them adds ~12 ms a frame (24 / 34 ms).
 
 Input defects never raise: rows with non-finite values or duplicate ids are
 left out of predictions and examples, frames that go back in time or come
@@ -78,7 +79,7 @@ class OnlineLearner:
                  strategy_options: dict[str, dict[str, Any]] | None = None, plugins: Sequence[Any] = (),
                  occupancy: OccupancyMap | None = None, checkpoint: str | Path | None = None,
                  t_tbptt: int = 15, t_pred: int = 15, stride: int = 1, serving_threads: int = 1,
-                 training_threads: int = 1, training_nice: int = 10, tracking_uri: str = "sqlite:///mlflow.db",
+                 training_threads: int = 1, training_nice: int = 19, tracking_uri: str = "sqlite:///mlflow.db",
                  experiment: str = "scl") -> None:
         torch.manual_seed(seed)
         model = build.build_predictor(predictor, predictor_options) if isinstance(predictor, str) else predictor

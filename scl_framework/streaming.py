@@ -37,13 +37,7 @@ class StreamingPredictor:
     @torch.no_grad()
     def __call__(self, frame: Frame) -> torch.Tensor:
         obs = extract(frame, self.predictor.feature_extractors())
-        state = self.predictor.initial_state(obs)
-        if state is not None and self._state is not None and len(self._ids):
-            order = np.argsort(self._ids)
-            slot = np.searchsorted(self._ids, frame.ids, sorter=order).clip(max=len(self._ids) - 1)
-            known = self._ids[order[slot]] == frame.ids
-            if known.any():
-                state[torch.from_numpy(np.flatnonzero(known))] = self._state[torch.from_numpy(order[slot[known]])]
+        state = self._states_for(frame.ids, obs)
         was_training = self.predictor.training
         if was_training:  # a recursive train()/eval() costs ~0.5 ms: only when needed
             self.predictor.eval()
@@ -52,3 +46,21 @@ class StreamingPredictor:
             self.predictor.train()
         self._ids, self._state = frame.ids.copy(), new_state
         return pred
+
+    def _states_for(self, ids: np.ndarray, obs: TensorDictBase) -> TensorDictBase | None:
+        """The states of ``ids`` in their order: kept ones where known, ``initial_state`` elsewhere.
+
+        The same ids in the same order as the last frame (a steady scene) take the kept
+        states as they are instead of gathering them row by row (~0.4 ms).
+        """
+        state = self.predictor.initial_state(obs)
+        if state is None or self._state is None or not len(self._ids):
+            return state
+        if np.array_equal(ids, self._ids) and set(state.keys()) == set(self._state.keys()):
+            return self._state
+        order = np.argsort(self._ids)
+        slot = np.searchsorted(self._ids, ids, sorter=order).clip(max=len(self._ids) - 1)
+        known = self._ids[order[slot]] == ids
+        if known.any():
+            state[torch.from_numpy(np.flatnonzero(known))] = self._state[torch.from_numpy(order[slot[known]])]
+        return state
