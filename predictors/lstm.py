@@ -41,6 +41,11 @@ class VelocityLSTM(Predictor):
         td.set(schema.PRED_VEL, pred)
         return td
 
+    def initial_state(self, obs: TensorDictBase) -> TensorDictBase:
+        """Zero LSTM states for new tracks [n] (without it, streaming would restart every frame)."""
+        n = obs.batch_size[0]
+        return TensorDict({"h": torch.zeros(n, self.hidden), "c": torch.zeros(n, self.hidden)}, batch_size=[n])
+
     def step(self, obs: TensorDictBase, state: TensorDictBase | None):
         vel = obs.get(schema.OBS_VEL).unsqueeze(1)  # [n, 1, 2]
         hc = None if state is None else (state["h"].unsqueeze(0), state["c"].unsqueeze(0))

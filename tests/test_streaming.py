@@ -64,3 +64,20 @@ def test_stateless_predictor_streams_too():
     pred = stream(frame(0.0, [1, 2], [[0, 0], [1, 1]], [[1, 0], [0, 2]]))
     assert pred.shape == (2, 15, 2) and torch.allclose(pred[1, -1], torch.tensor([0.0, 2.0]))
     assert stream(Frame.empty(0.2)).shape == (0, 15, 2)
+
+
+def test_velocity_lstm_carries_its_state_from_frame_to_frame():
+    from scl_framework import schema
+    from scl_framework.predictors.lstm import VelocityLSTM
+    from tensordict import TensorDict
+
+    torch.manual_seed(0)
+    m = VelocityLSTM(hidden=8).eval()
+    velocities = [[[1.0, 0.0]], [[1.0, 0.3]], [[0.6, 0.5]]]
+    stream = StreamingPredictor(m)
+    for i, vel in enumerate(velocities):
+        pred = stream(frame(0.2 * i, [4], [[0.2 * i, 0.0]], vel))
+    window = TensorDict({schema.OBS_VEL: torch.tensor(velocities).transpose(0, 1)}, batch_size=[1])
+    with torch.no_grad():
+        expected = m(window).get(schema.PRED_VEL)[:, -1]  # the whole past through the LSTM
+    torch.testing.assert_close(pred, expected, rtol=1e-5, atol=1e-6)
