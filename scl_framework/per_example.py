@@ -120,9 +120,32 @@ def trainable_parameters(model: torch.nn.Module) -> dict[str, torch.nn.Parameter
 
 def weighted_squared_distance(model: torch.nn.Module, importance: dict[str, torch.Tensor],
                               anchor: dict[str, torch.Tensor]) -> torch.Tensor:
-    """sum over parameters of importance * (theta - anchor)^2: the quadratic penalty of EWC, SI and MAS."""
-    return sum((importance[name] * (p - anchor[name]).pow(2)).sum()
-               for name, p in trainable_parameters(model).items())
+    """sum over parameters of importance * (theta - anchor)^2: the quadratic penalty of EWC, SI and MAS.
+
+    Differentiable in the parameters, through :class:`_WeightedSquaredDistance`."""
+    params = trainable_parameters(model)
+    names = list(params)
+    return _WeightedSquaredDistance.apply([importance[n] for n in names], [anchor[n] for n in names],
+                                          *params.values())
+
+
+class _WeightedSquaredDistance(torch.autograd.Function):
+    """sum_i w_i (theta_i - a_i)^2 over lists of tensors, with the gradient 2 w (theta - a) kept from
+    the forward pass: a few fused passes over the parameters (``torch._foreach_*``) instead of
+    autograd's chain of elementwise ops per parameter. It is called once per optimiser step and
+    made EWC's step ~18 % dearer than Vanilla's as plain autograd."""
+
+    @staticmethod
+    def forward(ctx, weights: list[torch.Tensor], anchors: list[torch.Tensor], *params: torch.Tensor
+                ) -> torch.Tensor:
+        differences = torch._foreach_sub(params, anchors)
+        weighted = torch._foreach_mul(differences, weights)
+        ctx.save_for_backward(*weighted)
+        return torch.stack([torch.dot(w.reshape(-1), d.reshape(-1)) for w, d in zip(weighted, differences)]).sum()
+
+    @staticmethod
+    def backward(ctx, grad_output: torch.Tensor):
+        return (None, None, *torch._foreach_mul(ctx.saved_tensors, 2 * grad_output))
 
 
 def chunk_size(model: torch.nn.Module, budget: int = MEMORY_BUDGET) -> int:
