@@ -21,6 +21,15 @@ def straight_walk(steps: int, agent: int = 0, start=(0.0, 0.0), velocity=(1.0, 0
 
 
 @pytest.fixture
+def one_thread():
+    """One intra-op thread for this test, even if an earlier test (a cell, the bench) changed it."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+@pytest.fixture
 def tracking_uri(tmp_path) -> str:
     return f"sqlite:///{tmp_path / 'mlflow.db'}"
 

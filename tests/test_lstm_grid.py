@@ -94,15 +94,6 @@ def test_inference_steps_on_lstm_cells_equal_the_lstm_layers():
         assert all(torch.allclose(cell_state.get(k), layer_state.get(k), atol=1e-6) for k in layer_state.keys())
 
 
-@pytest.fixture
-def one_thread():
-    """Tiny models run faster on one thread, and far faster on a busy machine."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
-
-
 def test_overfits_a_handful_of_examples(one_thread):
     torch.manual_seed(3)
     model = LSTMGrid(None, **SMALL)

@@ -47,14 +47,6 @@ def assert_same_statistic(fast: dict, looped: dict, rtol: float = 1e-4) -> None:
                                    msg=lambda m: f"{name}: {m}")
 
 
-@pytest.fixture
-def one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
-
-
 def test_activations_path_equals_the_loop_on_a_small_lstm_grid(one_thread):
     torch.manual_seed(0)
     model = perturbed(LSTMGrid(None, **SMALL_GRID))
