@@ -1,5 +1,4 @@
 """Per-id hidden-state bookkeeping of the streaming predictor."""
-import numpy as np
 import torch
 
 from scl_framework.features import extract
