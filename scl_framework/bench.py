@@ -19,7 +19,7 @@ from scl_framework.metrics import prediction_loss
 from scl_framework.plugin_manager import build_predictor, build_strategies, plugin_manager
 from scl_framework.records import TaskInfo
 from scl_framework.tasks import aggregate_task
-from scl_framework.trainer import TrainConfig, Trainer
+from scl_framework.trainer import TrainConfig, Trainer, adam
 
 
 class _StepTimer:
@@ -67,7 +67,7 @@ def _setup(quick: bool, predictor_name: str | None = None):
 def bare_loop(model: torch.nn.Module, data, steps: int, config: TrainConfig, seed: int = 0) -> None:
     """A plain PyTorch loop: the same optimiser steps as the trainer (fused Adam, clipping), nothing else."""
     params = [p for p in model.parameters() if p.requires_grad]
-    optimizer = torch.optim.Adam(params, lr=config.lr, weight_decay=config.weight_decay, fused=True)
+    optimizer = adam(params, config)
     generator = torch.Generator().manual_seed(seed)
     order = torch.randperm(len(data), generator=generator)
     for step in range(steps):

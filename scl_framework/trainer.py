@@ -8,8 +8,8 @@ plugin manager; tracking and progress bars are plugins too. See
 
 Defaults follow the paper and its authors' code: Adam, lr 2e-3, weight decay
 5e-4, gradient-norm clipping 0.5, batches of 20. A fresh optimiser is created
-for every task (torch's fused Adam: the same update in one kernel, ~4x faster
-than the per-parameter loop on CPU, measured in ``scl bench``).
+for every task (torch's fused Adam: the same update in one kernel; on
+``lstm_grid``, 2 threads, 3.3 ms a step against 12.7 ms for the for-loop Adam).
 
 Divergence guard: a step whose loss or gradient is not finite is skipped (the
 parameters and the optimiser stay as they were; ``skipped_steps``). A

@@ -19,8 +19,6 @@ from scl_framework.experiments.cell import CellResult, CellSpec, run_cell
 from scl_framework.experiments.grid import Cell
 from scl_framework.experiments.progress import GridProgress
 
-
-
 OnResult = Callable[[CellResult], None]
 
 

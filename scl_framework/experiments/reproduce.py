@@ -128,8 +128,8 @@ def reproduce(job: Reproduction) -> dict[str, Any]:
     try:
         if pending:
             run_cells(pending, spec, progress, job.backend, workers, job.address, on_result=keep)
-    except BaseException:
-        client.set_terminated(parent_id, "FAILED")
+    except BaseException as error:
+        client.set_terminated(parent_id, "KILLED" if isinstance(error, KeyboardInterrupt) else "FAILED")
         raise
     finally:
         progress.close()
