@@ -35,13 +35,14 @@ class Interrupt(Exception):
     pass
 
 
-def counting_run_cell(monkeypatch, fail_at: int | None = None) -> list:
+def counting_run_cell(monkeypatch, fail_at: int | None = None, before_failing=lambda: None) -> list:
     """Replace the backends' run_cell by one that records its cells (and raises at call ``fail_at``)."""
     calls, real = [], backends.run_cell
 
     def run_cell(cell, *args, **kwargs):
         calls.append(cell)
         if fail_at is not None and len(calls) == fail_at:
+            before_failing()
             raise Interrupt
         return real(cell, *args, **kwargs)
 
@@ -50,9 +51,14 @@ def counting_run_cell(monkeypatch, fail_at: int | None = None) -> list:
 
 
 def test_interrupted_reproduction_resumes_to_the_same_result(tmp_path, tracking, uninterrupted, monkeypatch):
-    calls = counting_run_cell(monkeypatch, fail_at=3)
+    seen_at_failure = []
+    calls = counting_run_cell(monkeypatch, fail_at=3, before_failing=lambda: seen_at_failure.append(
+        json.loads((tmp_path / "cells" / "state.json").read_text())["sessions"]))
     with pytest.raises(Interrupt):
         reproduce(tiny_job(tmp_path, tracking, orders=ORDERS, seeds=2))
+    # recorded before the failure, as a SIGKILL would have left it, not only by the cleanup after it
+    [[session]] = seen_at_failure
+    assert session["cells_run"] == 2 and session["wall_s"] > 0
     state = json.loads((tmp_path / "cells" / "state.json").read_text())
     parent = state["parent_run_id"]
     assert mlflow.MlflowClient(tracking).get_run(parent).info.status == "FAILED"
@@ -98,3 +104,23 @@ def test_incomplete_cell_runs_again_and_corrupt_cell_is_named(tmp_path, tracking
     vanilla_npz.write_bytes(b"not an npz")
     with pytest.raises(UserError, match=vanilla_npz.with_suffix(".json").name):
         reproduce(tiny_job(tmp_path, tracking, orders=ORDERS))
+
+
+def test_report_only_writes_the_finished_cells_outputs_and_runs_nothing(tmp_path, tracking, monkeypatch):
+    with pytest.raises(UserError, match="no reproduction here"):
+        reproduce(tiny_job(tmp_path, tracking, orders=ORDERS, report_only=True))
+    one_seed = reproduce(tiny_job(tmp_path, tracking, orders=ORDERS, seeds=1))
+    client = mlflow.MlflowClient(tracking)
+    experiment = [client.get_experiment_by_name("test-experiments").experiment_id]
+    runs_before = len(client.search_runs(experiment))
+    (tmp_path / "table.md").unlink()
+
+    calls = counting_run_cell(monkeypatch)
+    report = reproduce(tiny_job(tmp_path, tracking, orders=ORDERS, seeds=2, report_only=True))
+    assert calls == []  # the missing seed is not run
+    assert rows(report) == rows(one_seed) and all(r["seeds"] == 1 for r in report["rows"])
+    assert (report["cells_finished"], report["cells_total"]) == (2, 4)
+    assert (tmp_path / "table.md").read_text().startswith("*Partial: 2 of 4 cells finished; each row pools 1 of 2")
+    assert len(client.search_runs(experiment)) == runs_before  # logs nothing
+    with pytest.raises(UserError, match="cannot be combined with --fresh"):
+        reproduce(tiny_job(tmp_path, tracking, orders=ORDERS, report_only=True, fresh=True))

@@ -29,6 +29,8 @@ def add_reproduce_args(parser, out: str = "reproduction") -> None:
     parser.add_argument("--out", default=out, help=f"output directory (default {out})")
     parser.add_argument("--fresh", action="store_true",
                         help="recompute every cell (default: resume from the finished cells in OUT/cells)")
+    parser.add_argument("--report-only", action="store_true",
+                        help="write the outputs from the cells finished so far in OUT/cells and run nothing")
     parser.add_argument("--json", dest="json_out", help="also write the reproduction JSON here")
     parser.add_argument("--tracking-uri", default="sqlite:///mlflow.db",
                         help="MLflow tracking URI (default: sqlite:///mlflow.db in the working directory)")
@@ -46,15 +48,25 @@ def job_from_args(args):
         methods=split_names(args.methods) or list(METHODS), orders=orders, predictor=args.predictor,
         backend=args.backend, address=args.address, workers=args.workers, threads=args.threads,
         tracking_uri=args.tracking_uri, experiment=args.experiment, fresh=args.fresh,
+        report_only=args.report_only,
     )
 
 
-def run(args) -> int:
+def execute(args) -> dict:
+    """Run (or with ``--report-only`` report on) the reproduction of ``args``, print its table and summary."""
     from scl_framework.experiments.reproduce import reproduce
 
     data = reproduce(job_from_args(args))
     write_json(args.json_out, data)
     print((Path(args.out) / "table.md").read_text())
-    print(f"outputs in {args.out}/; {data['wall_s']:.0f} s; MLflow parent run {data['mlflow_parent_run_id']} "
-          f"(experiment {data['experiment']}) in {data['tracking_uri']}")
+    if data.get("report_only"):
+        print(f"outputs in {args.out}/ from {data['cells_finished']} of {data['cells_total']} finished cells")
+    else:
+        print(f"outputs in {args.out}/; {data['wall_s']:.0f} s; MLflow parent run {data['mlflow_parent_run_id']} "
+              f"(experiment {data['experiment']}) in {data['tracking_uri']}")
+    return data
+
+
+def run(args) -> int:
+    execute(args)
     return 0

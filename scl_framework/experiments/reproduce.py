@@ -60,8 +60,13 @@ class Reproduction:
     """Progress bars: None = when stderr is a terminal."""
     fresh: bool = False
     """Discard the finished cells in ``out/cells`` instead of resuming from them."""
+    report_only: bool = False
+    """Write the outputs from the cells finished so far (each row pools the seeds it has) and run
+    nothing: a look at a long reproduction while it runs. Logs nothing to MLflow."""
 
     def validate(self) -> None:
+        if self.report_only and self.fresh:
+            raise UserError("--report-only reads the finished cells; it cannot be combined with --fresh")
         if self.profile not in PROFILES:
             raise UserError(f"unknown profile '{self.profile}'; known: {', '.join(PROFILES)}")
         if self.backend not in BACKENDS:
@@ -104,9 +109,13 @@ def reproduce(job: Reproduction) -> dict[str, Any]:
     run_options = {**profile, **job.run_options,
                    "train": {**profile.get("train", {}), **job.run_options.get("train", {})}}
     cells = build_cells(job.orders, job.methods, job.seeds, job.agents)
+    if job.report_only and not (out / "cells" / "state.json").is_file():
+        raise UserError(f"{out / 'cells'}: no reproduction here to report on; run it first without --report-only")
     store = CellStore(out / "cells", fingerprint(job, run_options), fresh=job.fresh)
     finished = {cell: store.load(cell) for cell in cells}
     pending = [cell for cell in cells if finished[cell] is None]
+    if job.report_only:
+        return _report(job, out, [r for r in finished.values() if r is not None], len(cells), started)
     if len(pending) < len(cells):
         print(f"resuming: {len(cells) - len(pending)} of {len(cells)} cells already finished in {store.directory}"
               " (--fresh recomputes them)", file=sys.stderr)
@@ -125,6 +134,7 @@ def reproduce(job: Reproduction) -> dict[str, Any]:
         store.save(result)
         finished[result.cell] = result
 
+    store.begin_session(started, cells_loaded=len(cells) - len(pending))
     try:
         if pending:
             run_cells(pending, spec, progress, job.backend, workers, job.address, on_result=keep)
@@ -133,30 +143,16 @@ def reproduce(job: Reproduction) -> dict[str, Any]:
         raise
     finally:
         progress.close()
-        store.record_session(time.perf_counter() - started, cells_run=sum(1 for c in pending if finished[c]),
-                             cells_loaded=len(cells) - len(pending))
+        store.end_session()
     shutil.rmtree(store.examples_dir, ignore_errors=True)
     results = [finished[cell] for cell in cells]
 
-    agents = job.agents or default_agents(job.orders[0][0])
-    rows = summary.rows(results, agents)
-    tests = summary.significance(results)
     wall_s = time.perf_counter() - started
-    data = {"rows": rows, "significance": tests, "profile": job.profile, "seeds": job.seeds,
-            "backend": job.backend, "workers": workers, "wall_s": wall_s,
-            "wall_s_all_sessions": store.total_wall_s, "sessions": len(store.state["sessions"]),
-            "cells_wall_s_sum": sum(c.wall_s for c in results),
-            "cells": [{"cell": c.cell.name, "wall_s": c.wall_s, "adapt_s": c.result["timing"]["adapt_s"],
-                       "n_train": c.result["n_train"], "n_val": c.result["n_val"]} for c in results],
-            "mlflow_parent_run_id": parent_id,
-            "tracking_uri": tracking_uri, "experiment": job.experiment}
-    (out / "table.md").write_text(tables.markdown_table(rows, agents))
-    (out / "table.tex").write_text(tables.latex_table(rows, agents))
-    (out / "significance.md").write_text(tables.significance_markdown(tests))
-    (out / "paper_comparison.md").write_text(paper.comparison_markdown(rows, agents))
-    plots.square_curve(results, str(out / "square_curve.png"))
-    plots.trajectories(results, str(out / "trajectories.png"))
-    write_json(out / "reproduction.json", data)
+    data = _write_outputs(job, out, results, {
+        "backend": job.backend, "workers": workers, "wall_s": wall_s,
+        "wall_s_all_sessions": store.total_wall_s, "sessions": len(store.state["sessions"]),
+        "mlflow_parent_run_id": parent_id, "tracking_uri": tracking_uri, "experiment": job.experiment})
+    rows = data["rows"]
 
     client.log_batch(parent_id, params=_params(job, run_options, workers))
     from mlflow.entities import Metric
@@ -171,6 +167,41 @@ def reproduce(job: Reproduction) -> dict[str, Any]:
         if (out / file).is_file():
             client.log_artifact(parent_id, str(out / file))
     client.set_terminated(parent_id, "FINISHED")
+    return data
+
+
+def _write_outputs(job: Reproduction, out: Path, results: list, extra: dict[str, Any]) -> dict[str, Any]:
+    """Tables, significance tests, plots and the reproduction JSON of ``results`` in ``out``."""
+    agents = job.agents or default_agents(job.orders[0][0])
+    rows = summary.rows(results, agents)
+    tests = summary.significance(results)
+    data = {"rows": rows, "significance": tests, "profile": job.profile, "seeds": job.seeds, **extra,
+            "cells_wall_s_sum": sum(c.wall_s for c in results),
+            "cells": [{"cell": c.cell.name, "wall_s": c.wall_s, "adapt_s": c.result["timing"]["adapt_s"],
+                       "n_train": c.result["n_train"], "n_val": c.result["n_val"]} for c in results]}
+    (out / "table.md").write_text(tables.markdown_table(rows, agents))
+    (out / "table.tex").write_text(tables.latex_table(rows, agents))
+    (out / "significance.md").write_text(tables.significance_markdown(tests))
+    (out / "paper_comparison.md").write_text(paper.comparison_markdown(rows, agents))
+    plots.square_curve(results, str(out / "square_curve.png"))
+    plots.trajectories(results, str(out / "trajectories.png"))
+    write_json(out / "reproduction.json", data)
+    return data
+
+
+def _report(job: Reproduction, out: Path, results: list, total: int, started: float) -> dict[str, Any]:
+    """``--report-only``: the outputs of the cells finished so far."""
+    if not results:
+        raise UserError(f"{out / 'cells'}: none of the {total} cells has finished yet; nothing to report")
+    print(f"report only: {len(results)} of {total} cells finished; each row pools the seeds it has "
+          "(its 'seeds')", file=sys.stderr)
+    data = _write_outputs(job, out, results, {"wall_s": time.perf_counter() - started, "report_only": True,
+                                              "cells_finished": len(results), "cells_total": total})
+    seeds = sorted({row["seeds"] for row in data["rows"]})
+    table = out / "table.md"
+    table.write_text(f"*Partial: {len(results)} of {total} cells finished; each row pools "
+                     f"{'-'.join(map(str, dict.fromkeys([seeds[0], seeds[-1]])))} of {job.seeds} seeds.*\n\n"
+                     + table.read_text())
     return data
 
 

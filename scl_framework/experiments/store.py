@@ -9,7 +9,8 @@ configuration loads those cells instead of running them, so an interrupted
 reproduction gives the same outputs as an uninterrupted one. ``state.json``
 holds the configuration's fingerprint (another configuration is refused, not
 mixed in), the MLflow parent run (the resumed reproduction keeps it) and the
-wall time of every session. Loading never unpickles: JSON and ``numpy.load``
+wall time of every session, brought up to date at every finished cell (so a
+session killed even by SIGKILL is recorded up to its last cell). Loading never unpickles: JSON and ``numpy.load``
 with ``allow_pickle=False``.
 """
 from __future__ import annotations
@@ -19,6 +20,7 @@ import json
 import os
 import re
 import shutil
+import time
 from pathlib import Path
 from typing import Any
 
@@ -27,6 +29,11 @@ import numpy as np
 from scl_framework.errors import UserError
 from scl_framework.experiments.cell import CellResult
 from scl_framework.experiments.grid import Cell
+
+
+def _savez(path: Path, arrays: dict[str, np.ndarray]) -> None:
+    with open(path, "wb") as file:  # a file, not a name: numpy would append ".npz" to the temporary name
+        np.savez(file, **arrays)
 
 
 def _write_atomic(path: Path, write) -> None:
@@ -40,6 +47,7 @@ class CellStore:
 
     def __init__(self, directory: str | Path, fingerprint: dict[str, Any], fresh: bool = False) -> None:
         self.directory = Path(directory)
+        self._started: float | None = None
         self.fingerprint = json.loads(json.dumps(fingerprint, sort_keys=True, default=str))
         if fresh and self.directory.exists():
             shutil.rmtree(self.directory)
@@ -76,13 +84,15 @@ class CellStore:
                   for metric, matrix in (("ade", cell_result.after_ade), ("fde", cell_result.after_fde))
                   for i, row in enumerate(matrix) for j, values in enumerate(row)}
         arrays |= {f"trajectory_{key}": values for key, values in cell_result.trajectories.items()}
-        _write_atomic(stem.with_suffix(".npz"), lambda p: np.savez(open(p, "wb"), **arrays))
+        _write_atomic(stem.with_suffix(".npz"), lambda p: _savez(p, arrays))
         cell = cell_result.cell
         record = {"cell": {"order": list(cell.order), "method": cell.method, "seed": cell.seed,
                            "agents": cell.agents},
                   "tasks": len(cell_result.after_ade), "wall_s": cell_result.wall_s,
                   "result": cell_result.result}
         _write_atomic(stem.with_suffix(".json"), lambda p: p.write_text(json.dumps(record)))
+        if self._started is not None:
+            self._update_session(cells_run=1)
 
     def load(self, cell: Cell) -> CellResult | None:
         """The finished cell, or None when it has not finished (or its files are incomplete)."""
@@ -104,8 +114,20 @@ class CellStore:
         return CellResult(cell=cell, result=record["result"], after_ade=after["ade"], after_fde=after["fde"],
                           wall_s=float(record["wall_s"]), trajectories=trajectories)
 
-    def record_session(self, wall_s: float, cells_run: int, cells_loaded: int) -> None:
-        self.state["sessions"].append({"wall_s": wall_s, "cells_run": cells_run, "cells_loaded": cells_loaded})
+    def begin_session(self, started: float, cells_loaded: int) -> None:
+        """Record a session that began at ``started`` (``time.perf_counter()``); every ``save`` and
+        ``end_session`` bring its wall time and cell count up to date."""
+        self._started = started
+        self.state["sessions"].append({"wall_s": 0.0, "cells_run": 0, "cells_loaded": cells_loaded})
+        self.write_state()
+
+    def end_session(self) -> None:
+        self._update_session(cells_run=0)
+
+    def _update_session(self, cells_run: int) -> None:
+        session = self.state["sessions"][-1]
+        session["wall_s"] = time.perf_counter() - self._started
+        session["cells_run"] += cells_run
         self.write_state()
 
     @property
