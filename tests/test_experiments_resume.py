@@ -122,5 +122,7 @@ def test_report_only_writes_the_finished_cells_outputs_and_runs_nothing(tmp_path
     assert (report["cells_finished"], report["cells_total"]) == (2, 4)
     assert (tmp_path / "table.md").read_text().startswith("*Partial: 2 of 4 cells finished; each row pools 1 of 2")
     assert len(client.search_runs(experiment)) == runs_before  # logs nothing
+    complete = reproduce(tiny_job(tmp_path, tracking, orders=ORDERS, seeds=1, report_only=True))
+    assert rows(complete) == rows(one_seed) and not (tmp_path / "table.md").read_text().startswith("*Partial")
     with pytest.raises(UserError, match="cannot be combined with --fresh"):
         reproduce(tiny_job(tmp_path, tracking, orders=ORDERS, report_only=True, fresh=True))

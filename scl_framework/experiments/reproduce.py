@@ -197,11 +197,12 @@ def _report(job: Reproduction, out: Path, results: list, total: int, started: fl
           "(its 'seeds')", file=sys.stderr)
     data = _write_outputs(job, out, results, {"wall_s": time.perf_counter() - started, "report_only": True,
                                               "cells_finished": len(results), "cells_total": total})
-    seeds = sorted({row["seeds"] for row in data["rows"]})
-    table = out / "table.md"
-    table.write_text(f"*Partial: {len(results)} of {total} cells finished; each row pools "
-                     f"{'-'.join(map(str, dict.fromkeys([seeds[0], seeds[-1]])))} of {job.seeds} seeds.*\n\n"
-                     + table.read_text())
+    if len(results) < total:
+        seeds = sorted({row["seeds"] for row in data["rows"]})
+        table = out / "table.md"
+        table.write_text(f"*Partial: {len(results)} of {total} cells finished; each row pools "
+                         f"{'-'.join(map(str, dict.fromkeys([seeds[0], seeds[-1]])))} of {job.seeds} seeds.*\n\n"
+                         + table.read_text())
     return data
 
 
