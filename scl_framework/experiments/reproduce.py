@@ -170,8 +170,10 @@ def reproduce(job: Reproduction) -> dict[str, Any]:
     return data
 
 
-def _write_outputs(job: Reproduction, out: Path, results: list, extra: dict[str, Any]) -> dict[str, Any]:
-    """Tables, significance tests, plots and the reproduction JSON of ``results`` in ``out``."""
+def _write_outputs(job: Reproduction, out: Path, results: list, extra: dict[str, Any],
+                   table_note: str = "") -> dict[str, Any]:
+    """Tables, significance tests, plots and the reproduction JSON of ``results`` in ``out``
+    (``table_note``, if any, opens ``table.md``)."""
     agents = job.agents or default_agents(job.orders[0][0])
     rows = summary.rows(results, agents)
     tests = summary.significance(results)
@@ -179,7 +181,7 @@ def _write_outputs(job: Reproduction, out: Path, results: list, extra: dict[str,
             "cells_wall_s_sum": sum(c.wall_s for c in results),
             "cells": [{"cell": c.cell.name, "wall_s": c.wall_s, "adapt_s": c.result["timing"]["adapt_s"],
                        "n_train": c.result["n_train"], "n_val": c.result["n_val"]} for c in results]}
-    (out / "table.md").write_text(tables.markdown_table(rows, agents))
+    (out / "table.md").write_text(table_note + tables.markdown_table(rows, agents))
     (out / "table.tex").write_text(tables.latex_table(rows, agents))
     (out / "significance.md").write_text(tables.significance_markdown(tests))
     (out / "paper_comparison.md").write_text(paper.comparison_markdown(rows, agents))
@@ -195,15 +197,13 @@ def _report(job: Reproduction, out: Path, results: list, total: int, started: fl
         raise UserError(f"{out / 'cells'}: none of the {total} cells has finished yet; nothing to report")
     print(f"report only: {len(results)} of {total} cells finished; each row pools the seeds it has "
           "(its 'seeds')", file=sys.stderr)
-    data = _write_outputs(job, out, results, {"wall_s": time.perf_counter() - started, "report_only": True,
-                                              "cells_finished": len(results), "cells_total": total})
+    note = ""
     if len(results) < total:
-        seeds = sorted({row["seeds"] for row in data["rows"]})
-        table = out / "table.md"
-        table.write_text(f"*Partial: {len(results)} of {total} cells finished; each row pools "
-                         f"{'-'.join(map(str, dict.fromkeys([seeds[0], seeds[-1]])))} of {job.seeds} seeds.*\n\n"
-                         + table.read_text())
-    return data
+        seeds = [len(members) for members in summary.group(results).values()]
+        pooled = f"{min(seeds)}" if min(seeds) == max(seeds) else f"{min(seeds)}-{max(seeds)}"
+        note = f"*Partial: {len(results)} of {total} cells finished; each row pools {pooled} of {job.seeds} seeds.*\n\n"
+    return _write_outputs(job, out, results, {"wall_s": time.perf_counter() - started, "report_only": True,
+                                              "cells_finished": len(results), "cells_total": total}, note)
 
 
 def fingerprint(job: Reproduction, run_options: dict[str, Any]) -> dict[str, Any]:

@@ -10,8 +10,8 @@ reproduction gives the same outputs as an uninterrupted one. ``state.json``
 holds the configuration's fingerprint (another configuration is refused, not
 mixed in), the MLflow parent run (the resumed reproduction keeps it) and the
 wall time of every session, brought up to date at every finished cell (so a
-session killed even by SIGKILL is recorded up to its last cell). Loading never unpickles: JSON and ``numpy.load``
-with ``allow_pickle=False``.
+session killed even by SIGKILL is recorded up to its last cell). Loading never
+unpickles: JSON and ``numpy.load`` with ``allow_pickle=False``.
 """
 from __future__ import annotations
 
