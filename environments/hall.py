@@ -15,11 +15,11 @@ from typing import Iterator
 
 import numpy as np
 
-from scl_framework.frames import DT
-from scl_framework.simulation.base import SimulatedEnvironment
-from scl_framework.simulation.geometry import exposed_edges, rasterise, rectangle
-from scl_framework.simulation.placement import place
-from scl_framework.simulation.social_force import SocialForce, SocialForceParameters
+from scl_framework.core.frame import DT
+from scl_framework.sources.simulation.base import SimulatedEnvironment
+from scl_framework.sources.simulation.geometry import exposed_edges, rasterise, rectangle
+from scl_framework.sources.simulation.placement import place
+from scl_framework.sources.simulation.social_force import SocialForce, SocialForceParameters
 
 LENGTH = 22.0
 WIDTH = 9.0

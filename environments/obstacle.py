@@ -16,12 +16,12 @@ from typing import Iterator
 
 import numpy as np
 
-from scl_framework.frames import DT
-from scl_framework.simulation.base import SimulatedEnvironment
-from scl_framework.simulation.geometry import clearance, rasterise, rectangle, regular_polygon
-from scl_framework.simulation.navigation import NavigationField
-from scl_framework.simulation.orca import OrcaCrowd
-from scl_framework.simulation.placement import place
+from scl_framework.core.frame import DT
+from scl_framework.sources.simulation.base import SimulatedEnvironment
+from scl_framework.sources.simulation.geometry import clearance, rasterise, rectangle, regular_polygon
+from scl_framework.sources.simulation.navigation import NavigationField
+from scl_framework.sources.simulation.orca import OrcaCrowd
+from scl_framework.sources.simulation.placement import place
 
 WIDTH, HEIGHT, WALL = 24.0, 15.0, 0.5
 EXTENT = (-WALL, WIDTH + WALL, -WALL, HEIGHT + WALL)

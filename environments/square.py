@@ -13,11 +13,11 @@ from typing import Iterator
 
 import numpy as np
 
-from scl_framework.frames import DT
-from scl_framework.simulation.base import SimulatedEnvironment
-from scl_framework.simulation.geometry import clearance, exposed_edges, rasterise, rectangle
-from scl_framework.simulation.placement import place
-from scl_framework.simulation.social_force import SocialForce
+from scl_framework.core.frame import DT
+from scl_framework.sources.simulation.base import SimulatedEnvironment
+from scl_framework.sources.simulation.geometry import clearance, exposed_edges, rasterise, rectangle
+from scl_framework.sources.simulation.placement import place
+from scl_framework.sources.simulation.social_force import SocialForce
 
 BLOCK = 5.85  # half-width of the central block (11.7 m across)
 OUTER = 10.0  # half-width inside the outer wall (20 m across)

@@ -11,8 +11,8 @@ from typing import Iterator
 
 import numpy as np
 
-from scl_framework.frames import DT, Frame
-from scl_framework.maps import OccupancyMap
+from scl_framework.core.frame import DT, Frame
+from scl_framework.core.maps import OccupancyMap
 
 
 class SyntheticCrossing:

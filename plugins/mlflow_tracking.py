@@ -40,7 +40,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from scl_framework.hookspecs import hookimpl
+from scl_framework.learning.hookspecs import hookimpl
 
 os.environ.setdefault("MLFLOW_DISABLE_TELEMETRY", "true")
 os.environ.setdefault("MLFLOW_HTTP_REQUEST_MAX_RETRIES", "1")

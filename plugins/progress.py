@@ -6,7 +6,7 @@ from __future__ import annotations
 
 from tqdm.auto import tqdm
 
-from scl_framework.hookspecs import hookimpl
+from scl_framework.learning.hookspecs import hookimpl
 
 
 class ProgressBars:

@@ -8,8 +8,8 @@ from __future__ import annotations
 
 from tensordict import TensorDictBase
 
-from scl_framework import schema
-from scl_framework.predictor import Predictor
+from scl_framework.core import schema
+from scl_framework.learning.predictor import Predictor
 
 
 class ConstantVelocity(Predictor):

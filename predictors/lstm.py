@@ -12,9 +12,9 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 from torch import nn
 
-from scl_framework import schema
-from scl_framework.loop_lstm import LoopLSTM
-from scl_framework.predictor import Predictor
+from scl_framework.core import schema
+from scl_framework.learning.loop_lstm import LoopLSTM
+from scl_framework.learning.predictor import Predictor
 
 
 class VelocityLSTM(Predictor):

@@ -7,7 +7,7 @@ Streams (sizes as in the authors' code, all configurable)::
     social vector  (5 nearest x (dp, dv), 20)        -> LSTM 128 --/      -> Linear 30 = 15 future velocities
 
 Inputs and outputs are in the heading-aligned ego frame of the current step
-(:mod:`scl_framework.ego_frame`; ``frame="world"`` disables the rotation);
+(:mod:`scl_framework.features.ego_coordinates`; ``frame="world"`` disables the rotation);
 the predicted velocities are rotated back to the world frame. With
 ``residual=True`` (default) the head predicts the *change* from the current
 velocity, and a fresh model's last layer starts at zero: it starts as the
@@ -29,15 +29,15 @@ from tensordict import TensorDict, TensorDictBase
 from torch import nn
 
 import scl_framework
-from scl_framework import schema
-from scl_framework.ego_frame import heading_torch, rotate_torch
-from scl_framework.errors import UserError
-from scl_framework.features import FeatureExtractor
-from scl_framework.features_grid import GRID, GridFeatures, GridPatches
-from scl_framework.features_social import SOCIAL, SocialFeatures
-from scl_framework.grid_encoder import EMBEDDING, GridEncoder
-from scl_framework.loop_lstm import LoopLSTM
-from scl_framework.predictor import Predictor
+from scl_framework.core import schema
+from scl_framework.features.ego_coordinates import heading_torch, rotate_torch
+from scl_framework.core.errors import UserError
+from scl_framework.features.extractor import FeatureExtractor
+from scl_framework.features.grid import GRID, GridFeatures, GridPatches
+from scl_framework.features.social import SOCIAL, SocialFeatures
+from scl_framework.features.grid_encoder import EMBEDDING, GridEncoder
+from scl_framework.learning.loop_lstm import LoopLSTM
+from scl_framework.learning.predictor import Predictor
 
 DEFAULT_CHECKPOINT = Path(scl_framework.__file__).parent / "data" / "checkpoints" / "lstm_grid.pt"
 STREAMS = ("ego", "grid", "social", "joint")

@@ -6,7 +6,7 @@ the union uniformly: D_hat = D_k U D_coreset). After the task, M random
 examples of it overwrite M random slots of the coreset (the first task, or any
 task while the coreset is not full, fills free slots first), so every stored
 example survives an update with probability 1 - M / N and older tasks fade
-out geometrically. The memory is :func:`scl_framework.buffers.coreset_buffer`
+out geometrically. The memory is :func:`scl_framework.learning.buffers.coreset_buffer`
 (torchrl ``TensorDictReplayBuffer`` with a random-replacement writer);
 all random choices come from one generator seeded by ``seed``.
 """
@@ -17,9 +17,9 @@ from typing import Any
 import torch
 from tensordict import TensorDict, TensorDictBase
 
-from scl_framework.buffers import contents, coreset_buffer
-from scl_framework.errors import UserError
-from scl_framework.hookspecs import hookimpl
+from scl_framework.learning.buffers import contents, coreset_buffer
+from scl_framework.core.errors import UserError
+from scl_framework.learning.hookspecs import hookimpl
 
 
 class Coreset:

@@ -17,7 +17,7 @@ empirical Fisher of the L_pred gradient *is* that Fisher (another variance only
 rescales lambda). The per-example gradients come from one batched forward and
 backward per chunk of examples, as products of the recorded inputs and output
 gradients of the predictor's linear maps (its vmappable twin; other models use
-``torch.func.vmap``, see :mod:`scl_framework.per_example`). They cost about 1.4
+``torch.func.vmap``, see :mod:`scl_framework.learning.per_example`). They cost about 1.4
 training epochs of the task (``scl bench``'s ``fisher_vs_epoch``);
 ``fisher_examples`` estimates the mean on that many examples drawn at random
 (seeded) instead of all of them.
@@ -36,9 +36,9 @@ from typing import Any, Literal
 import torch
 from tensordict import TensorDictBase
 
-from scl_framework.errors import UserError
-from scl_framework.hookspecs import LossFn, hookimpl
-from scl_framework.per_example import Method, mean_gradient_statistic, trainable_parameters, weighted_squared_distance
+from scl_framework.core.errors import UserError
+from scl_framework.learning.hookspecs import LossFn, hookimpl
+from scl_framework.learning.per_example import Method, mean_gradient_statistic, trainable_parameters, weighted_squared_distance
 
 
 class EWC:

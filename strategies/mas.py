@@ -10,7 +10,7 @@ window's steps and the horizon, like L_pred), and later tasks pay
 lambda * sum Omega * (theta - theta*)^2 towards the weights theta* at the end
 of the last task. Unlike EWC's Fisher it needs no loss and no labels, which
 suits self-supervised adaptation; per-example gradients are computed as for
-EWC (:mod:`scl_framework.per_example`). Importances accumulate over tasks.
+EWC (:mod:`scl_framework.learning.per_example`). Importances accumulate over tasks.
 """
 from __future__ import annotations
 
@@ -19,9 +19,9 @@ from typing import Any
 import torch
 from tensordict import TensorDictBase
 
-from scl_framework import schema
-from scl_framework.hookspecs import hookimpl
-from scl_framework.per_example import Method, mean_gradient_statistic, trainable_parameters, weighted_squared_distance
+from scl_framework.core import schema
+from scl_framework.learning.hookspecs import hookimpl
+from scl_framework.learning.per_example import Method, mean_gradient_statistic, trainable_parameters, weighted_squared_distance
 
 
 def output_sq_norm(model: torch.nn.Module, batch: TensorDictBase) -> torch.Tensor:

@@ -13,7 +13,7 @@ from typing import Any
 import torch
 from tensordict import TensorDict, TensorDictBase
 
-from scl_framework.hookspecs import hookimpl
+from scl_framework.learning.hookspecs import hookimpl
 
 
 class Offline:

@@ -23,8 +23,8 @@ from typing import Any
 
 import torch
 
-from scl_framework.hookspecs import hookimpl
-from scl_framework.per_example import trainable_parameters, weighted_squared_distance
+from scl_framework.learning.hookspecs import hookimpl
+from scl_framework.learning.per_example import trainable_parameters, weighted_squared_distance
 
 
 class SI:

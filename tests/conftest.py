@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from scl_framework.frames import DT, Frame
+from scl_framework.core.frame import DT, Frame
 
 os.environ.setdefault("MLFLOW_DISABLE_TELEMETRY", "true")
 # the tests' models are tiny: one intra-op thread is faster than two and does not fight parallel jobs

@@ -5,9 +5,9 @@ import numpy as np
 import pytest
 import torch
 
-from scl_framework import schema
-from scl_framework.aggregation import TaskAggregator, aggregate
-from scl_framework.frames import DT, Frame
+from scl_framework.core import schema
+from scl_framework.pipeline.aggregation import TaskAggregator, aggregate
+from scl_framework.core.frame import DT, Frame
 
 
 def ramp_stream(steps: int, ids=(7,), t0: float = 0.0):

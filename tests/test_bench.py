@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 
-from scl_framework.bench import run_bench
+from scl_framework.experiments.bench import run_bench
 
 CONTRACT = ("trainer_vs_bare_loop", "ewc_step_vs_vanilla", "si_step_vs_vanilla", "coreset_step_vs_vanilla",
             "fisher_vs_epoch", "adapt_realtime_factor", "train_flops_fraction_of_peak", "sim_realtime_factor",

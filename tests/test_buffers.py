@@ -6,7 +6,7 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from scl_framework.buffers import contents, coreset_buffer, task_buffer
+from scl_framework.learning.buffers import contents, coreset_buffer, task_buffer
 
 
 def examples(values) -> TensorDict:

@@ -4,10 +4,10 @@ import json
 import numpy as np
 import pytest
 
-from scl_framework.cli import main
-from scl_framework.errors import DataError
-from scl_framework.eth_ucy import DATA_DIR, TEST_SCENES, TRAIN_SCENES, load_scene, read_rows
-from scl_framework.pretraining import evaluate_scenes
+from scl_framework.cli.main import main
+from scl_framework.core.errors import DataError
+from scl_framework.sources.eth_ucy import DATA_DIR, TEST_SCENES, TRAIN_SCENES, load_scene, read_rows
+from scl_framework.drivers.pretraining import evaluate_scenes
 from scl_framework.predictors.cv import ConstantVelocity
 
 

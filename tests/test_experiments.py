@@ -6,7 +6,7 @@ import json
 import pytest
 import torch
 
-from scl_framework.example_cache import ExampleCache
+from scl_framework.pipeline.example_cache import ExampleCache
 from scl_framework.experiments.compare import list_runs
 from scl_framework.experiments.reproduce import OUTPUTS, reproduce
 

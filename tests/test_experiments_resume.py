@@ -6,7 +6,7 @@ import json
 import mlflow
 import pytest
 
-from scl_framework.errors import UserError
+from scl_framework.core.errors import UserError
 from scl_framework.experiments import backends
 from scl_framework.experiments.reproduce import reproduce
 

@@ -3,11 +3,11 @@ import numpy as np
 import pytest
 import torch
 
-from scl_framework.features_grid import GridFeatures, GridPatches
-from scl_framework.features_social import NEUTRAL, SocialFeatures
-from scl_framework.frames import Frame
-from scl_framework.grid_encoder import GridEncoder, random_map
-from scl_framework.maps import OccupancyMap
+from scl_framework.features.grid import GridFeatures, GridPatches
+from scl_framework.features.social import NEUTRAL, SocialFeatures
+from scl_framework.core.frame import Frame
+from scl_framework.features.grid_encoder import GridEncoder, random_map
+from scl_framework.core.maps import OccupancyMap
 
 
 def frame(positions, velocities, occupancy=None):
@@ -85,7 +85,7 @@ def test_random_maps_have_obstacles_and_free_space():
 
 def reference_patches(patcher, f):
     """Every cell centre rotated and looked up one by one in the map: what the patches must equal."""
-    from scl_framework.ego_frame import heading
+    from scl_framework.features.ego_coordinates import heading
     angle = heading(f.velocities) if patcher.frame == "ego" else np.zeros(len(f))
     c, s = np.cos(angle)[:, None, None], np.sin(angle)[:, None, None]
     u, v = patcher._local[..., 0], patcher._local[..., 1]

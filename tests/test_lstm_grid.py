@@ -3,8 +3,8 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from scl_framework.errors import UserError
-from scl_framework.metrics import prediction_loss
+from scl_framework.core.errors import UserError
+from scl_framework.learning.metrics import prediction_loss
 from scl_framework.predictors.cv import ConstantVelocity
 from scl_framework.predictors.lstm_grid import DEFAULT_CHECKPOINT, LSTMGrid
 

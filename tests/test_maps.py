@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from scl_framework.maps import MapError, OccupancyMap, load_ros_map, save_ros_map
+from scl_framework.core.maps import MapError, OccupancyMap, load_ros_map, save_ros_map
 
 
 def l_shaped_map() -> OccupancyMap:

@@ -6,10 +6,10 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from scl_framework import schema
-from scl_framework.metrics import displacement_errors, evaluate, prediction_loss, sequence_summary
+from scl_framework.core import schema
+from scl_framework.learning.metrics import displacement_errors, evaluate, prediction_loss, sequence_summary
 from scl_framework.predictors.cv import ConstantVelocity
-from scl_framework.records import EvalResult
+from scl_framework.core.types import EvalResult
 
 
 def test_displacement_errors_integrate_velocities():

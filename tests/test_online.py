@@ -8,14 +8,14 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from scl_framework.frames import DT, Frame
-from scl_framework.hookspecs import hookimpl
-from scl_framework.maps import OccupancyMap
-from scl_framework.online import OnlineLearner
-from scl_framework.trainer import all_finite as finite_parameters
-from scl_framework.plugin_manager import build_environment
+from scl_framework.core.frame import DT, Frame
+from scl_framework.learning.hookspecs import hookimpl
+from scl_framework.core.maps import OccupancyMap
+from scl_framework.drivers.online_learner import OnlineLearner
+from scl_framework.learning.trainer import all_finite as finite_parameters
+from scl_framework.sources.environment import build_environment
 from scl_framework.predictors.lstm import VelocityLSTM
-from scl_framework.trainer import TrainConfig
+from scl_framework.learning.trainer import TrainConfig
 
 TINY = dict(predictor="lstm", predictor_options={"hidden": 8}, train=TrainConfig(steps=5, eval_every=0))
 
@@ -127,11 +127,11 @@ def test_broken_model_after_adaptation_is_never_served():
 
 
 def test_non_finite_loss_step_is_skipped():
-    from scl_framework.tasks import aggregate_task
-    from scl_framework.trainer import Trainer
-    from scl_framework.plugin_manager import plugin_manager
-    from scl_framework.metrics import prediction_loss
-    from scl_framework.records import TaskInfo
+    from scl_framework.pipeline.examples import aggregate_task
+    from scl_framework.learning.trainer import Trainer
+    from scl_framework.learning.factories import plugin_manager
+    from scl_framework.learning.metrics import prediction_loss
+    from scl_framework.core.types import TaskInfo
 
     calls = []
 
@@ -148,10 +148,10 @@ def test_non_finite_loss_step_is_skipped():
 
 
 def test_non_finite_parameter_after_the_last_step_is_rolled_back_at_task_end():
-    from scl_framework.plugin_manager import plugin_manager
-    from scl_framework.records import TaskInfo
-    from scl_framework.tasks import aggregate_task
-    from scl_framework.trainer import Trainer
+    from scl_framework.learning.factories import plugin_manager
+    from scl_framework.core.types import TaskInfo
+    from scl_framework.pipeline.examples import aggregate_task
+    from scl_framework.learning.trainer import Trainer
 
     model = VelocityLSTM(hidden=8)
     data, _ = aggregate_task(frames(10), (), 0, 15, 15, 1)
@@ -218,7 +218,7 @@ def test_end_task_without_examples_starts_nothing(strategy):
 
 
 def test_latency_bench_measures_while_an_adaptation_runs():
-    from scl_framework.online_bench import predict_latency_ms
+    from scl_framework.experiments.bench_latency import predict_latency_ms
 
     figures = predict_latency_ms(pedestrians=5, frames=20, predictor="lstm", predictor_options={"hidden": 8})
     assert set(figures) == {"p50", "p99", "n"} and figures["n"] > 0 and 0 < figures["p50"] <= figures["p99"]
@@ -229,8 +229,8 @@ def test_serving_reuses_the_aggregated_grid_features_and_predicts_exactly_as_alo
     import copy
     from collections import Counter
 
-    from scl_framework.aggregation import clean_frame
-    from scl_framework.streaming import StreamingPredictor
+    from scl_framework.pipeline.aggregation import clean_frame
+    from scl_framework.drivers.serving import StreamingPredictor
 
     env = build_environment("hall", agents=6, seed=1)
     tiny = {"checkpoint": None, "ego": 4, "grid": 4, "social": 4, "joint": 8, "head": 8, "residual": False}

@@ -6,9 +6,9 @@ import torch
 from tensordict import TensorDict
 from torch import nn
 
-from scl_framework import per_example
-from scl_framework.metrics import prediction_loss
-from scl_framework.per_example import made_of_linear_maps, mean_gradient_statistic
+from scl_framework.learning import per_example
+from scl_framework.learning.metrics import prediction_loss
+from scl_framework.learning.per_example import made_of_linear_maps, mean_gradient_statistic
 from scl_framework.predictors.lstm import VelocityLSTM
 from scl_framework.predictors.lstm_grid import LSTMGrid
 from scl_framework.strategies.mas import output_sq_norm

@@ -10,10 +10,10 @@ import sys
 import numpy as np
 import pytest
 
-from scl_framework.errors import DataError
-from scl_framework.frames import DT
-from scl_framework.maps import load_ros_map
-from scl_framework.recorded import parse_columns, read_tracks, recorded_tasks
+from scl_framework.core.errors import DataError
+from scl_framework.core.frame import DT
+from scl_framework.core.maps import load_ros_map
+from scl_framework.sources.recorded import parse_columns, read_tracks, recorded_tasks
 
 TINY = 'predictor_options = {hidden = 8}\nval_size = 10\n[train]\nsteps = 3\neval_every = 0\n'
 
@@ -151,7 +151,7 @@ ONE_THREAD = {**os.environ, "OMP_NUM_THREADS": "1"}  # tiny models; the test mac
 
 
 def scl(*args, cwd):
-    return subprocess.run([sys.executable, "-m", "scl_framework.cli", *args], cwd=cwd, capture_output=True,
+    return subprocess.run([sys.executable, "-m", "scl_framework.cli.main", *args], cwd=cwd, capture_output=True,
                           text=True, timeout=300, env=ONE_THREAD)
 
 

@@ -13,12 +13,12 @@ import torch
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from scl_framework import schema
-from scl_framework.errors import DataError
-from scl_framework.frames import DT
-from scl_framework.online import OnlineLearner
-from scl_framework.recorded import parse_columns, read_tracks
-from scl_framework.trainer import TrainConfig
+from scl_framework.core import schema
+from scl_framework.core.errors import DataError
+from scl_framework.core.frame import DT
+from scl_framework.drivers.online_learner import OnlineLearner
+from scl_framework.sources.recorded import parse_columns, read_tracks
+from scl_framework.learning.trainer import TrainConfig
 
 SETTINGS = settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 value = st.one_of(st.floats(-50, 50, allow_nan=False), st.sampled_from([math.nan, math.inf, -math.inf, 1e6]))

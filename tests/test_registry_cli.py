@@ -10,11 +10,11 @@ from pathlib import Path
 
 import pytest
 
-from scl_framework import registry
-from scl_framework.cli import main
-from scl_framework.plugin_manager import build_strategies, strategy_parts
+from scl_framework.core import registry
+from scl_framework.cli.main import main
+from scl_framework.learning.factories import build_strategies, strategy_parts
 
-SCL = [sys.executable, "-m", "scl_framework.cli"]
+SCL = [sys.executable, "-m", "scl_framework.cli.main"]
 
 
 def test_list_json_shows_the_built_ins(capsys):
@@ -67,7 +67,7 @@ throwaway = "scl_throwaway:Throwaway"
 PLUGIN_MODULE = '''
 """A plugin that writes the run's configuration next to it: proof that it was called."""
 import json, os
-from scl_framework.hookspecs import hookimpl
+from scl_framework.learning.hookspecs import hookimpl
 
 class Throwaway:
     @hookimpl

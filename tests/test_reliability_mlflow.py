@@ -12,10 +12,10 @@ from pathlib import Path
 
 import pytest
 
-from scl_framework.config import RunConfig
-from scl_framework.hookspecs import hookimpl
-from scl_framework.runner import run_sequence
-from scl_framework.trainer import TrainConfig
+from scl_framework.core.config import RunConfig
+from scl_framework.learning.hookspecs import hookimpl
+from scl_framework.drivers.sequence import run_sequence
+from scl_framework.learning.trainer import TrainConfig
 
 STEPS, TASKS = 6, 3
 

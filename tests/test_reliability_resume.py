@@ -11,8 +11,8 @@ import time
 import pytest
 import torch
 
-from scl_framework import checkpoint
-from scl_framework.hookspecs import hookimpl
+from scl_framework.core import checkpoint_io as checkpoint
+from scl_framework.learning.hookspecs import hookimpl
 from test_recorded import COLUMNS, ONE_THREAD, write_20hz_ms
 
 # enough optimiser steps per task that the kill lands inside an adaptation
@@ -20,7 +20,7 @@ CONFIG = 'predictor_options = {hidden = 8}\nval_size = 10\n[train]\nsteps = 1000
 
 
 def stream_args(tmp_path, *extra):
-    return [sys.executable, "-m", "scl_framework.cli", "stream", "--tracks", str(tmp_path / "robot.csv"),
+    return [sys.executable, "-m", "scl_framework.cli.main", "stream", "--tracks", str(tmp_path / "robot.csv"),
             "--columns", COLUMNS, "--time-unit", "ms", "--task-length", "30", "--predictor", "lstm",
             "--strategy", "vanilla", "--config", str(tmp_path / "c.toml"), *extra]
 
@@ -122,10 +122,10 @@ class Crash:
 
 @pytest.mark.parametrize("strategy", ["ewc+coreset", "si"])
 def test_resume_restores_strategy_state(tmp_path, strategy):
-    from scl_framework.config import RunConfig
-    from scl_framework.resume import RunCheckpoint
-    from scl_framework.runner import run_sequence
-    from scl_framework.trainer import TrainConfig
+    from scl_framework.core.config import RunConfig
+    from scl_framework.drivers.run_state import RunCheckpoint
+    from scl_framework.drivers.sequence import run_sequence
+    from scl_framework.learning.trainer import TrainConfig
 
     def config():
         return RunConfig(predictor="lstm", strategy=strategy, tasks=["synthetic"] * 3, task_length=16.0,

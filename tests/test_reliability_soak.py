@@ -6,10 +6,10 @@ from pathlib import Path
 
 import numpy as np
 
-from scl_framework.frames import DT
-from scl_framework.online import OnlineLearner
-from scl_framework.plugin_manager import build_environment
-from scl_framework.trainer import TrainConfig
+from scl_framework.core.frame import DT
+from scl_framework.drivers.online_learner import OnlineLearner
+from scl_framework.sources.environment import build_environment
+from scl_framework.learning.trainer import TrainConfig
 
 TASKS, TASK_S = 50, 8.0
 TOLERANCE_MB = 15.0

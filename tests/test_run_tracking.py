@@ -6,8 +6,8 @@ import json
 import mlflow
 import pytest
 
-from scl_framework.cli import main
-from scl_framework.hookspecs import hookimpl as scl_hookimpl
+from scl_framework.cli.main import main
+from scl_framework.learning.hookspecs import hookimpl as scl_hookimpl
 
 
 @pytest.fixture(scope="module")
@@ -70,8 +70,8 @@ class Boom:
 
 
 def test_a_run_that_raises_is_marked_failed_with_its_error(tmp_path):
-    from scl_framework.config import RunConfig
-    from scl_framework.runner import run_sequence
+    from scl_framework.core.config import RunConfig
+    from scl_framework.drivers.sequence import run_sequence
 
     uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
     config = RunConfig(predictor="lstm", tasks=["synthetic", "synthetic"], task_length=16.0, val_size=8, stride=5,

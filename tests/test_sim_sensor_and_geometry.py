@@ -4,10 +4,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from scl_framework import registry
-from scl_framework.errors import UserError
-from scl_framework.simulation.geometry import clearance, inside, rasterise, rectangle, regular_polygon
-from scl_framework.simulation.placement import place
+from scl_framework.core import registry
+from scl_framework.core.errors import UserError
+from scl_framework.sources.simulation.geometry import clearance, inside, rasterise, rectangle, regular_polygon
+from scl_framework.sources.simulation.placement import place
 
 
 @pytest.fixture(scope="module")

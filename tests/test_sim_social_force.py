@@ -3,9 +3,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from scl_framework.frames import DT
-from scl_framework.simulation.geometry import edges, rectangle
-from scl_framework.simulation.social_force import SocialForce, SocialForceParameters
+from scl_framework.core.frame import DT
+from scl_framework.sources.simulation.geometry import edges, rectangle
+from scl_framework.sources.simulation.social_force import SocialForce, SocialForceParameters
 
 RADIUS = np.full(2, 0.25)
 

@@ -6,12 +6,12 @@ import re
 import numpy as np
 import pytest
 
-from scl_framework import registry
-from scl_framework.cli import main
-from scl_framework.errors import DataError
-from scl_framework.frames import Frame
-from scl_framework.maps import load_ros_map
-from scl_framework.tracks import read_tracks_csv, write_tracks_csv
+from scl_framework.core import registry
+from scl_framework.cli.main import main
+from scl_framework.core.errors import DataError
+from scl_framework.core.frame import Frame
+from scl_framework.core.maps import load_ros_map
+from scl_framework.sources.track_csv import read_tracks_csv, write_tracks_csv
 
 
 def test_tracks_round_trip(tmp_path):

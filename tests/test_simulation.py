@@ -13,11 +13,11 @@ import numpy as np
 import pytest
 from numpy.lib.stride_tricks import sliding_window_view
 
-from scl_framework import registry
-from scl_framework.environment import Environment
-from scl_framework.errors import UserError
-from scl_framework.frames import DT
-from scl_framework.simulation.geometry import clearance
+from scl_framework.core import registry
+from scl_framework.sources.environment import Environment
+from scl_framework.core.errors import UserError
+from scl_framework.core.frame import DT
+from scl_framework.sources.simulation.geometry import clearance
 
 ENVIRONMENTS = ("square", "obstacle", "hall")
 AGENTS = (6, 10, 20)

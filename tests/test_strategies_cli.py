@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from scl_framework.cli import main
+from scl_framework.cli.main import main
 
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "my_strategy"
 TINY = ("task_length = 16.0\nval_size = 8\nstride = 5\n"
@@ -50,12 +50,12 @@ def test_a_third_party_strategy_package_installs_and_runs_by_name(tmp_path):
     config, out = tmp_path / "tiny.toml", tmp_path / "l2.json"
     config.write_text(TINY)
     env = {**os.environ, "PYTHONPATH": str(site)}
-    done = subprocess.run([sys.executable, "-m", "scl_framework.cli", "run", "--predictor", "lstm",
+    done = subprocess.run([sys.executable, "-m", "scl_framework.cli.main", "run", "--predictor", "lstm",
                            "--strategy", "l2+coreset", "--tasks", "synthetic,synthetic", "--config", str(config),
                            "--json", str(out), "--tracking-uri", f"sqlite:///{tmp_path / 'mlflow.db'}"],
                           env=env, cwd=tmp_path, capture_output=True, text=True)
     assert done.returncode == 0, done.stderr[-2000:]
     assert json.loads(out.read_text())["strategy"] == "l2+coreset"
-    listed = subprocess.run([sys.executable, "-m", "scl_framework.cli", "list", "--json"], env=env,
+    listed = subprocess.run([sys.executable, "-m", "scl_framework.cli.main", "list", "--json"], env=env,
                             capture_output=True, text=True, check=True)
     assert "l2" in json.loads(listed.stdout)["strategies"]

@@ -7,13 +7,15 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from scl_framework import registry, schema
-from scl_framework.hookspecs import hookimpl
-from scl_framework.metrics import prediction_loss
-from scl_framework.plugin_manager import build_strategies, plugin_manager, strategy_parts
+from scl_framework.core import registry
+
+from scl_framework.core import schema
+from scl_framework.learning.hookspecs import hookimpl
+from scl_framework.learning.metrics import prediction_loss
+from scl_framework.learning.factories import build_strategies, plugin_manager, strategy_parts
 from scl_framework.predictors.lstm import VelocityLSTM
-from scl_framework.records import TaskInfo
-from scl_framework.trainer import TrainConfig, Trainer
+from scl_framework.core.types import TaskInfo
+from scl_framework.learning.trainer import TrainConfig, Trainer
 
 CONFIG = TrainConfig(steps=6, batch_size=8, eval_every=0)
 

@@ -4,11 +4,11 @@ from __future__ import annotations
 import torch
 from tensordict import TensorDict
 
-from scl_framework import schema
-from scl_framework.plugin_manager import plugin_manager
-from scl_framework.records import TaskInfo
+from scl_framework.core import schema
+from scl_framework.learning.factories import plugin_manager
+from scl_framework.core.types import TaskInfo
 from scl_framework.strategies.coreset import Coreset
-from scl_framework.trainer import Trainer
+from scl_framework.learning.trainer import Trainer
 
 
 def task(index: int, n: int) -> TensorDict:

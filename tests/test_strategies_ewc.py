@@ -6,8 +6,8 @@ import torch
 from tensordict import TensorDict
 from torch import nn
 
-from scl_framework.metrics import prediction_loss
-from scl_framework.per_example import mean_gradient_statistic
+from scl_framework.learning.metrics import prediction_loss
+from scl_framework.learning.per_example import mean_gradient_statistic
 from scl_framework.predictors.lstm import VelocityLSTM
 from scl_framework.strategies.ewc import EWC
 

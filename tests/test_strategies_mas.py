@@ -5,8 +5,8 @@ import torch
 from tensordict import TensorDict
 from torch import nn
 
-from scl_framework import schema
-from scl_framework.predictor import Predictor
+from scl_framework.core import schema
+from scl_framework.learning.predictor import Predictor
 from scl_framework.strategies.mas import MAS
 
 

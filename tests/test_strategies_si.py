@@ -6,10 +6,10 @@ import torch
 from tensordict import TensorDict
 from torch import nn
 
-from scl_framework.plugin_manager import plugin_manager
-from scl_framework.records import TaskInfo
+from scl_framework.learning.factories import plugin_manager
+from scl_framework.core.types import TaskInfo
 from scl_framework.strategies.si import SI
-from scl_framework.trainer import TrainConfig, Trainer
+from scl_framework.learning.trainer import TrainConfig, Trainer
 
 
 class Point(nn.Module):

@@ -1,11 +1,11 @@
 """Per-id hidden-state bookkeeping of the streaming predictor."""
 import torch
 
-from scl_framework.features import extract
-from scl_framework.frames import Frame
+from scl_framework.features.extractor import extract
+from scl_framework.core.frame import Frame
 from scl_framework.predictors.cv import ConstantVelocity
 from scl_framework.predictors.lstm_grid import LSTMGrid
-from scl_framework.streaming import StreamingPredictor
+from scl_framework.drivers.serving import StreamingPredictor
 
 
 def model():
@@ -66,7 +66,7 @@ def test_stateless_predictor_streams_too():
 
 
 def test_velocity_lstm_carries_its_state_from_frame_to_frame():
-    from scl_framework import schema
+    from scl_framework.core import schema
     from scl_framework.predictors.lstm import VelocityLSTM
     from tensordict import TensorDict
 

@@ -5,13 +5,13 @@ import torch
 from tensordict import TensorDict
 from torch import nn
 
-from scl_framework import schema
-from scl_framework.hookspecs import hookimpl
-from scl_framework.metrics import prediction_loss
-from scl_framework.plugin_manager import plugin_manager
-from scl_framework.predictor import Predictor
-from scl_framework.records import TaskInfo
-from scl_framework.trainer import TrainConfig, Trainer
+from scl_framework.core import schema
+from scl_framework.learning.hookspecs import hookimpl
+from scl_framework.learning.metrics import prediction_loss
+from scl_framework.learning.factories import plugin_manager
+from scl_framework.learning.predictor import Predictor
+from scl_framework.core.types import TaskInfo
+from scl_framework.learning.trainer import TrainConfig, Trainer
 
 
 class LinearPredictor(Predictor):

@@ -10,7 +10,7 @@ from typing import Any
 
 import torch
 
-from scl_framework.hookspecs import hookimpl
+from scl_framework.learning.hookspecs import hookimpl
 
 
 class L2ToPrevious:

@@ -13,7 +13,7 @@ from __future__ import annotations
 import queue as queue_module
 from typing import Any, Callable, Sequence
 
-from scl_framework.errors import UserError
+from scl_framework.core.errors import UserError
 from scl_framework.experiments import BACKENDS
 from scl_framework.experiments.cell import CellResult, CellSpec, run_cell
 from scl_framework.experiments.grid import Cell

@@ -1,7 +1,7 @@
 """Running one cell of the grid, in whichever process a backend puts it.
 
 :func:`run_cell` is the unit of work of every backend: it builds the cell's
-:class:`~scl_framework.config.RunConfig`, runs the sequence with the shared
+:class:`~scl_framework.core.config.RunConfig`, runs the sequence with the shared
 example cache, nests the cell's MLflow run under the reproduction's parent
 run and returns a small picklable :class:`CellResult` (the run result, the
 per-example errors and, for the cells of the qualitative plot, a few
@@ -20,12 +20,14 @@ from typing import Any
 import numpy as np
 import torch
 
-from scl_framework import registry, schema
-from scl_framework.config import RunConfig
-from scl_framework.example_cache import ExampleCache
+from scl_framework.core import registry
+
+from scl_framework.core import schema
+from scl_framework.core.config import RunConfig
+from scl_framework.pipeline.example_cache import ExampleCache
 from scl_framework.experiments.grid import Cell
-from scl_framework.frames import DT
-from scl_framework.hookspecs import hookimpl
+from scl_framework.core.frame import DT
+from scl_framework.learning.hookspecs import hookimpl
 
 
 @dataclass(frozen=True)
@@ -125,7 +127,7 @@ def cell_config(cell: Cell, spec: CellSpec) -> RunConfig:
 
 def run_cell(cell: Cell, spec: CellSpec, index: int = 0, queue: Any = None) -> CellResult:
     """Run one cell (see module docstring); ``queue`` receives ``(index, steps)`` progress messages."""
-    from scl_framework.runner import run_sequence
+    from scl_framework.drivers.sequence import run_sequence
 
     os.environ.setdefault("MLFLOW_DISABLE_TELEMETRY", "true")
     logging.getLogger("mlflow").setLevel(logging.WARNING)

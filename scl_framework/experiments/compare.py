@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from scl_framework.errors import UserError
+from scl_framework.core.errors import UserError
 
 COLUMNS = ("run", "experiment", "predictor", "strategy", "tasks", "seed", "forgotten_ade", "forgotten_fde",
            "seq_end_ade", "seq_end_fde", "start")

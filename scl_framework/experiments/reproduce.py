@@ -20,9 +20,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from scl_framework import registry
-from scl_framework.commands._common import write_json
-from scl_framework.errors import UserError
+from scl_framework.core import registry
+from scl_framework.core.json_io import write_json
+from scl_framework.core.errors import UserError
 from scl_framework.experiments import paper, plots, summary, tables
 from scl_framework.experiments.backends import BACKENDS, run_cells
 from scl_framework.experiments.cell import CellSpec
@@ -30,7 +30,8 @@ from scl_framework.experiments.grid import METHODS, ORDERS, build_cells
 from scl_framework.experiments.profiles import PROFILES
 from scl_framework.experiments.progress import GridProgress
 from scl_framework.experiments.store import CellStore
-from scl_framework.plugin_manager import build_environment, strategy_parts
+from scl_framework.learning.factories import strategy_parts
+from scl_framework.sources.environment import build_environment
 
 OUTPUTS = ("table.md", "table.tex", "paper_comparison.md", "significance.md", "square_curve.png", "trajectories.png",
            "reproduction.json")

@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from scl_framework.errors import UserError
+from scl_framework.core.errors import UserError
 from scl_framework.experiments.cell import CellResult
 from scl_framework.experiments.grid import Cell
 

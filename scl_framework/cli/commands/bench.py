@@ -1,0 +1,22 @@
+"""``scl bench``: the speed ratios of CLI_CONTRACT.md, measured side by side."""
+from __future__ import annotations
+
+import json
+
+from scl_framework.cli.commands._common import write_json
+
+
+def register(subparsers) -> None:
+    parser = subparsers.add_parser("bench", help="speed ratios measured side by side in one process")
+    parser.add_argument("--quick", action="store_true", help="fewer steps and repetitions (~1 minute)")
+    parser.add_argument("--json", dest="json_out", help="write the ratios as JSON here")
+    parser.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from scl_framework.experiments.bench import run_bench
+
+    result = run_bench(quick=args.quick)
+    write_json(args.json_out, result)
+    print(json.dumps(result, indent=2))
+    return 0

@@ -1,0 +1,25 @@
+"""``scl compare``: a table of past runs from the MLflow store, filtered by experiment/strategy/predictor."""
+from __future__ import annotations
+
+from scl_framework.cli.commands._common import write_json
+
+
+def register(subparsers) -> None:
+    parser = subparsers.add_parser("compare", help="table of past runs from the MLflow store")
+    parser.add_argument("--tracking-uri", default="sqlite:///mlflow.db",
+                        help="MLflow tracking URI (default: sqlite:///mlflow.db in the working directory)")
+    parser.add_argument("--experiment", help="only this experiment (default: all)")
+    parser.add_argument("--strategy", help="only runs of this strategy")
+    parser.add_argument("--predictor", help="only runs of this predictor")
+    parser.add_argument("--limit", type=int, default=100, help="at most this many runs, newest first (default 100)")
+    parser.add_argument("--json", dest="json_out", help="also write the runs as JSON here")
+    parser.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from scl_framework.experiments.compare import format_runs, list_runs
+
+    runs = list_runs(args.tracking_uri, args.experiment, args.strategy, args.predictor, args.limit)
+    write_json(args.json_out, {"runs": runs})
+    print(format_runs(runs))
+    return 0

@@ -1,0 +1,57 @@
+"""``scl evaluate``: ADE/FDE at 3 s of a predictor on recorded ETH/UCY-format scenes.
+
+Every window of ``t_tbptt + t_pred`` steps (one every ``--stride`` steps of a
+track) is an example; the prediction made at its last observed step, after
+15 steps of history, is compared with the next 15 true steps (3 s). Mean and
+standard deviation are over these windows.
+"""
+from __future__ import annotations
+
+from scl_framework.cli.commands._common import add_tracking_args, split_names, write_json
+
+DEFAULT_STRIDE = 5
+
+
+def register(subparsers) -> None:
+    parser = subparsers.add_parser("evaluate", help="ADE/FDE of a predictor on ETH/UCY-format scenes")
+    parser.add_argument("--predictor", required=True, help="predictor name (see `scl list`)")
+    parser.add_argument("--checkpoint", help="checkpoint file (default: the predictor's shipped one)")
+    parser.add_argument("--data", required=True, help="folder of <scene>.txt files")
+    parser.add_argument("--scenes", required=True, help="comma-separated scene names, e.g. biwi_eth,students003")
+    parser.add_argument("--json", dest="json_out", help="write {ade, fde, ade_std, fde_std, n} here")
+    parser.add_argument("--stride", type=int, default=DEFAULT_STRIDE,
+                        help=f"steps between two evaluated windows of a pedestrian (default {DEFAULT_STRIDE})")
+    parser.add_argument("--threads", type=int, help="torch CPU threads (default: torch's; 1 is much faster "
+                        "on a machine shared with other jobs)")
+    add_tracking_args(parser)
+    parser.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from scl_framework.learning import factories as build
+    from scl_framework.core.errors import UserError
+    from scl_framework.drivers.pretraining import evaluate_scenes
+    from scl_framework.core.types import TaskInfo
+
+    scenes = split_names(args.scenes)
+    if not scenes or args.stride < 1:
+        raise UserError("--scenes needs at least one name and --stride must be >= 1")
+    if args.threads:
+        import torch
+
+        torch.set_num_threads(args.threads)
+    options = {"checkpoint": args.checkpoint} if args.checkpoint else {}
+    predictor = build.build_predictor(args.predictor, options)
+    result, counts = evaluate_scenes(predictor, args.data, scenes, args.stride)
+    summary = result.summary()
+    config = {"command": "evaluate", "predictor": args.predictor, "checkpoint": args.checkpoint or "default",
+              "data": args.data, "scenes": ",".join(scenes), "stride": args.stride,
+              "tracking_uri": args.tracking_uri, "experiment": args.experiment}
+    hooks = build.plugin_manager(build.build_plugins(["mlflow"])).hook
+    with build.tracked_run(hooks, config, f"evaluate-{args.predictor}-{'-'.join(scenes)}") as run_info:
+        hooks.scl_evaluation(task=TaskInfo(0, "eth_ucy"), step=0, results={"eth_ucy": result})
+        hooks.scl_run_end(result={**summary, "counts": counts, **config})
+    write_json(args.json_out, {**summary, "counts": counts, **run_info})
+    print(f"{args.predictor} on {','.join(scenes)}: ADE {summary['ade']:.3f} m (std {summary['ade_std']:.3f}), "
+          f"FDE {summary['fde']:.3f} m (std {summary['fde_std']:.3f}), n={summary['n']}")
+    return 0

@@ -1,0 +1,72 @@
+"""``scl reproduce``: the paper's simulation table, significance tests and figures."""
+from __future__ import annotations
+
+from pathlib import Path
+
+from scl_framework.cli.commands._common import split_names, write_json
+from scl_framework.experiments import BACKENDS
+
+
+def register(subparsers) -> None:
+    parser = subparsers.add_parser("reproduce", help="the paper's simulation table: every task order x method")
+    add_reproduce_args(parser)
+    parser.set_defaults(func=run)
+
+
+def add_reproduce_args(parser, out: str = "reproduction") -> None:
+    parser.add_argument("--quick", action="store_true", help="the quick budget (~10 min on 2 cores with --seeds 2)")
+    parser.add_argument("--seeds", type=int, default=None, help="seeds per cell (default: 5, quick: 2)")
+    parser.add_argument("--agents", type=int, help="pedestrians per environment (10/20: the dense rows)")
+    parser.add_argument("--methods", help="comma-separated methods (default: cv,vanilla,ewc,coreset,scl,si,"
+                                          "si+coreset,offline)")
+    parser.add_argument("--orders", help="semicolon-separated task orders, e.g. 'square,obstacle,hall;"
+                                         "hall,obstacle,square' (default: the paper's four)")
+    parser.add_argument("--predictor", default="lstm_grid", help="the learned predictor (default lstm_grid)")
+    parser.add_argument("--backend", choices=BACKENDS, default="local", help="local process pool or Ray tasks")
+    parser.add_argument("--address", help="Ray cluster address (ray backend; default: a local Ray instance)")
+    parser.add_argument("--workers", type=int, help="cells at once (default: one per CPU core)")
+    parser.add_argument("--threads", type=int, default=1, help="torch threads per cell (default 1)")
+    parser.add_argument("--out", default=out, help=f"output directory (default {out})")
+    parser.add_argument("--fresh", action="store_true",
+                        help="recompute every cell (default: resume from the finished cells in OUT/cells)")
+    parser.add_argument("--report-only", action="store_true",
+                        help="write the outputs from the cells finished so far in OUT/cells and run nothing")
+    parser.add_argument("--json", dest="json_out", help="also write the reproduction JSON here")
+    parser.add_argument("--tracking-uri", default="sqlite:///mlflow.db",
+                        help="MLflow tracking URI (default: sqlite:///mlflow.db in the working directory)")
+    parser.add_argument("--experiment", default="scl-reproduce", help="MLflow experiment (default scl-reproduce)")
+
+
+def job_from_args(args):
+    from scl_framework.experiments.grid import METHODS, ORDERS
+    from scl_framework.experiments.reproduce import Reproduction
+
+    orders = [tuple(split_names(o)) for o in args.orders.split(";") if o.strip()] if args.orders else list(ORDERS)
+    return Reproduction(
+        out=Path(args.out), profile="quick" if args.quick else "paper",
+        seeds=args.seeds if args.seeds is not None else (2 if args.quick else 5), agents=args.agents,
+        methods=split_names(args.methods) or list(METHODS), orders=orders, predictor=args.predictor,
+        backend=args.backend, address=args.address, workers=args.workers, threads=args.threads,
+        tracking_uri=args.tracking_uri, experiment=args.experiment, fresh=args.fresh,
+        report_only=args.report_only,
+    )
+
+
+def execute(args) -> dict:
+    """Run (or with ``--report-only`` report on) the reproduction of ``args``, print its table and summary."""
+    from scl_framework.experiments.reproduce import reproduce
+
+    data = reproduce(job_from_args(args))
+    write_json(args.json_out, data)
+    print((Path(args.out) / "table.md").read_text())
+    if data.get("report_only"):
+        print(f"outputs in {args.out}/ from {data['cells_finished']} of {data['cells_total']} finished cells")
+    else:
+        print(f"outputs in {args.out}/; {data['wall_s']:.0f} s; MLflow parent run {data['mlflow_parent_run_id']} "
+              f"(experiment {data['experiment']}) in {data['tracking_uri']}")
+    return data
+
+
+def run(args) -> int:
+    execute(args)
+    return 0

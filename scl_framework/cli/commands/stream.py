@@ -1,0 +1,66 @@
+"""``scl stream``: continual learning on recorded tracker output, resumable after a crash."""
+from __future__ import annotations
+
+from pathlib import Path
+
+from scl_framework.cli.commands._common import add_tracking_args, print_run_summary, split_names, write_json
+from scl_framework.core.config import BUDGETS, RunConfig
+from scl_framework.core.errors import UserError
+
+
+def register(subparsers) -> None:
+    parser = subparsers.add_parser("stream", help="continual learning on recorded tracker CSV files")
+    parser.add_argument("--tracks", required=True, help="comma-separated tracker CSV files (one task each)")
+    parser.add_argument("--maps", help="comma-separated ROS map YAML files: one per tracks file, or one for all")
+    parser.add_argument("--columns", help="column mapping time=COL,id=COL,x=COL,y=COL[,vx=COL,vy=COL]")
+    parser.add_argument("--time-unit", default="s", choices=["s", "ms"], help="unit of the time column")
+    parser.add_argument("--task-length", type=float, help="cut the files into tasks of this many seconds")
+    parser.add_argument("--val-fraction", type=float, default=0.2,
+                        help="last fraction of each task's time span held out for validation (default 0.2)")
+    parser.add_argument("--predictor", help="predictor name (see `scl list`)")
+    parser.add_argument("--strategy", help="strategy name or +-joined combination")
+    parser.add_argument("--seed", type=int, help="seed of training (default 0)")
+    parser.add_argument("--budget", choices=sorted(BUDGETS), help="training budget (default quick)")
+    parser.add_argument("--config", help="TOML or JSON file with RunConfig fields")
+    parser.add_argument("--json", dest="json_out", help="write the run result JSON here")
+    parser.add_argument("--checkpoint-dir", default=".scl-checkpoints",
+                        help="where the task-boundary checkpoints go (default .scl-checkpoints)")
+    parser.add_argument("--resume", action="store_true",
+                        help="continue from the checkpoint of the same run, if there is one")
+    parser.add_argument("--device", help="torch device (default cpu)")
+    add_tracking_args(parser)
+    parser.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from scl_framework.core.frame import DT
+    from scl_framework.sources.recorded import parse_columns, recorded_tasks
+    from scl_framework.drivers.run_state import RunCheckpoint, fingerprint
+    from scl_framework.drivers.sequence import run_sequence
+    from scl_framework.sources.tasks import task_labels
+
+    tracks = split_names(args.tracks) or []
+    tasks, ingest = recorded_tasks(tracks, split_names(args.maps), parse_columns(args.columns), args.time_unit,
+                                   args.task_length, args.val_fraction)
+    labels = task_labels(tasks)
+    spans = [sum(1 for _ in task.train_frames()) * DT / (1 - args.val_fraction) for task in tasks]
+    config = RunConfig.resolve(
+        args.config, predictor=args.predictor, strategy=args.strategy, tasks=labels, seed=args.seed,
+        budget=args.budget, device=args.device, tracking_uri=args.tracking_uri, experiment=args.experiment,
+        task_length=args.task_length or round(sum(spans) / len(spans), 3),
+    )
+    window_s = (config.t_tbptt + config.t_pred) * DT
+    for label, task in zip(labels, tasks):
+        held_out = sum(1 for _ in task.val_frames()) * DT
+        if held_out < window_s:
+            raise UserError(f"task {label}: its validation part is {held_out:.1f} s, shorter than one "
+                            f"{window_s:.0f} s example; use a longer --task-length or --val-fraction")
+    # the checkpoint file is named by what the run is, so --resume finds the right one
+    identity = [[str(Path(t).resolve()) for t in tracks], args.maps, args.columns, args.time_unit, args.val_fraction]
+    checkpoint = RunCheckpoint(Path(args.checkpoint_dir) / f"stream-{fingerprint(config.flat(), identity)}.pt",
+                               resume=args.resume)
+    result = run_sequence(config, tasks, checkpoint=checkpoint).result
+    result["data_stats"] = {**result.get("data_stats", {}), **{f"{k}/ingest": v for k, v in ingest.items()}}
+    write_json(args.json_out, result)
+    print_run_summary(result, config.tracking_uri, f"   checkpoint {checkpoint.path}")
+    return 0

@@ -1,0 +1,79 @@
+"""Checkpoints that survive ``kill -9``: atomic writes, loads that execute no code.
+
+A checkpoint is a plain nested structure of tensors, numbers, strings, lists
+and dicts (TensorDicts are stored as their plain dict and batch size), written
+with ``torch.save`` to a temporary file in the same folder, flushed to disk and
+renamed over the previous one (``os.replace`` is atomic): a reader sees the old
+checkpoint or the new one, never half of one. Loading uses
+``torch.load(weights_only=True)``, which refuses to unpickle arbitrary objects.
+"""
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+
+from scl_framework.core.errors import UserError
+
+_TD = "__tensordict__"
+
+
+def to_plain(value: Any) -> Any:
+    """Turn TensorDicts (at any depth) into plain dicts that ``weights_only`` loading accepts."""
+    if isinstance(value, TensorDictBase):
+        return {_TD: to_plain(value.to_dict()), "batch_size": list(value.batch_size)}
+    if isinstance(value, dict):
+        return {k: to_plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return type(value)(to_plain(v) for v in value)
+    return value
+
+
+def from_plain(value: Any) -> Any:
+    """The inverse of :func:`to_plain`."""
+    if isinstance(value, dict):
+        if _TD in value:
+            return TensorDict(from_plain(value[_TD]), batch_size=value["batch_size"])
+        return {k: from_plain(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [from_plain(v) for v in value]
+    if isinstance(value, tuple):
+        return tuple(from_plain(v) for v in value)
+    return value
+
+
+def save_atomic(state: dict[str, Any], path: str | Path) -> Path:
+    """Write ``state`` to ``path`` atomically (temporary file, fsync, rename)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    handle, temporary = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    try:
+        with os.fdopen(handle, "wb") as stream:
+            torch.save(to_plain(state), stream)
+            stream.flush()
+            os.fsync(stream.fileno())
+        os.replace(temporary, path)
+    except BaseException:
+        Path(temporary).unlink(missing_ok=True)
+        raise
+    directory = os.open(path.parent, os.O_RDONLY)
+    try:
+        os.fsync(directory)  # make the rename itself durable
+    finally:
+        os.close(directory)
+    return path
+
+
+def load(path: str | Path) -> dict[str, Any]:
+    """Read a checkpoint written by :func:`save_atomic` (``weights_only=True``: no code runs)."""
+    path = Path(path)
+    try:
+        return from_plain(torch.load(path, weights_only=True, map_location="cpu"))
+    except FileNotFoundError:
+        raise
+    except Exception as exc:  # a foreign or damaged file
+        raise UserError(f"{path}: not a readable checkpoint ({str(exc).splitlines()[0]})") from None

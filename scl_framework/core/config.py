@@ -1,0 +1,131 @@
+"""The configuration of a run: one dataclass, defaults from the paper, budgets by name.
+
+A configuration comes from defaults, then an optional TOML or JSON file
+(``--config``), then command-line flags. :meth:`RunConfig.flat` is what the
+tracking plugin logs as parameters: the fully resolved configuration.
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from scl_framework.core.errors import UserError
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """How one task is learned."""
+
+    steps: int = 250
+    """Optimiser steps per task (the authors' driver: 250 steps of batch 20)."""
+    batch_size: int = 20
+    lr: float = 2e-3
+    weight_decay: float = 5e-4
+    grad_clip: float = 0.5
+    eval_every: int = 50
+    """Evaluate on every validation set every this many steps (0: only after the task)."""
+
+
+BUDGETS: dict[str, dict[str, Any]] = {
+    # the authors' experiment driver: 250 optimiser steps of batch 20 per task, evaluated every 50
+    "paper": {"steps": 250, "eval_every": 50},
+    # for demos and tests: a fifth of the steps, same data
+    "quick": {"steps": 50, "eval_every": 10},
+}
+
+
+@dataclass
+class RunConfig:
+    """Everything that determines one continual-learning sequence."""
+
+    predictor: str = "lstm_grid"
+    """A registered predictor; ``lstm_grid`` starts from the shipped ETH/UCY checkpoint."""
+    strategy: str = "vanilla"
+    tasks: list[str] = field(default_factory=lambda: ["square", "obstacle", "hall"])
+    agents: int | None = None
+    """Pedestrians per environment (None: each environment's default)."""
+    seed: int = 0
+    budget: str = "quick"
+    task_length: float = 200.0
+    """T: stream seconds aggregated per task."""
+    val_size: int = 100
+    """L_v: validation examples per task, never trained on."""
+    t_tbptt: int = 15
+    t_pred: int = 15
+    stride: int = 1
+    """Steps between two consecutive training examples of one pedestrian."""
+    train: TrainConfig = field(default_factory=TrainConfig)
+    predictor_options: dict[str, Any] = field(default_factory=dict)
+    strategy_options: dict[str, dict[str, Any]] = field(default_factory=dict)
+    """Options per strategy part, e.g. ``{"ewc": {"lam": 1e6}, "coreset": {"size": 100}}``."""
+    environment_options: dict[str, Any] = field(default_factory=dict)
+    plugins: list[str] | None = None
+    """Plugins to use, by entry-point name (None: every installed plugin)."""
+    tracking_uri: str = "sqlite:///mlflow.db"
+    experiment: str = "scl"
+    device: str = "cpu"
+
+    def __post_init__(self) -> None:
+        if self.budget not in BUDGETS:
+            raise UserError(f"unknown budget '{self.budget}'; known: {', '.join(BUDGETS)}")
+        if isinstance(self.train, dict):
+            self.train = TrainConfig(**self.train)
+        if not self.tasks:
+            raise UserError("at least one task is needed")
+        if self.agents is not None and self.agents < 1:
+            raise UserError(f"--agents must be at least 1, got {self.agents}")
+
+    @classmethod
+    def resolve(cls, file: str | Path | None = None, **overrides: Any) -> "RunConfig":
+        """Defaults <- ``file`` (TOML/JSON) <- non-None ``overrides``; the budget sets train steps
+        unless the file sets them explicitly."""
+        values: dict[str, Any] = load_config_file(file) if file else {}
+        values.update({k: v for k, v in overrides.items() if v is not None})
+        budget = values.get("budget", cls.budget)
+        if budget not in BUDGETS:
+            raise UserError(f"unknown budget '{budget}'; known: {', '.join(BUDGETS)}")
+        train = {**BUDGETS[budget], **values.pop("train", {})}
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(values) - known)
+        if unknown:
+            raise UserError(f"unknown configuration key(s): {', '.join(unknown)}")
+        try:
+            return cls(train=TrainConfig(**train), **values)
+        except TypeError as exc:
+            raise UserError(f"bad configuration: {exc}") from None
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    def flat(self) -> dict[str, Any]:
+        """``{"train.lr": 0.002, "tasks": "square,obstacle,hall", ...}``: the configuration as params."""
+        out: dict[str, Any] = {}
+
+        def walk(prefix: str, value: Any) -> None:
+            if isinstance(value, dict):
+                for key, item in value.items():
+                    walk(f"{prefix}.{key}" if prefix else str(key), item)
+                if not value and prefix:
+                    out[prefix] = "{}"
+            elif isinstance(value, list):
+                out[prefix] = ",".join(map(str, value))
+            else:
+                out[prefix] = value
+
+        walk("", self.to_dict())
+        return out
+
+
+def load_config_file(path: str | Path) -> dict[str, Any]:
+    path = Path(path)
+    if not path.is_file():
+        raise UserError(f"{path}: configuration file not found")
+    text = path.read_text()
+    try:
+        return json.loads(text) if path.suffix == ".json" else tomllib.loads(text)
+    except (json.JSONDecodeError, tomllib.TOMLDecodeError) as exc:
+        raise UserError(f"{path}: cannot parse configuration ({exc})") from None

@@ -1,0 +1,330 @@
+"""The live API: a predictor that keeps learning from a robot's tracker while it serves predictions.
+
+The paper's Algorithm 1, run forever: frames go in at the tracker's rate, are
+aggregated into the current task's examples, and every ``task_length``
+seconds of stream time (or when :meth:`OnlineLearner.end_task` is called) the
+task's examples are learned in a background worker thread.
+
+Serving and learning never share a model. The worker trains its own
+*learning* model (with the strategies' hooks, as :class:`~scl_framework.learning.trainer.Trainer`
+does in ``scl run``); when an adaptation ends and every parameter is finite,
+a frozen copy becomes the *serving* model in one reference assignment (atomic
+under the GIL), and per-track recurrent states restart with it. If an
+adaptation ends with a non-finite parameter, the learning model is rolled
+back to the serving model, the event is counted (``stats["rollbacks"]``) and
+learning goes on with the next task: the serving model is never a broken one.
+
+Latency: :meth:`OnlineLearner.observe` runs the serving model with
+``serving_threads`` torch intra-op threads in the calling thread (1 by
+default: a batch of 20 pedestrians gains nothing from more, and on a loaded
+2-core machine two OpenMP threads made one step ~9x slower, 98 ms against
+11 ms) and the worker trains with ``training_threads`` (1), so an adaptation
+does not take the core the predictions need. Intra-op thread counts are per
+OS thread, so neither setting changes the other's. The worker thread also
+runs ``training_nice`` (19) nice levels below the caller (Linux): on the
+2-core development machine shared with another busy process, an
+equal-priority worker made the serving thread wait for a core about as long
+as it computed (p50 23 ms against 10.4 ms niced; nice 10 still left 1-2 ms of
+run-queue wait a frame, 19 leaves 0.3 ms, and adaptations took as long). The
+serving model shares the learning model's feature extractors, so each
+pedestrian's occupancy patch is sampled and encoded once per frame, for the
+examples and the prediction together. With ``lstm_grid`` and 20 pedestrians
+one observe + predict costs ~9.5 ms of CPU, ~6.5 of them the LSTM step (its
+matrix products, ~47 M multiply-adds, 5.2 ms); measured with
+:mod:`scl_framework.experiments.bench_latency` on that machine, p50 / p99 = 8.6-10.6 /
+14-18 ms idle and 9.4-11 / 15-19 ms with an adaptation running. Where patches
+hold obstacles (``hall``), encoding them adds ~12 ms a frame (24 / 34 ms).
+
+Input defects never raise: rows with non-finite values or duplicate ids are
+left out of predictions and examples, frames that go back in time or come
+less than 0.75 dt after the previous one are skipped (a 20 Hz tracker is
+thereby read at 5 Hz), and the aggregator's counts are in :attr:`stats`.
+"""
+from __future__ import annotations
+
+import copy
+import logging
+import os
+import sys
+import threading
+import time as _time
+from collections import Counter, deque
+from concurrent.futures import Future, ThreadPoolExecutor
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+import torch
+from tensordict import TensorDictBase
+
+from scl_framework.core import checkpoint_io as ckpt
+from scl_framework.learning import factories as build
+from scl_framework.pipeline.aggregation import TaskAggregator, clean_frame
+from scl_framework.core.frame import DT, Frame
+from scl_framework.core.maps import OccupancyMap
+from scl_framework.core.types import TaskInfo
+from scl_framework.drivers.run_state import load_strategies, rng_state, set_rng_state
+from scl_framework.drivers.serving import StreamingPredictor
+from scl_framework.learning.trainer import TrainConfig, Trainer, all_finite
+
+log = logging.getLogger(__name__)
+
+
+class OnlineLearner:
+    """Feed frames with :meth:`observe`, read :meth:`predict`; adaptation runs in the background."""
+
+    def __init__(self, predictor: str | torch.nn.Module = "lstm", strategy: str = "vanilla", *,
+                 task_length: float = 200.0, train: TrainConfig | None = None, seed: int = 0,
+                 predictor_options: dict[str, Any] | None = None,
+                 strategy_options: dict[str, dict[str, Any]] | None = None, plugins: Sequence[Any] = (),
+                 occupancy: OccupancyMap | None = None, checkpoint: str | Path | None = None,
+                 t_tbptt: int = 15, t_pred: int = 15, stride: int = 1, serving_threads: int = 1,
+                 training_threads: int = 1, training_nice: int = 19, tracking_uri: str = "sqlite:///mlflow.db",
+                 experiment: str = "scl") -> None:
+        torch.manual_seed(seed)
+        model = build.build_predictor(predictor, predictor_options) if isinstance(predictor, str) else predictor
+        self.task_length = float(task_length)
+        self.stats: Counter = Counter()
+        self.adapt_s: deque[float] = deque(maxlen=1000)
+        """Wall seconds of the latest adaptations (bounded: the learner runs forever)."""
+        self._strategies = build.build_strategies(strategy, strategy_options, seed)
+        self._hooks = build.plugin_manager([*self._strategies, *plugins]).hook
+        self._generator = torch.Generator().manual_seed(seed)
+        self._trainer = Trainer(model, self._hooks, train or TrainConfig(), generator=self._generator)
+        self._window = dict(t_tbptt=t_tbptt, t_pred=t_pred, stride=stride)
+        self._occupancy = occupancy
+        self._serving_threads, self._training_threads = serving_threads, training_threads
+        self._training_nice = training_nice
+        self._checkpoint = Path(checkpoint) if checkpoint is not None else None
+        self.tasks_learned = 0
+        """Tasks whose adaptation ended (successfully or rolled back): the stream position."""
+        if self._checkpoint is not None and self._checkpoint.is_file():
+            self._restore(ckpt.load(self._checkpoint))
+        self._serving = StreamingPredictor(self._frozen_copy(model))
+        self._tasks_closed = self.tasks_learned
+        self._aggregator = self._new_aggregator()
+        self._task_start: float | None = None
+        self._last_time: float | None = None
+        self._last_seen: dict[int, np.ndarray] = {}
+        self._predictions: dict[int, np.ndarray] = {}
+        self._lock = threading.Lock()  # guards the serving model's replacement
+        self._pending: list[Future] = []
+        self._queued: tuple[Future, int, Any] | None = None  # the latest task handed to the worker
+        self._worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="scl-adapt",
+                                          initializer=self._lower_worker_priority)
+        self._closed = False
+        name = predictor if isinstance(predictor, str) else type(predictor).__name__
+        self.run_info: dict[str, Any] = {}
+        """What tracking plugins returned at the start (e.g. ``{"mlflow_run_id": ...}``)."""
+        for info in self._hooks.scl_run_start(
+                config={"mode": "online", "predictor": name, "strategy": strategy, "seed": seed,
+                        "task_length": task_length, "tracking_uri": tracking_uri, "experiment": experiment},
+                run_name=f"online-{name}-{strategy}-s{seed}"):
+            self.run_info.update(info or {})
+
+    # --- the live API -------------------------------------------------------------------------
+
+    def observe(self, time: float | Frame, ids: Any = None, positions: Any = None, velocities: Any = None) -> None:
+        """One tracker frame: a :class:`Frame`, or its parts (velocities derived when None)."""
+        try:
+            frame = time if isinstance(time, Frame) else self._frame(time, ids, positions, velocities)
+        except (TypeError, ValueError) as exc:
+            self.stats["malformed_frames"] += 1
+            log.warning("frame dropped: %s", exc)
+            return
+        if frame.occupancy is None and self._occupancy is not None:
+            frame = Frame(frame.time, frame.ids, frame.positions, frame.velocities, self._occupancy)
+        if not np.isfinite(frame.time) or (self._last_time is not None and frame.time - self._last_time < 0.75 * DT):
+            self.stats["skipped_frames"] += 1
+            return
+        self._last_time = frame.time
+        if self._task_start is not None and frame.time - self._task_start >= self.task_length - 1e-6:
+            self.end_task()  # a task is [start, start + task_length): this frame opens the next one
+        if self._task_start is None:
+            self._task_start = frame.time
+        self._aggregator.observe(frame)
+        self._serve(clean_frame(frame, Counter()))
+
+    def predict(self) -> dict[int, np.ndarray]:
+        """Predicted future positions [H, 2] (at t + dt, ..., t + H dt) of each pedestrian of the last frame."""
+        return dict(self._predictions)
+
+    def task_examples(self) -> TensorDictBase:
+        """The examples aggregated so far in the current task (what its adaptation will learn), [N]."""
+        return self._aggregator.examples()
+
+    def set_map(self, occupancy: OccupancyMap) -> None:
+        """Give or replace the occupancy map (a robot builds its map as it drives)."""
+        self._occupancy = occupancy
+
+    def end_task(self) -> Future | None:
+        """Close the current task now and learn it in the background (None if it has no examples).
+
+        If the previous task is still waiting for the worker (adaptation slower than the
+        stream), both are learned as one task: the queue never holds more than one task.
+        """
+        examples = self._aggregator.examples()
+        self.stats.update(self._aggregator.stats)
+        self._task_start = None
+        if len(examples) == 0:
+            self._aggregator = self._new_aggregator()
+            return None
+        waiting = self._queued
+        if waiting is not None and waiting[0].cancel():
+            index, examples = waiting[1], torch.cat([waiting[2], examples])
+            self.stats["merged_tasks"] += 1
+        else:
+            index, self._tasks_closed = self._tasks_closed, self._tasks_closed + 1
+        self._pending = [f for f in self._pending if not f.done()]
+        self._aggregator = self._new_aggregator()
+        future = self._worker.submit(self._adapt, index, examples)
+        self._pending.append(future)
+        self._queued = (future, index, examples)
+        return future
+
+    def wait(self, timeout: float | None = None) -> bool:
+        """Block until every submitted adaptation ended; False on timeout."""
+        deadline = None if timeout is None else _time.monotonic() + timeout
+        for future in list(self._pending):
+            try:
+                future.exception(None if deadline is None else max(0.0, deadline - _time.monotonic()))
+            except TimeoutError:
+                return False
+        return True
+
+    @property
+    def adapting(self) -> bool:
+        return any(not f.done() for f in self._pending)
+
+    @property
+    def model(self) -> torch.nn.Module:
+        """The serving model (frozen; replaced after each successful adaptation)."""
+        return self._serving.predictor
+
+    def close(self) -> None:
+        """Finish the running adaptation, then end the tracking run (plugins' ``scl_run_end``); once."""
+        if self._closed:
+            return
+        self._closed = True
+        self._worker.shutdown(wait=True)
+        result = {"tasks_learned": self.tasks_learned, "stats": dict(self.stats), "adapt_s": list(self.adapt_s),
+                  **self.run_info}
+        self._hooks.scl_run_end(result=result)
+        self.run_info.update({k: v for k, v in result.items() if k in self.run_info})
+
+    def __enter__(self) -> "OnlineLearner":
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()
+
+    # --- serving ------------------------------------------------------------------------------
+
+    def _frame(self, time: float, ids: Any, positions: Any, velocities: Any) -> Frame:
+        ids = np.asarray(ids, np.int64).reshape(-1)
+        positions = np.asarray(positions, np.float64).reshape(-1, 2)
+        if velocities is None:  # backward difference against the last accepted frame
+            elapsed = None if self._last_time is None else float(time) - self._last_time
+            velocities = np.full_like(positions, np.nan)
+            if elapsed is not None and 0.75 * DT <= elapsed <= 1.25 * DT:
+                for row, agent in enumerate(ids.tolist()):
+                    if agent in self._last_seen:
+                        velocities[row] = (positions[row] - self._last_seen[agent]) / elapsed
+            if elapsed is None or elapsed >= 0.75 * DT:
+                self._last_seen = dict(zip(ids.tolist(), positions))
+        return Frame(float(time), ids, positions, velocities)
+
+    def _serve(self, frame: Frame) -> None:
+        with self._lock:
+            serving = self._serving
+        predictions: dict[int, np.ndarray] = {}
+        if torch.get_num_threads() != self._serving_threads:
+            torch.set_num_threads(self._serving_threads)
+        if len(frame):
+            velocity = serving(frame).double().numpy()  # [n, H, 2]
+            future = frame.positions[:, None, :] + np.cumsum(velocity, axis=1) * DT
+            predictions = dict(zip(frame.ids.tolist(), future))
+        self._predictions = predictions
+
+    # --- learning (worker thread) ---------------------------------------------------------------
+
+    def _new_aggregator(self) -> TaskAggregator:
+        extractors = self._trainer.model.feature_extractors()
+        return TaskAggregator(extractors, task_index=self._tasks_closed, **self._window)
+
+    @staticmethod
+    def _frozen_copy(model: torch.nn.Module) -> torch.nn.Module:
+        """A frozen deep copy of ``model`` that shares its feature extractors.
+
+        Extractors hold no trained parameters (the grid encoder is frozen), and sharing
+        them lets serving reuse the grid embeddings the aggregator computed for the same
+        frame (see :meth:`~scl_framework.features.grid.GridFeatures.embed`).
+        """
+        shared = {id(extractor): extractor for extractor in model.feature_extractors()}
+        frozen = copy.deepcopy(model, shared).eval()
+        for parameter in frozen.parameters():
+            parameter.requires_grad_(False)
+        return frozen
+
+    def _lower_worker_priority(self) -> None:
+        """Raise the worker thread's niceness by ``training_nice`` (Linux; runs once in the worker).
+
+        On a machine with more runnable threads than cores, an equal-priority worker takes
+        half of the serving thread's core and doubles the prediction latency; niced, it
+        gets the CPU the predictions leave. Linux nice values are per thread.
+        """
+        if self._training_nice > 0 and sys.platform.startswith("linux"):
+            try:
+                tid = threading.get_native_id()
+                os.setpriority(os.PRIO_PROCESS, tid, os.getpriority(os.PRIO_PROCESS, tid) + self._training_nice)
+            except OSError as exc:
+                log.warning("could not lower the adaptation thread's priority: %s", exc)
+
+    def _adapt(self, index: int, examples) -> bool:
+        """Learn one task on the learning model; publish it if it is sound. Runs in the worker."""
+        torch.set_num_threads(self._training_threads)
+        model = self._trainer.model
+        info = TaskInfo(index=index, name=f"task-{index}", n_tasks=0,
+                        steps=self._trainer.config.steps if model.trainable else 0)
+        started = _time.perf_counter()
+        try:
+            self._trainer.adapt(info, examples)
+            sound = all_finite(model.parameters())
+        except Exception:  # never let one task stop the learner
+            log.exception("adaptation to %s failed", info.name)
+            self.stats["failed_adaptations"] += 1
+            sound = False
+        self.adapt_s.append(_time.perf_counter() - started)
+        self.stats["guard_skipped_steps"] = self._trainer.skipped_steps
+        self.stats["guard_rollbacks"] = self._trainer.rollbacks
+        if not sound:
+            self.stats["rollbacks"] += 1
+            log.warning("adaptation to %s left a non-finite model: rolled back", info.name)
+            model.load_state_dict(self._serving.predictor.state_dict())
+        else:
+            fresh = StreamingPredictor(self._frozen_copy(model))
+            with self._lock:
+                self._serving = fresh
+        self.tasks_learned += 1
+        if self._checkpoint is not None:
+            self._save()
+        return sound
+
+    # --- checkpoints ------------------------------------------------------------------------------
+
+    def _save(self) -> None:
+        ckpt.save_atomic({
+            "version": 1, "tasks_learned": self.tasks_learned, "model": self._trainer.model.state_dict(),
+            "strategies": [s.state_dict() if hasattr(s, "state_dict") else {} for s in self._strategies],
+            "rng": rng_state(self._generator), "trainer_step": self._trainer.step,
+            "stats": dict(self.stats), "adapt_s": list(self.adapt_s),
+        }, self._checkpoint)
+
+    def _restore(self, state: dict[str, Any]) -> None:
+        self._trainer.model.load_state_dict(state["model"])
+        load_strategies(self._strategies, state["strategies"])
+        set_rng_state(state["rng"], self._generator)
+        self._trainer.step = state["trainer_step"]
+        self.tasks_learned = state["tasks_learned"]
+        self.stats.update(state["stats"])
+        self.adapt_s.extend(state["adapt_s"])

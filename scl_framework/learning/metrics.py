@@ -1,0 +1,87 @@
+"""Losses and displacement errors, and the summary of a continual-learning sequence.
+
+- :func:`prediction_loss` is the paper's L_pred: the mean over the horizon of the
+  squared norm of the velocity error, here per example and averaged over every
+  step of the window (real truncated BPTT: every step's target is used).
+- ADE / FDE are errors on positions obtained by integrating velocities with
+  ``dt`` from the pedestrian's current position; with the framework's velocity
+  convention (backward differences) the integral of the true velocities is the
+  true future path. Evaluation uses the prediction made at the *last* step of a
+  window, after T steps of history.
+"""
+from __future__ import annotations
+
+from typing import Sequence
+
+import torch
+from tensordict import TensorDictBase
+
+from scl_framework.core import schema
+from scl_framework.core.frame import DT
+from scl_framework.core.types import EvalResult
+
+
+def prediction_loss(model: torch.nn.Module, batch: TensorDictBase) -> torch.Tensor:
+    """Per-example L_pred [B], averaged over all T steps and the H horizon steps."""
+    pred = model(batch.exclude(schema.PRED)).get(schema.PRED_VEL)  # [B, T, H, 2]
+    target = batch.get(schema.TARGET_VEL)
+    return (pred - target).pow(2).sum(-1).mean(dim=(-1, -2))
+
+
+def displacement_errors(pred_vel: torch.Tensor, true_vel: torch.Tensor, dt: float = DT
+                        ) -> tuple[torch.Tensor, torch.Tensor]:
+    """[..., H, 2] velocities -> (ADE [...], FDE [...]) of the integrated positions (metres)."""
+    position_error = torch.cumsum(pred_vel - true_vel, dim=-2) * dt
+    distance = position_error.norm(dim=-1)
+    return distance.mean(-1), distance[..., -1]
+
+
+@torch.no_grad()
+def evaluate(model: torch.nn.Module, examples: TensorDictBase, dt: float = DT,
+             batch_size: int = 256) -> EvalResult:
+    """Per-example ADE/FDE of ``model`` on ``examples`` [B] at the last step of each window."""
+    was_training = model.training
+    model.eval()
+    ades, fdes = [], []
+    for start in range(0, len(examples), batch_size):
+        batch = examples[start:start + batch_size].exclude(schema.PRED)
+        pred = model(batch).get(schema.PRED_VEL)[:, -1]
+        ade, fde = displacement_errors(pred, batch.get(schema.TARGET_VEL)[:, -1], dt)
+        ades.append(ade)
+        fdes.append(fde)
+    model.train(was_training)
+    if not ades:
+        return EvalResult(torch.zeros(0), torch.zeros(0))
+    return EvalResult(torch.cat(ades), torch.cat(fdes))
+
+
+def _mean_std(values: Sequence[torch.Tensor]) -> tuple[float, float]:
+    if not values:
+        return 0.0, 0.0
+    flat = torch.cat([v.reshape(-1) for v in values]).double()
+    if flat.numel() == 0:
+        return float("nan"), float("nan")
+    return float(flat.mean()), float(flat.std(unbiased=False))
+
+
+def sequence_summary(after_task: list[list[EvalResult]]) -> dict[str, object]:
+    """The run-result metrics of a sequence from per-example errors.
+
+    ``after_task[i][j]`` holds the errors on task j's validation set after
+    learning task i. Forgotten error: per validation example of each earlier
+    task j, its error after the last task minus its error right after task j;
+    seq-end error: every task's errors after the last task. Means and standard
+    deviations are over validation examples (as in the paper).
+    """
+    n = len(after_task)
+    out: dict[str, object] = {}
+    for metric in ("ade", "fde"):
+        out[metric] = [[float(getattr(r, metric).mean()) if r.n else float("nan") for r in row] for row in after_task]
+        out[f"{metric}_std"] = [[float(getattr(r, metric).std(unbiased=False)) if r.n else float("nan") for r in row]
+                                for row in after_task]
+        last = after_task[-1]
+        forgotten = [getattr(last[j], metric) - getattr(after_task[j][j], metric) for j in range(n - 1)]
+        out[f"forgotten_{metric}"], out[f"forgotten_{metric}_std"] = _mean_std(forgotten)
+        out[f"seq_end_{metric}"], out[f"seq_end_{metric}_std"] = _mean_std([getattr(r, metric) for r in last])
+    return out
+

@@ -1,0 +1,161 @@
+"""The adaptation loop: train a predictor on one task, calling the hooks.
+
+The trainer owns nothing but the loop. What the training set is made of
+(rehearsal), what is added to the loss (penalties) and what happens at the
+task boundary (consolidation) is decided by the strategies registered in the
+plugin manager; tracking and progress bars are plugins too. See
+:mod:`scl_framework.learning.hookspecs` for the order of the calls.
+
+Defaults follow the paper and its authors' code: Adam, lr 2e-3, weight decay
+5e-4, gradient-norm clipping 0.5, batches of 20. A fresh optimiser is created
+for every task (torch's fused Adam: the same update in one kernel; on
+``lstm_grid``, 2 threads, 3.3 ms a step against 12.7 ms for the for-loop Adam).
+
+Divergence guard: a step whose loss or gradient is not finite is skipped (the
+parameters and the optimiser stay as they were; ``skipped_steps``). A
+non-finite parameter is found without checking every parameter after every
+step (that check cost ~6 % of a step): it makes the next step's loss
+non-finite, and the parameters are checked then, at every epoch's end and at
+the task's end. It is undone by restoring the last good state (taken at the
+task's start and after every epoch) with a reset optimiser (``rollbacks``).
+Both are logged as ``guard/*`` metrics and learning goes on.
+"""
+from __future__ import annotations
+
+import logging
+from typing import Mapping
+
+import torch
+from tensordict import TensorDictBase
+
+from scl_framework.learning.buffers import task_buffer
+from scl_framework.core.config import TrainConfig
+from scl_framework.learning.hookspecs import LossFn
+from scl_framework.learning.metrics import evaluate, prediction_loss
+from scl_framework.core.types import EvalResult, TaskInfo
+
+log = logging.getLogger(__name__)
+
+
+class Trainer:
+    """Adapts ``model`` task after task; ``hooks`` is a pluggy ``HookRelay``."""
+
+    def __init__(self, model: torch.nn.Module, hooks, config: TrainConfig = TrainConfig(),
+                 loss_fn: LossFn = prediction_loss, generator: torch.Generator | None = None) -> None:
+        self.model = model
+        self.hooks = hooks
+        self.config = config
+        self.loss_fn = loss_fn
+        self.generator = generator
+        self.step = 0
+        """Optimiser steps taken over the whole run (the x axis of learning curves)."""
+        self.skipped_steps = 0
+        self.rollbacks = 0
+        self._good: list[torch.Tensor] = []
+
+    def training_set(self, task: TaskInfo, task_data: TensorDictBase) -> TensorDictBase:
+        """The task's examples joined with whatever the strategies rehearse."""
+        extra = [d for d in self.hooks.scl_train_data(task=task, task_data=task_data) if d is not None and len(d)]
+        if not extra:
+            return task_data
+        keys = set(task_data.keys(True, True))
+        return torch.cat([task_data] + [d.select(*keys) for d in extra], 0)
+
+    def adapt(self, task: TaskInfo, task_data: TensorDictBase,
+              validation: Mapping[str, TensorDictBase] | None = None) -> dict[str, EvalResult]:
+        """Learn one task for ``task.steps`` optimiser steps over its training set.
+
+        Returns the errors on every validation set after the task (empty without validation).
+        """
+        hooks, model, cfg = self.hooks, self.model, self.config
+        hooks.scl_before_task(task=task, model=model, task_data=task_data)
+        trainable = [p for p in model.parameters() if p.requires_grad]
+        data = self.training_set(task, task_data)
+        if trainable and task.steps > 0 and len(data) > 0:
+            optimizer = adam(trainable, cfg)
+            buffer = task_buffer(data, cfg.batch_size, self.generator)
+            model.train()
+            task_step, epoch = 0, 0
+            self._keep_good(trainable, optimizer, task)
+            while task_step < task.steps:
+                hooks.scl_before_epoch(task=task, epoch=epoch)
+                for batch in buffer:
+                    self._train_step(task, batch, optimizer, trainable)
+                    task_step += 1
+                    if validation and cfg.eval_every and task_step % cfg.eval_every == 0 and task_step < task.steps:
+                        self._evaluate(task, validation)
+                    if task_step >= task.steps:
+                        break
+                hooks.scl_after_epoch(task=task, epoch=epoch)
+                self._keep_good(trainable, optimizer, task)
+                epoch += 1
+        hooks.scl_after_task(task=task, model=model, task_data=task_data, loss_fn=self.loss_fn)
+        return self._evaluate(task, validation) if validation else {}
+
+    def _train_step(self, task: TaskInfo, batch: TensorDictBase, optimizer: torch.optim.Optimizer,
+                    trainable: list[torch.nn.Parameter]) -> None:
+        hooks, model = self.hooks, self.model
+        hooks.scl_before_batch(task=task, step=self.step, batch=batch)
+        optimizer.zero_grad(set_to_none=True)
+        task_loss = self.loss_fn(model, batch).mean()
+        if not torch.isfinite(task_loss):
+            return self._skip(task, "loss", optimizer, trainable)
+        task_loss.backward()
+        hooks.scl_after_backward(task=task, model=model)
+        penalties = [p for p in hooks.scl_loss_penalty(task=task, model=model) if p is not None]
+        penalty = torch.stack(penalties).sum() if penalties else None
+        if penalty is not None and penalty.requires_grad:
+            penalty.backward()
+        norm = torch.nn.utils.clip_grad_norm_(trainable, self.config.grad_clip or float("inf"))
+        if not torch.isfinite(norm):
+            return self._skip(task, "gradient", optimizer, trainable)
+        optimizer.step()
+        self.step += 1
+        hooks.scl_after_step(task=task, model=model, step=self.step)
+        losses = {"task": task_loss.item(), "penalty": penalty.item() if penalty is not None else 0.0}
+        hooks.scl_after_batch(task=task, step=self.step, losses=losses)
+        hooks.scl_log_metrics(metrics={"loss/task": losses["task"], "loss/penalty": losses["penalty"]},
+                              step=self.step)
+
+    def _keep_good(self, trainable: list[torch.nn.Parameter], optimizer: torch.optim.Optimizer,
+                   task: TaskInfo) -> None:
+        """Remember the parameters if they are finite, else go back to the last remembered ones."""
+        if all_finite(trainable):
+            self._good = [p.detach().clone() for p in trainable]
+        elif self._good:
+            self._roll_back(task, optimizer, trainable)
+
+    def _skip(self, task: TaskInfo, what: str, optimizer: torch.optim.Optimizer,
+              trainable: list[torch.nn.Parameter]) -> None:
+        self.skipped_steps += 1
+        self.step += 1
+        log.warning("task %s, step %d: non-finite %s, step skipped", task.name, self.step, what)
+        self.hooks.scl_log_metrics(metrics={"guard/skipped_steps": float(self.skipped_steps)}, step=self.step)
+        if not all_finite(trainable):  # the cause: a broken parameter
+            self._roll_back(task, optimizer, trainable)
+
+    def _roll_back(self, task: TaskInfo, optimizer: torch.optim.Optimizer,
+                   trainable: list[torch.nn.Parameter]) -> None:
+        self.rollbacks += 1
+        with torch.no_grad():
+            for parameter, good in zip(trainable, self._good):
+                parameter.copy_(good)
+        optimizer.state.clear()
+        log.warning("task %s, step %d: non-finite parameter, rolled back to the last good state",
+                    task.name, self.step)
+        self.hooks.scl_log_metrics(metrics={"guard/rollbacks": float(self.rollbacks)}, step=self.step)
+
+    def _evaluate(self, task: TaskInfo, validation: Mapping[str, TensorDictBase]) -> dict[str, EvalResult]:
+        results = {name: evaluate(self.model, examples) for name, examples in validation.items()}
+        self.hooks.scl_evaluation(task=task, step=self.step, results=results)
+        return results
+
+
+def all_finite(parameters) -> bool:
+    return all(bool(torch.isfinite(p).all()) for p in parameters)
+
+
+def adam(parameters: list[torch.nn.Parameter], config: TrainConfig) -> torch.optim.Adam:
+    """The paper's optimiser, fused where torch has the kernel (float CPU/CUDA parameters)."""
+    fused = all(p.is_floating_point() and p.device.type in ("cpu", "cuda") for p in parameters)
+    return torch.optim.Adam(parameters, lr=config.lr, weight_decay=config.weight_decay, fused=fused or None)
