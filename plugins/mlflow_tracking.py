@@ -1,11 +1,18 @@
-"""MLflow tracking: every run's configuration, metrics, tags and result.
+"""MLflow tracking: every run's configuration, metrics, tags and result, and every study's.
 
+- options: ``--tracking-uri`` (default :data:`DEFAULT_TRACKING_URI`, the one
+  default store) and ``--experiment`` on every command that trains or
+  evaluates, contributed through ``scl_add_options``; the core never sees them;
 - params: the fully resolved configuration (``RunConfig.flat()``);
-- tags: strategy, predictor, seed, tasks and the git commit of the code;
+- tags: what the driver labels the run with (method, strategy, predictor,
+  seed, tasks; a reproduction's cells add order, agents and the
+  reproduction's name) and the git commit of the code;
 - metrics: everything sent through ``scl_log_metrics`` plus the evaluation
   errors, buffered and written with ``log_batch`` at each task boundary (one
   ``log_metric`` call costs ~8 ms on sqlite: a call per step would dominate);
-- artifacts: the run result as ``result.json``.
+- artifacts: the run result as ``result.json``;
+- a study (``scl reproduce``) is a parent run: its parameters, headline
+  metrics and output files; its cells are runs nested under it.
 
 A run resumed from a checkpoint (``scl stream --resume``) continues the MLflow
 run it was interrupted in. A task's metrics are sent at its end, before the
@@ -14,9 +21,10 @@ checkpoint are all there, and the task being learned is sent once, by the
 resumed run (only a kill between that send and the checkpoint write repeats
 one task's metrics).
 
-The store is the configuration's ``tracking_uri`` (default ``sqlite:///mlflow.db``
-in the working directory). If a run is already active (``scl reproduce``'s
-parent run), this run is nested under it.
+A relative sqlite store is made absolute when the plugin is configured, so
+that the worker processes of a reproduction agree on it; an experiment the
+plugin creates keeps its artifacts in ``mlruns/`` beside a sqlite store,
+not in whatever directory a process runs in.
 
 A tracking server that is unreachable or restarts never stops learning and
 loses nothing: every write (run creation, params, metrics, result, end) goes
@@ -42,10 +50,16 @@ from typing import Any
 
 from scl_framework.learning.hookspecs import hookimpl
 
+DEFAULT_TRACKING_URI = "sqlite:///mlflow.db"
+"""The store when none is given: ``mlflow.db`` in the working directory."""
+DEFAULT_EXPERIMENTS = {"reproduce": "scl-reproduce", "demo": "scl-reproduce"}
+"""Experiment per command where it is not ``scl``."""
+
 os.environ.setdefault("MLFLOW_DISABLE_TELEMETRY", "true")
 os.environ.setdefault("MLFLOW_HTTP_REQUEST_MAX_RETRIES", "1")
 os.environ.setdefault("MLFLOW_HTTP_REQUEST_TIMEOUT", "10")
 log = logging.getLogger(__name__)
+logging.getLogger("mlflow").setLevel(logging.WARNING)  # its INFO lines would bury the progress output
 
 
 def git_commit() -> str:
@@ -58,42 +72,76 @@ def git_commit() -> str:
     return out.stdout.strip() if out.returncode == 0 else "unknown"
 
 
+def absolute_uri(uri: str) -> str:
+    """``sqlite:///relative.db`` -> an absolute path, so that processes in other directories agree."""
+    prefix = "sqlite:///"
+    if uri.startswith(prefix) and not uri.startswith(prefix + "/"):
+        return prefix + str(Path(uri[len(prefix):]).resolve())
+    return uri
+
+
+def artifact_location(uri: str) -> str | None:
+    """Where a new experiment of a sqlite store keeps its artifacts: ``mlruns/`` beside the database."""
+    prefix = "sqlite:///"
+    if uri.startswith(prefix + "/"):
+        return (Path(uri[len(prefix):]).parent / "mlruns").as_uri()
+    return None
+
+
 class MlflowTracking:
     """Logs each run to MLflow (see module docstring)."""
 
     def __init__(self) -> None:
+        self.tracking_uri = absolute_uri(DEFAULT_TRACKING_URI)
+        self.experiment = "scl"
         self._client = None
         self._run_id: str | None = None
+        """The record this instance keeps: a run, or a study's parent run."""
         self._pending: list = []
         self._outbox: list[tuple[str, Any]] = []
         self._run_name = "run"
         self._spool_path: Path | None = None
-        self._task_ended = False
+        self._study = False
         self.failed_sends = 0
 
     @hookimpl
-    def scl_run_start(self, config: dict[str, Any], run_name: str) -> dict[str, Any]:
-        import mlflow
+    def scl_add_options(self, parser, command: str) -> None:
+        experiment = DEFAULT_EXPERIMENTS.get(command, "scl")
+        parser.add_argument("--tracking-uri", default=DEFAULT_TRACKING_URI,
+                            help=f"MLflow tracking URI (default: {DEFAULT_TRACKING_URI} in the working directory)")
+        parser.add_argument("--experiment", default=experiment, help=f"MLflow experiment name (default: {experiment})")
+
+    @hookimpl
+    def scl_configure(self, options) -> None:
+        self.tracking_uri = absolute_uri(options.get("tracking_uri") or DEFAULT_TRACKING_URI)
+        self.experiment = options.get("experiment") or "scl"
+
+    @hookimpl
+    def scl_run_start(self, config: dict[str, Any], run_name: str, tags, parent, resumed) -> dict[str, Any]:
+        tags = {**{k: str(v) for k, v in tags.items()}, "git_commit": git_commit(), "mlflow.runName": run_name}
+        if parent.get("mlflow_parent_run_id"):
+            tags["mlflow.parentRunId"] = parent["mlflow_parent_run_id"]
+        self._open(run_name, tags, config, resumed.get("mlflow_run_id"))
+        return {"mlflow_run_id": self._run_id}
+
+    @hookimpl
+    def scl_study_start(self, name: str, params, tags, resumed) -> dict[str, Any]:
+        self._study = True
+        tags = {**{k: str(v) for k, v in tags.items()}, "git_commit": git_commit(), "mlflow.runName": name}
+        self._open(name, tags, params, resumed.get("mlflow_parent_run_id"))
+        return {"mlflow_parent_run_id": self._run_id, "mlflow_experiment": self.experiment}
+
+    def _open(self, run_name: str, tags: dict[str, str], params: dict[str, Any], resumed: str | None) -> None:
+        """Queue the record's creation (or, resumed, its continuation) and its parameters; send."""
         from mlflow.entities import Param
 
-        parent = mlflow.active_run()
-        tags = {
-            "strategy": str(config.get("strategy")), "predictor": str(config.get("predictor")),
-            "seed": str(config.get("seed")), "tasks": str(config.get("tasks")), "git_commit": git_commit(),
-            "mlflow.runName": run_name,
-        }
-        if parent is not None:
-            tags["mlflow.parentRunId"] = parent.info.run_id
         self._run_name = run_name
-        self._spool_path = Path.cwd() / f"mlflow-spool-{run_name}-{int(time.time())}.json"
-        config = dict(config)
-        resumed = (config.pop("resume_run_info", None) or {}).get("mlflow_run_id")
-        self._outbox.append(("create", (config.get("tracking_uri", "sqlite:///mlflow.db"),
-                                        config.get("experiment", "scl"), run_name, tags, resumed)))
-        params = [Param(k, str(v)[:6000]) for k, v in sorted(config.items())]
+        safe = "".join(c if c.isalnum() or c in "-_." else "_" for c in run_name)
+        self._spool_path = Path.cwd() / f"mlflow-spool-{safe}-{int(time.time())}.json"
+        self._outbox.append(("create", (self.tracking_uri, self.experiment, run_name, tags, resumed)))
+        params = [Param(k, str(v)[:6000]) for k, v in sorted(params.items())]
         self._outbox.extend(("params", params[start:start + 100]) for start in range(0, len(params), 100))
         self._send()
-        return {"mlflow_run_id": self._run_id}
 
     @hookimpl
     def scl_log_metrics(self, metrics: dict[str, float], step: int) -> None:
@@ -106,29 +154,48 @@ class MlflowTracking:
     def scl_evaluation(self, task, step: int, results) -> None:
         self.scl_log_metrics({f"{m}/{label}": float(getattr(r, m).mean()) for label, r in results.items()
                               for m in ("ade", "fde")}, step)
-        if self._task_ended:  # the task's last evaluation: send before the runner's checkpoint
-            self._task_ended = False
-            self.flush()
 
     @hookimpl
-    def scl_after_task(self) -> None:
-        self._task_ended = True
+    def scl_task_end(self) -> None:
+        """Send the task's metrics before the driver writes its checkpoint."""
         self.flush()
 
     @hookimpl
-    def scl_run_end(self, result: dict[str, Any]) -> None:
+    def scl_run_end(self, result: dict[str, Any]) -> dict[str, Any]:
         summary = {k: result[k] for k in ("forgotten_ade", "forgotten_fde", "seq_end_ade", "seq_end_fde")
                    if isinstance(result.get(k), (int, float))}
         self.scl_log_metrics(summary, step=0)
+        self._finish([("dict", (dict(result), "result.json"))])
+        return {"mlflow_run_id": self._run_id}
+
+    @hookimpl
+    def scl_study_end(self, summary, artifacts) -> dict[str, Any]:
+        self.scl_log_metrics(summary, step=0)
+        self._finish([("artifact", str(path)) for path in artifacts if Path(path).is_file()])
+        return {"mlflow_parent_run_id": self._run_id}
+
+    def _finish(self, writes: list[tuple[str, Any]]) -> None:
+        """Queue the last writes and the end; retry for up to ``SCL_MLFLOW_RETRY_S`` seconds."""
         self._queue_metrics()
-        self._outbox.extend([("dict", result), ("end", "FINISHED")])
+        self._outbox.extend([*writes, ("end", "FINISHED")])
         deadline = time.monotonic() + float(os.environ.get("SCL_MLFLOW_RETRY_S", "120"))
         while not self._send() and time.monotonic() < deadline:
             time.sleep(1.0)
-        result["mlflow_run_id"] = self._run_id
         if self._outbox:
             log.warning("MLflow still unreachable at the end of the run: %d writes are in %s; "
                         "send them with MlflowTracking.resend(path)", len(self._outbox), self._spool_path)
+
+    @hookimpl
+    def scl_report_lines(self, result) -> list[str]:
+        if self._run_id is None:
+            return []
+        what = "parent run" if self._study else "run"
+        return [f"MLflow {what} {self._run_id} (experiment {self.experiment}) in {self.tracking_uri}",
+                f"  browse: mlflow ui --backend-store-uri {self.tracking_uri}"]
+
+    @hookimpl
+    def scl_study_failed(self, error: BaseException) -> None:
+        self.scl_run_failed(error)
 
     @hookimpl
     def scl_run_failed(self, error: BaseException) -> None:
@@ -171,22 +238,30 @@ class MlflowTracking:
         if kind == "create":
             import mlflow
 
+            from mlflow.exceptions import MlflowException
+
             uri, experiment_name, run_name, tags, resumed = payload
-            mlflow.set_tracking_uri(uri)
-            experiment = mlflow.set_experiment(experiment_name)
-            self._client = mlflow.MlflowClient()
-            if resumed:  # continue the interrupted run's record
-                self._client.update_run(resumed, status="RUNNING")
-                self._run_id = resumed
-            else:
-                self._run_id = self._client.create_run(experiment.experiment_id, run_name=run_name,
-                                                       tags=tags).info.run_id
+            self._client = mlflow.MlflowClient(uri)
+            if resumed:  # continue the interrupted run's record, if the store still has it
+                try:
+                    self._client.update_run(resumed, status="RUNNING")
+                    self._run_id = resumed
+                    return
+                except MlflowException:
+                    log.warning("MLflow run %s to resume is not in %s; starting a new one", resumed, uri)
+            experiment = self._client.get_experiment_by_name(experiment_name)
+            experiment_id = (experiment.experiment_id if experiment else
+                             self._client.create_experiment(experiment_name, artifact_location(uri)))
+            self._run_id = self._client.create_run(experiment_id, run_name=run_name, tags=tags).info.run_id
         elif kind == "params":
             self._client.log_batch(self._run_id, params=payload)
         elif kind == "metrics":
             self._client.log_batch(self._run_id, metrics=payload)
         elif kind == "dict":
-            self._client.log_dict(self._run_id, payload, "result.json")
+            data, name = payload
+            self._client.log_dict(self._run_id, {**data, "mlflow_run_id": self._run_id}, name)
+        elif kind == "artifact":
+            self._client.log_artifact(self._run_id, payload)
         elif kind == "tags":
             for key, value in payload.items():
                 self._client.set_tag(self._run_id, key, value)
@@ -205,7 +280,8 @@ class MlflowTracking:
                 payload = [[p.key, p.value] for p in payload]
             entries.append([kind, payload])
         temporary = self._spool_path.with_name(f".{self._spool_path.name}.tmp")
-        temporary.write_text(json.dumps({"run_id": self._run_id, "outbox": entries}, default=str))
+        temporary.write_text(json.dumps({"run_id": self._run_id, "tracking_uri": self.tracking_uri,
+                                         "outbox": entries}, default=str))
         os.replace(temporary, self._spool_path)
 
     @classmethod
@@ -216,12 +292,11 @@ class MlflowTracking:
         spool = json.loads(Path(path).read_text())
         plugin = cls()
         plugin._run_id, plugin._spool_path = spool["run_id"], Path(path)
+        plugin.tracking_uri = tracking_uri or spool.get("tracking_uri") or plugin.tracking_uri
         if plugin._run_id is not None:
             import mlflow
 
-            if tracking_uri:
-                mlflow.set_tracking_uri(tracking_uri)
-            plugin._client = mlflow.MlflowClient()
+            plugin._client = mlflow.MlflowClient(plugin.tracking_uri)
         for kind, payload in spool["outbox"]:
             if kind == "metrics":
                 payload = [Metric(k, v, t, s) for k, v, t, s in payload]

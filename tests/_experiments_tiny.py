@@ -10,6 +10,6 @@ ORDERS = [("synthetic", "synthetic"), ("synthetic", "synthetic", "synthetic")]
 
 def tiny_job(out, tracking: str, **overrides) -> Reproduction:
     options = dict(out=out, profile="quick", seeds=1, methods=["cv", "vanilla"], orders=ORDERS,
-                   predictor="lstm", workers=1, run_options=TINY, tracking_uri=tracking,
-                   experiment="test-experiments", progress=False)
+                   predictor="lstm", workers=1, run_options=TINY,
+                   plugin_options={"tracking_uri": tracking, "experiment": "test-experiments"}, progress=False)
     return Reproduction(**(options | overrides))

@@ -12,6 +12,8 @@ from scl_framework.experiments.reproduce import reproduce
 
 from _experiments_tiny import TINY, tiny_job
 
+pytestmark = pytest.mark.slow  # every test here takes >= ~3 s (the first on the module MLflow store pays ~2.5 s for it): deselected by default
+
 ORDERS = [("synthetic", "synthetic")]
 
 
@@ -60,7 +62,7 @@ def test_interrupted_reproduction_resumes_to_the_same_result(tmp_path, tracking,
     [[session]] = seen_at_failure
     assert session["cells_run"] == 2 and session["wall_s"] > 0
     state = json.loads((tmp_path / "cells" / "state.json").read_text())
-    parent = state["parent_run_id"]
+    parent = state["study_info"]["mlflow_parent_run_id"]
     assert mlflow.MlflowClient(tracking).get_run(parent).info.status == "FAILED"
     assert len(list((tmp_path / "cells").glob("*.npz"))) == 2  # the two cells before the interruption
 

@@ -72,22 +72,26 @@ def test_grid_cells_and_their_configuration():
 
     cells = build_cells([("synthetic", "synthetic")], ["cv", "vanilla"], seeds=2, agents=10)
     assert [c.method for c in cells] == ["vanilla", "vanilla", "cv", "cv"]  # learning cells first
-    spec = CellSpec(predictor="lstm", run_options={"task_length": 16.0, "train": {"steps": 3}},
-                    tracking_uri="sqlite:///unused.db", experiment="x")
+    spec = CellSpec(predictor="lstm", run_options={"task_length": 16.0, "train": {"steps": 3}})
     cv, vanilla = cell_config(cells[2], spec), cell_config(cells[0], spec)
     assert (cv.predictor, cv.strategy) == ("cv", "vanilla")
     assert (vanilla.predictor, vanilla.strategy, vanilla.agents) == ("lstm", "vanilla", 10)
     assert vanilla.train.steps == 3 and vanilla.task_length == 16.0 and "progress" not in vanilla.plugins
 
 
-def test_parent_metric_names_are_valid_for_mlflow():
+def test_study_metric_names_read_as_method_and_order_and_are_valid_for_mlflow():
     import re
 
-    from scl_framework.experiments.reproduce import metric_name
+    from scl_framework.experiments.reproduce import headline_metrics
 
-    name = metric_name({"order": "square,obstacle,hall", "method": "si+coreset", "agents": 6}, "forgotten_ade")
-    assert name == "square-obstacle-hall/si_coreset-6/forgotten_ade"
-    assert re.fullmatch(r"[\w\-. :/]+", name)
+    rows = [{"order": order, "method": "si+coreset", "agents": 6, "forgotten_ade": value, "forgotten_ade_std": 0.1,
+             "seq_end_ade": 2 * value} for order, value in (("square,obstacle,hall", 0.1), ("hall,obstacle,square", 0.3))]
+    metrics = headline_metrics(rows, dense=False)
+    assert metrics["forgotten_ade/si and coreset/square-obstacle-hall"] == 0.1
+    assert abs(metrics["forgotten_ade/si and coreset"] - 0.2) < 1e-12  # the mean over the orders
+    assert not any(key.endswith("_std") for key in metrics)
+    assert all(re.fullmatch(r"[\w\-. :/]+", name) for name in metrics)
+    assert "seq_end_ade/si and coreset n6/hall-obstacle-square" in headline_metrics(rows, dense=True)
 
 
 def test_comparison_with_the_paper_puts_our_row_beside_its_row():

@@ -15,9 +15,15 @@ from scl_framework.drivers.online_learner import OnlineLearner
 from scl_framework.learning.trainer import all_finite as finite_parameters
 from scl_framework.sources.environment import build_environment
 from scl_framework.predictors.lstm import VelocityLSTM
+from scl_framework.core.config import RunConfig
 from scl_framework.learning.trainer import TrainConfig
 
-TINY = dict(predictor="lstm", predictor_options={"hidden": 8}, train=TrainConfig(steps=5, eval_every=0))
+TINY = dict(predictor="lstm", predictor_options={"hidden": 8}, train=TrainConfig(steps=5, eval_every=0), plugins=[])
+
+
+def tiny(**overrides) -> RunConfig:
+    """A small live learner's configuration, no installed plugins (each test adds what it checks)."""
+    return RunConfig(**{**TINY, **overrides})
 
 
 def frames(seconds: float, agents: int = 4, seed: int = 0):
@@ -29,7 +35,7 @@ def params(model):
 
 
 def test_predictions_for_the_pedestrians_of_the_last_frame():
-    with OnlineLearner(task_length=1000, **TINY) as learner:
+    with OnlineLearner(tiny(task_length=1000)) as learner:
         assert learner.predict() == {}
         for frame in frames(2, agents=3):
             learner.observe(frame)
@@ -41,7 +47,7 @@ def test_predictions_for_the_pedestrians_of_the_last_frame():
 
 
 def test_velocities_derived_when_the_tracker_gives_positions_only():
-    with OnlineLearner(task_length=1000, **TINY) as learner:
+    with OnlineLearner(tiny(task_length=1000)) as learner:
         stream = frames(8, agents=2)
         for frame in stream:
             learner.observe(frame.time, frame.ids, frame.positions)
@@ -67,7 +73,7 @@ class Gate:
 def test_predictions_keep_coming_from_the_current_model_during_adaptation_then_swap():
     gate = Gate()
     stream = frames(24)
-    with OnlineLearner(task_length=10, plugins=[gate], **TINY) as learner:
+    with OnlineLearner(tiny(task_length=10), plugins=[gate]) as learner:
         before = learner.model
         weights = params(before)
         for frame in stream[:51]:  # 10 s of stream: the task ends, adaptation starts
@@ -106,7 +112,7 @@ class PoisonAtTaskEnd:
 
 
 def test_nan_parameter_mid_task_is_rolled_back_and_learning_goes_on():
-    with OnlineLearner(task_length=10, plugins=[PoisonAfterStep(at=3)], **TINY) as learner:
+    with OnlineLearner(tiny(task_length=10), plugins=[PoisonAfterStep(at=3)]) as learner:
         for frame in frames(11):
             learner.observe(frame)
         assert learner.wait(60)
@@ -116,7 +122,7 @@ def test_nan_parameter_mid_task_is_rolled_back_and_learning_goes_on():
 
 
 def test_broken_model_after_adaptation_is_never_served():
-    with OnlineLearner(task_length=10, plugins=[PoisonAtTaskEnd()], **TINY) as learner:
+    with OnlineLearner(tiny(task_length=10), plugins=[PoisonAtTaskEnd()]) as learner:
         served = learner.model
         for frame in frames(21):
             learner.observe(frame)
@@ -180,7 +186,7 @@ def test_map_given_once_then_updated():
 
     first, second = OccupancyMap.empty(30, 30), OccupancyMap.empty(40, 40)
     stream = [Frame(f.time, f.ids, f.positions, f.velocities) for f in frames(2)]
-    with OnlineLearner(SpyLSTM(hidden=8), occupancy=first, task_length=1000, train=TINY["train"]) as learner:
+    with OnlineLearner(tiny(task_length=1000), predictor=SpyLSTM(hidden=8), occupancy=first) as learner:
         learner.observe(stream[0])
         learner.set_map(second)
         learner.observe(stream[1])
@@ -189,18 +195,18 @@ def test_map_given_once_then_updated():
 
 def test_checkpoint_at_task_boundary_restores_the_learner(tmp_path):
     path = tmp_path / "online.pt"
-    with OnlineLearner(task_length=10, checkpoint=path, **TINY) as learner:
+    with OnlineLearner(tiny(task_length=10), checkpoint=path) as learner:
         for frame in frames(11):
             learner.observe(frame)
         assert learner.wait(60)
         weights = params(learner.model)
-    with OnlineLearner(task_length=10, checkpoint=path, **TINY) as restored:
+    with OnlineLearner(tiny(task_length=10), checkpoint=path) as restored:
         assert restored.tasks_learned == 1
         assert all(torch.equal(a, b) for a, b in zip(weights, params(restored.model)))
 
 
 def test_malformed_frames_never_raise():
-    with OnlineLearner(task_length=1000, **TINY) as learner:
+    with OnlineLearner(tiny(task_length=1000)) as learner:
         learner.observe(0.0, [1, 2], [[0.0, 0.0]], [[1.0, 0.0]])  # lengths disagree
         learner.observe(0.2, [1], [[np.nan, 0.0]], [[1.0, 0.0]])
         learner.observe(float("nan"), [1], [[0.0, 0.0]], [[1.0, 0.0]])
@@ -211,7 +217,7 @@ def test_malformed_frames_never_raise():
 
 @pytest.mark.parametrize("strategy", ["vanilla"])
 def test_end_task_without_examples_starts_nothing(strategy):
-    with OnlineLearner(strategy=strategy, task_length=1000, **TINY) as learner:
+    with OnlineLearner(tiny(strategy=strategy, task_length=1000)) as learner:
         for frame in frames(1):
             learner.observe(frame)
         assert learner.end_task() is None and not learner.adapting
@@ -233,9 +239,9 @@ def test_serving_reuses_the_aggregated_grid_features_and_predicts_exactly_as_alo
     from scl_framework.drivers.serving import StreamingPredictor
 
     env = build_environment("hall", agents=6, seed=1)
-    tiny = {"checkpoint": None, "ego": 4, "grid": 4, "social": 4, "joint": 8, "head": 8, "residual": False}
-    with OnlineLearner("lstm_grid", predictor_options=tiny, task_length=1000, occupancy=env.occupancy,
-                       train=TrainConfig(steps=1, eval_every=0)) as learner:
+    small = {"checkpoint": None, "ego": 4, "grid": 4, "social": 4, "joint": 8, "head": 8, "residual": False}
+    with OnlineLearner(tiny(predictor="lstm_grid", predictor_options=small, task_length=1000,
+                                train=TrainConfig(steps=1, eval_every=0)), occupancy=env.occupancy) as learner:
         shared = learner.model.feature_extractors()
         assert all(a is b for a, b in zip(shared, learner._trainer.model.feature_extractors()))
         alone = StreamingPredictor(copy.deepcopy(learner.model))  # its own extractors
@@ -259,16 +265,17 @@ def test_the_adaptation_thread_runs_niced_on_linux():
     def nice():
         return os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
 
-    with OnlineLearner(task_length=1000, training_nice=3, **TINY) as learner:
+    with OnlineLearner(tiny(task_length=1000), training_nice=3) as learner:
         assert learner._worker.submit(nice).result() == min(nice() + 3, 19)
 
 
 def test_simulator_as_live_source_with_the_grid_predictor_and_its_map():
     env = build_environment("square", agents=4, seed=3)
-    tiny = {"checkpoint": None, "ego": 4, "grid": 4, "social": 4, "joint": 8, "head": 8}
-    with OnlineLearner("lstm_grid", "ewc+coreset", predictor_options=tiny, task_length=8.0,
-                       strategy_options={"ewc": {"mode": "online"}, "coreset": {"size": 20, "update": 5}},
-                       occupancy=env.occupancy, train=TrainConfig(steps=2, eval_every=0)) as learner:
+    small = {"checkpoint": None, "ego": 4, "grid": 4, "social": 4, "joint": 8, "head": 8}
+    config = tiny(predictor="lstm_grid", strategy="ewc+coreset", predictor_options=small, task_length=8.0,
+                  strategy_options={"ewc": {"mode": "online"}, "coreset": {"size": 20, "update": 5}},
+                  train=TrainConfig(steps=2, eval_every=0))
+    with OnlineLearner(config, occupancy=env.occupancy) as learner:
         for frame in env.frames(8.4):
             learner.observe(frame.time, frame.ids, frame.positions, frame.velocities)
         assert learner.wait(120) and learner.tasks_learned == 1 and learner.stats["rollbacks"] == 0
@@ -278,7 +285,7 @@ def test_simulator_as_live_source_with_the_grid_predictor_and_its_map():
 
 def test_tasks_closing_faster_than_adaptation_merge_instead_of_queueing():
     gate = Gate()
-    with OnlineLearner(task_length=6, plugins=[gate], **TINY) as learner:
+    with OnlineLearner(tiny(task_length=6), plugins=[gate]) as learner:
         for frame in frames(6 * 4 + 1):  # closes tasks at 6, 12, 18 and 24 s
             learner.observe(frame)
         assert gate.entered.wait(30)
@@ -293,7 +300,7 @@ def test_tracking_plugins_log_the_live_run(tmp_path):
     from scl_framework.plugins.mlflow_tracking import MlflowTracking
 
     uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
-    learner = OnlineLearner(task_length=10, plugins=[MlflowTracking()], tracking_uri=uri, **TINY)
+    learner = OnlineLearner(tiny(task_length=10), plugins=[MlflowTracking()], plugin_options={"tracking_uri": uri})
     with learner:
         for frame in frames(11):
             learner.observe(frame)

@@ -18,6 +18,7 @@ from scl_framework.core.errors import DataError
 from scl_framework.core.frame import DT
 from scl_framework.drivers.online_learner import OnlineLearner
 from scl_framework.sources.recorded import parse_columns, read_tracks
+from scl_framework.core.config import RunConfig
 from scl_framework.learning.trainer import TrainConfig
 
 SETTINGS = settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
@@ -72,8 +73,8 @@ frame_strategy = st.tuples(
 def test_live_frames_never_crash_and_examples_stay_plausible(script):
     rng = np.random.default_rng(0)
     positions = {i: rng.uniform(0, 10, 2) for i in range(5)}
-    learner = OnlineLearner("lstm", predictor_options={"hidden": 4}, task_length=1e9,
-                            train=TrainConfig(steps=1, eval_every=0), t_tbptt=3, t_pred=2)
+    learner = OnlineLearner(RunConfig(predictor="lstm", predictor_options={"hidden": 4}, task_length=1e9,
+                                      train=TrainConfig(steps=1, eval_every=0), t_tbptt=3, t_pred=2, plugins=[]))
     time = 0.0
     with learner:
         for step, ids, speed, poison, mismatch in script:

@@ -89,9 +89,9 @@ def test_server_down_mid_run_then_back_loses_no_metric(server, tmp_path, monkeyp
     caplog.set_level("WARNING", logger="scl_framework.plugins.mlflow_tracking")
     config = RunConfig(predictor="lstm", strategy="vanilla", tasks=["synthetic"] * TASKS, task_length=16.0,
                        val_size=8, stride=5, predictor_options={"hidden": 8}, plugins=["mlflow"],
-                       train=TrainConfig(steps=STEPS, batch_size=8, eval_every=0), tracking_uri=server.uri)
+                       train=TrainConfig(steps=STEPS, batch_size=8, eval_every=0))
     outage = Outage(server)
-    result = run_sequence(config, extra_plugins=[outage]).result
+    result = run_sequence(config, extra_plugins=[outage], plugin_options={"tracking_uri": server.uri}).result
     assert outage.tasks == TASKS  # every task was learned while the server was away
     assert len(outage.spooled) == 1 and "loss/task" in outage.spooled[0]
     assert any("MLflow not reachable" in r.getMessage() for r in caplog.records)  # the outage was real
@@ -105,7 +105,6 @@ def test_server_down_mid_run_then_back_loses_no_metric(server, tmp_path, monkeyp
     assert sorted(m.step for m in losses) == list(range(1, STEPS * TASKS + 1))
     for label in result["tasks"]:
         assert len(client.get_metric_history(run.info.run_id, f"ade/{label}")) == TASKS
-    assert run.data.params["tracking_uri"] == server.uri
     assert "result.json" in [a.path for a in client.list_artifacts(run.info.run_id)]
 
 
@@ -116,9 +115,9 @@ def test_writes_left_after_the_retry_window_are_spooled_and_resent(tmp_path, mon
 
     config = RunConfig(predictor="lstm", strategy="vanilla", tasks=["synthetic"], task_length=16.0, val_size=8,
                        stride=5, predictor_options={"hidden": 8}, plugins=["mlflow"],
-                       train=TrainConfig(steps=STEPS, batch_size=8, eval_every=0),
-                       tracking_uri=f"http://127.0.0.1:{free_port()}")  # nobody listens there
-    result = run_sequence(config).result
+                       train=TrainConfig(steps=STEPS, batch_size=8, eval_every=0))
+    nobody = f"http://127.0.0.1:{free_port()}"  # nobody listens there
+    result = run_sequence(config, plugin_options={"tracking_uri": nobody}).result
     assert result["mlflow_run_id"] is None
     [spool] = tmp_path.glob("mlflow-spool-*.json")
     store = f"sqlite:///{tmp_path / 'later.db'}"

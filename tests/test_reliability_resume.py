@@ -63,7 +63,7 @@ def test_sigkill_mid_adaptation_then_resume_gives_the_uninterrupted_result(recor
         if victim.poll() is None:
             victim.kill()
     [saved] = list(ckpt_dir.glob("stream-*.pt"))
-    assert checkpoint.load(saved)["next_task"] == 1, "the kill did not land in task 1's adaptation"
+    assert checkpoint.load(saved)["tasks_learned"] == 1, "the kill did not land in task 1's adaptation"
 
     resumed = subprocess.run(stream_args(recorded, "--checkpoint-dir", str(ckpt_dir), "--resume", "--json",
                                          "r.json", "--tracking-uri", uri), cwd=run_dir, capture_output=True,
@@ -123,7 +123,6 @@ class Crash:
 @pytest.mark.parametrize("strategy", ["ewc+coreset", "si"])
 def test_resume_restores_strategy_state(tmp_path, strategy):
     from scl_framework.core.config import RunConfig
-    from scl_framework.drivers.run_state import RunCheckpoint
     from scl_framework.drivers.sequence import run_sequence
     from scl_framework.learning.trainer import TrainConfig
 
@@ -135,9 +134,9 @@ def test_resume_restores_strategy_state(tmp_path, strategy):
 
     path = tmp_path / "run.pt"
     with pytest.raises(KeyboardInterrupt):
-        run_sequence(config(), checkpoint=RunCheckpoint(path), extra_plugins=[Crash(at=2)])
-    assert checkpoint.load(path)["next_task"] == 2
-    resumed = run_sequence(config(), checkpoint=RunCheckpoint(path, resume=True)).result
+        run_sequence(config(), checkpoint=path, extra_plugins=[Crash(at=2)])
+    assert checkpoint.load(path)["tasks_learned"] == 2
+    resumed = run_sequence(config(), checkpoint=path, resume=True).result
     straight = run_sequence(config()).result
     for key in ("ade", "fde", "before_ade", "n_train", "seq_end_ade"):
         assert resumed[key] == straight[key], key

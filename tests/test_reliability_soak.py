@@ -5,11 +5,15 @@ import gc
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from scl_framework.core.frame import DT
 from scl_framework.drivers.online_learner import OnlineLearner
 from scl_framework.sources.environment import build_environment
+from scl_framework.core.config import RunConfig
 from scl_framework.learning.trainer import TrainConfig
+
+pytestmark = pytest.mark.slow  # every test here takes >= ~3 s: deselected by default
 
 TASKS, TASK_S = 50, 8.0
 TOLERANCE_MB = 15.0
@@ -27,9 +31,10 @@ def rss_mb() -> float:
 
 def test_fifty_tasks_of_online_ewc_and_coreset_keep_memory_flat(tmp_path):
     frames = build_environment("synthetic", agents=3, seed=0).frames(TASKS * TASK_S + 1)
-    learner = OnlineLearner("lstm", "ewc+coreset", predictor_options={"hidden": 8}, task_length=TASK_S,
-                            strategy_options={"ewc": {"mode": "online", "lam": 1.0}, "coreset": {"size": 30, "update": 10}},
-                            train=TrainConfig(steps=3, eval_every=0), checkpoint=tmp_path / "soak.pt")
+    config = RunConfig(predictor="lstm", strategy="ewc+coreset", predictor_options={"hidden": 8}, task_length=TASK_S,
+                       strategy_options={"ewc": {"mode": "online", "lam": 1.0}, "coreset": {"size": 30, "update": 10}},
+                       train=TrainConfig(steps=3, eval_every=0), plugins=[])
+    learner = OnlineLearner(config, checkpoint=tmp_path / "soak.pt")
     memory = {}
     with learner:
         for index, frame in enumerate(frames):

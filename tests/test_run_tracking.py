@@ -48,6 +48,8 @@ def test_the_run_is_in_the_sqlite_store(tracked_run, tmp_path):
     assert run.data.params["strategy"] == "vanilla" and run.data.params["train.steps"] == "4"
     assert run.data.params["train.lr"] == "0.002" and run.data.tags["seed"] == "3"
     assert "git_commit" in run.data.tags
+    assert run.data.tags["method"] == "vanilla" and run.info.run_name.startswith("vanilla s3 ")
+    assert not any("tracking" in key or "experiment" in key for key in run.data.params)  # where, not what
     assert run.data.metrics["seq_end_ade"] == pytest.approx(result["seq_end_ade"])
     client = mlflow.MlflowClient(uri)
     steps = [m.step for m in client.get_metric_history(run.info.run_id, "loss/task")]
@@ -75,10 +77,24 @@ def test_a_run_that_raises_is_marked_failed_with_its_error(tmp_path):
 
     uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
     config = RunConfig(predictor="lstm", tasks=["synthetic", "synthetic"], task_length=16.0, val_size=8, stride=5,
-                       train={"steps": 2, "eval_every": 0}, plugins=["mlflow"], tracking_uri=uri, experiment="f")
+                       train={"steps": 2, "eval_every": 0}, plugins=["mlflow"])
     with pytest.raises(RuntimeError, match="boom"):
-        run_sequence(config, extra_plugins=[Boom()])
+        run_sequence(config, extra_plugins=[Boom()], plugin_options={"tracking_uri": uri, "experiment": "f"})
     (run,) = mlflow.MlflowClient(uri).search_runs([mlflow.MlflowClient(uri).get_experiment_by_name("f").experiment_id])
     assert run.info.status == "FAILED"
     assert run.data.tags["error"] == "RuntimeError: boom in task 2"
     assert [m.step for m in mlflow.MlflowClient(uri).get_metric_history(run.info.run_id, "loss/task")] == [1, 2]
+
+
+def test_a_cv_run_is_tagged_as_cv_not_as_a_strategy(tmp_path):
+    from scl_framework.core.config import RunConfig
+    from scl_framework.drivers.sequence import run_sequence
+
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    config = RunConfig(predictor="cv", tasks=["synthetic"], task_length=16.0, val_size=8, stride=5,
+                       train={"steps": 2, "eval_every": 0}, plugins=["mlflow"])
+    result = run_sequence(config, plugin_options={"tracking_uri": uri}).result
+    run = mlflow.MlflowClient(uri).get_run(result["mlflow_run_id"])
+    assert (run.data.tags["method"], run.data.tags["strategy"]) == ("cv", "none")
+    assert run.info.run_name == "cv s0 synthetic"
+    assert (tmp_path / "mlruns").is_dir()  # artifacts beside the store, not in the working directory

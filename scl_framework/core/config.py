@@ -1,8 +1,10 @@
 """The configuration of a run: one dataclass, defaults from the paper, budgets by name.
 
 A configuration comes from defaults, then an optional TOML or JSON file
-(``--config``), then command-line flags. :meth:`RunConfig.flat` is what the
-tracking plugin logs as parameters: the fully resolved configuration.
+(``--config``), then command-line flags. :meth:`RunConfig.flat` is what
+tracking plugins log as parameters: the fully resolved configuration. Where a
+run is recorded is not part of it: each plugin owns its options
+(``scl_add_options`` / ``scl_configure`` in :mod:`scl_framework.learning.hookspecs`).
 """
 from __future__ import annotations
 
@@ -65,8 +67,6 @@ class RunConfig:
     environment_options: dict[str, Any] = field(default_factory=dict)
     plugins: list[str] | None = None
     """Plugins to use, by entry-point name (None: every installed plugin)."""
-    tracking_uri: str = "sqlite:///mlflow.db"
-    experiment: str = "scl"
     device: str = "cpu"
 
     def __post_init__(self) -> None:

@@ -51,21 +51,20 @@ import time as _time
 from collections import Counter, deque
 from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 import torch
 from tensordict import TensorDictBase
 
-from scl_framework.core import checkpoint_io as ckpt
-from scl_framework.learning import factories as build
 from scl_framework.pipeline.aggregation import TaskAggregator, clean_frame
 from scl_framework.core.frame import DT, Frame
 from scl_framework.core.maps import OccupancyMap
 from scl_framework.core.types import TaskInfo
-from scl_framework.drivers.run_state import load_strategies, rng_state, set_rng_state
+from scl_framework.core.config import RunConfig
+from scl_framework.drivers.session import Session
 from scl_framework.drivers.serving import StreamingPredictor
-from scl_framework.learning.trainer import TrainConfig, Trainer, all_finite
+from scl_framework.learning.trainer import all_finite
 
 log = logging.getLogger(__name__)
 
@@ -73,33 +72,35 @@ log = logging.getLogger(__name__)
 class OnlineLearner:
     """Feed frames with :meth:`observe`, read :meth:`predict`; adaptation runs in the background."""
 
-    def __init__(self, predictor: str | torch.nn.Module = "lstm", strategy: str = "vanilla", *,
-                 task_length: float = 200.0, train: TrainConfig | None = None, seed: int = 0,
-                 predictor_options: dict[str, Any] | None = None,
-                 strategy_options: dict[str, dict[str, Any]] | None = None, plugins: Sequence[Any] = (),
+    def __init__(self, config: RunConfig | None = None, *, predictor: torch.nn.Module | None = None,
+                 plugins: Sequence[Any] = (), plugin_options: Mapping[str, Any] | None = None,
                  occupancy: OccupancyMap | None = None, checkpoint: str | Path | None = None,
-                 t_tbptt: int = 15, t_pred: int = 15, stride: int = 1, serving_threads: int = 1,
-                 training_threads: int = 1, training_nice: int = 19, tracking_uri: str = "sqlite:///mlflow.db",
-                 experiment: str = "scl") -> None:
-        torch.manual_seed(seed)
-        model = build.build_predictor(predictor, predictor_options) if isinstance(predictor, str) else predictor
-        self.task_length = float(task_length)
+                 serving_threads: int = 1, training_threads: int = 1, training_nice: int = 19) -> None:
+        """``config``: what learns and how (predictor, strategy, task length, training budget, windows,
+        seed; default: :class:`RunConfig`'s). ``predictor``: a model to serve and adapt instead of
+        building ``config.predictor``. ``plugins``: objects registered after the configured plugins
+        (``config.plugins``; None = every installed one), with ``plugin_options``. ``checkpoint``: a
+        file the state is saved to after every task, and continued from if it exists (also a
+        ``scl stream`` checkpoint of the same predictor and strategy)."""
+        config = config if config is not None else RunConfig()
+        self.config = config
+        self.session = Session(config, plugin_options, plugins, predictor)
+        model = self.session.predictor
+        self.task_length = float(config.task_length)
         self.stats: Counter = Counter()
         self.adapt_s: deque[float] = deque(maxlen=1000)
         """Wall seconds of the latest adaptations (bounded: the learner runs forever)."""
-        self._strategies = build.build_strategies(strategy, strategy_options, seed)
-        self._hooks = build.plugin_manager([*self._strategies, *plugins]).hook
-        self._generator = torch.Generator().manual_seed(seed)
-        self._trainer = Trainer(model, self._hooks, train or TrainConfig(), generator=self._generator)
-        self._window = dict(t_tbptt=t_tbptt, t_pred=t_pred, stride=stride)
+        self._trainer = self.session.trainer
+        self._window = dict(t_tbptt=config.t_tbptt, t_pred=config.t_pred, stride=config.stride)
         self._occupancy = occupancy
         self._serving_threads, self._training_threads = serving_threads, training_threads
         self._training_nice = training_nice
         self._checkpoint = Path(checkpoint) if checkpoint is not None else None
         self.tasks_learned = 0
         """Tasks whose adaptation ended (successfully or rolled back): the stream position."""
-        if self._checkpoint is not None and self._checkpoint.is_file():
-            self._restore(ckpt.load(self._checkpoint))
+        saved = self.session.read_checkpoint(self._checkpoint, "online") if self._checkpoint is not None else None
+        if saved is not None:
+            self._restore(saved)
         self._serving = StreamingPredictor(self._frozen_copy(model))
         self._tasks_closed = self.tasks_learned
         self._aggregator = self._new_aggregator()
@@ -113,14 +114,17 @@ class OnlineLearner:
         self._worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="scl-adapt",
                                           initializer=self._lower_worker_priority)
         self._closed = False
-        name = predictor if isinstance(predictor, str) else type(predictor).__name__
-        self.run_info: dict[str, Any] = {}
+        name = config.predictor if predictor is None else type(predictor).__name__
+        self.session.run.start({"mode": "online", **config.flat(), "predictor": name},
+                               f"online {self.session.method} s{config.seed} {name}",
+                               self.session.run_tags({"mode": "online", "tasks": ""}),
+                               resumed=saved["run_info"] if saved is not None and saved["driver"] == "online"
+                               else None)
+
+    @property
+    def run_info(self) -> dict[str, Any]:
         """What tracking plugins returned at the start (e.g. ``{"mlflow_run_id": ...}``)."""
-        for info in self._hooks.scl_run_start(
-                config={"mode": "online", "predictor": name, "strategy": strategy, "seed": seed,
-                        "task_length": task_length, "tracking_uri": tracking_uri, "experiment": experiment},
-                run_name=f"online-{name}-{strategy}-s{seed}"):
-            self.run_info.update(info or {})
+        return self.session.run.info
 
     # --- the live API -------------------------------------------------------------------------
 
@@ -201,22 +205,24 @@ class OnlineLearner:
         """The serving model (frozen; replaced after each successful adaptation)."""
         return self._serving.predictor
 
-    def close(self) -> None:
-        """Finish the running adaptation, then end the tracking run (plugins' ``scl_run_end``); once."""
+    def close(self, error: BaseException | None = None) -> dict[str, Any]:
+        """Finish the running adaptation, then end the tracking run, once: ``scl_run_end`` with the
+        learner's summary (returned), or ``scl_run_failed`` if ``error`` stopped the caller."""
         if self._closed:
-            return
+            return {}
         self._closed = True
         self._worker.shutdown(wait=True)
-        result = {"tasks_learned": self.tasks_learned, "stats": dict(self.stats), "adapt_s": list(self.adapt_s),
-                  **self.run_info}
-        self._hooks.scl_run_end(result=result)
-        self.run_info.update({k: v for k, v in result.items() if k in self.run_info})
+        if error is not None:
+            self.session.run.fail(error)
+            return {}
+        return self.session.run.end({"tasks_learned": self.tasks_learned, "stats": dict(self.stats),
+                                     "adapt_s": list(self.adapt_s)})
 
     def __enter__(self) -> "OnlineLearner":
         return self
 
-    def __exit__(self, *exc: Any) -> None:
-        self.close()
+    def __exit__(self, kind: Any, error: BaseException | None, traceback: Any) -> None:
+        self.close(error)
 
     # --- serving ------------------------------------------------------------------------------
 
@@ -313,18 +319,14 @@ class OnlineLearner:
     # --- checkpoints ------------------------------------------------------------------------------
 
     def _save(self) -> None:
-        ckpt.save_atomic({
-            "version": 1, "tasks_learned": self.tasks_learned, "model": self._trainer.model.state_dict(),
-            "strategies": [s.state_dict() if hasattr(s, "state_dict") else {} for s in self._strategies],
-            "rng": rng_state(self._generator), "trainer_step": self._trainer.step,
-            "stats": dict(self.stats), "adapt_s": list(self.adapt_s),
-        }, self._checkpoint)
+        self.session.save(self._checkpoint, "online", self.session.model_key, self.tasks_learned,
+                          {"stats": dict(self.stats), "adapt_s": list(self.adapt_s)})
 
     def _restore(self, state: dict[str, Any]) -> None:
-        self._trainer.model.load_state_dict(state["model"])
-        load_strategies(self._strategies, state["strategies"])
-        set_rng_state(state["rng"], self._generator)
-        self._trainer.step = state["trainer_step"]
+        """Continue from a checkpoint: the live learner's own, or a ``scl stream`` run's (its model and
+        strategies; the stream position counts its tasks)."""
+        self.session.load(state)
         self.tasks_learned = state["tasks_learned"]
-        self.stats.update(state["stats"])
-        self.adapt_s.extend(state["adapt_s"])
+        if state["driver"] == "online":
+            self.stats.update(state["progress"]["stats"])
+            self.adapt_s.extend(state["progress"]["adapt_s"])

@@ -9,20 +9,19 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
-from typing import Any, Sequence
+from pathlib import Path
+from typing import Any, Mapping, Sequence
 
 import torch
 
-from scl_framework.learning import factories as build
 from scl_framework.core.config import RunConfig
 from scl_framework.pipeline.example_cache import ExampleCache
 from scl_framework.learning.hookspecs import hookimpl
 from scl_framework.learning.metrics import evaluate, sequence_summary
 from scl_framework.core.types import EvalResult, TaskInfo
-from scl_framework.drivers.run_state import RunCheckpoint, fingerprint, load_strategies, set_rng_state
+from scl_framework.drivers.session import Session, fingerprint
 from scl_framework.sources.tasks import TaskSpec, simulated_tasks, stream_seed, task_labels
 from scl_framework.pipeline.examples import aggregate_task, validation_set
-from scl_framework.learning.trainer import Trainer
 
 
 @dataclass
@@ -38,6 +37,8 @@ class RunOutcome:
     """The model after the last task."""
     validation: dict[str, Any] = field(default_factory=dict)
     """The validation examples (TensorDict) of every task, by label."""
+    report: list[str] = field(default_factory=list)
+    """What the plugins say about the run (e.g. where it was recorded), a line each."""
 
 
 class _CurveRecorder:
@@ -61,31 +62,30 @@ class _CurveRecorder:
 
 def run_sequence(config: RunConfig, tasks: Sequence[TaskSpec] | None = None, run_name: str | None = None,
                  extra_plugins: Sequence[Any] = (), cache: ExampleCache | None = None,
-                 checkpoint: RunCheckpoint | None = None) -> RunOutcome:
+                 checkpoint: str | Path | None = None, resume: bool = False,
+                 plugin_options: Mapping[str, Any] | None = None, tags: Mapping[str, str] | None = None,
+                 parent: Mapping[str, Any] | None = None) -> RunOutcome:
     """Learn ``tasks`` (default: the simulated environments of ``config.tasks``) one after another.
 
     With a ``cache``, the aggregated examples of tasks with a ``key`` are reused across runs.
-    With a ``checkpoint``, the state is saved after every task and a resumed run continues
-    after the last saved task (see :mod:`scl_framework.drivers.run_state`).
+    With a ``checkpoint`` path, the session is saved after every task; with ``resume`` a run
+    continues after the last saved task (see :mod:`scl_framework.drivers.session`).
+    ``plugin_options`` configure the plugins (e.g. ``{"tracking_uri": ...}``); ``tags`` and
+    ``parent`` (a study's info) label the run for trackers.
     """
     if tasks is None:
         tasks = simulated_tasks(config.tasks, config.seed, config.task_length, config.agents,
                                 **config.environment_options)
     labels = task_labels(tasks)
-    torch.manual_seed(config.seed)
-    generator = torch.Generator().manual_seed(config.seed)
-
-    predictor = build.build_predictor(config.predictor, config.predictor_options).to(config.device)
-    strategies = build.build_strategies(config.strategy, config.strategy_options, config.seed)
     recorder = _CurveRecorder(labels)
-    manager = build.plugin_manager([*strategies, *build.build_plugins(config.plugins), *extra_plugins, recorder])
-    hooks = manager.hook
+    session = Session(config, plugin_options, [*extra_plugins, recorder])
+    predictor, hooks, trainer = session.predictor, session.hooks, session.trainer
 
-    stamp = fingerprint(config.flat(), labels) if checkpoint else ""
-    saved = checkpoint.restore(stamp) if checkpoint else None
-    # a resumed run tells the trackers which run it continues ({"mlflow_run_id": ...})
-    resume = {"resume_run_info": saved["progress"].get("run_info", {})} if saved else {}
-    with build.tracked_run(hooks, config.flat() | resume, run_name or _default_run_name(config)) as run_info:
+    stamp = fingerprint(config.flat(), labels)
+    saved = session.read_checkpoint(checkpoint, "sequence", stamp) if checkpoint is not None and resume else None
+    session.run.start(config.flat(), run_name or session.default_run_name(), session.run_tags(tags), parent,
+                      resumed=saved["run_info"] if saved else None)
+    with session.run.failing():
         extractors = predictor.feature_extractors()
         window = dict(t_tbptt=config.t_tbptt, t_pred=config.t_pred)
         features = f"{config.predictor}|{sorted(config.predictor_options.items())}|{sorted(window.items())}"
@@ -105,18 +105,16 @@ def run_sequence(config: RunConfig, tasks: Sequence[TaskSpec] | None = None, run
         before = [evaluate(predictor, validation[label]) for label in labels]
         recorder.record(0, -1, dict(zip(labels, before)))
 
-        trainer = Trainer(predictor, hooks, config.train, generator=generator)
         steps = config.train.steps if predictor.trainable else 0
         after_task: list[list[EvalResult]] = []
         adapt_s, n_train = [], []
         if saved is not None:
-            predictor.load_state_dict(saved["model"])
-            load_strategies(strategies, saved["strategies"])
-            set_rng_state(saved["rng"], generator)
-            trainer.step, after_task = saved["trainer_step"], saved["after_task"]
-            adapt_s, n_train = saved["progress"]["adapt_s"], saved["progress"]["n_train"]
-            data_stats.update(saved["progress"]["data_stats"])
-            recorder.curve = saved["progress"]["curve"]
+            session.load(saved)
+            progress = saved["progress"]
+            after_task = [[EvalResult(r["ade"], r["fde"]) for r in row] for row in progress["after_task"]]
+            adapt_s, n_train = progress["adapt_s"], progress["n_train"]
+            data_stats.update(progress["data_stats"])
+            recorder.curve = progress["curve"]
         for index, (label, task) in enumerate(zip(labels, tasks)):
             if index < len(after_task):
                 continue  # learned before the run was interrupted
@@ -132,9 +130,10 @@ def run_sequence(config: RunConfig, tasks: Sequence[TaskSpec] | None = None, run
             results = trainer.adapt(info, task_data.to(config.device), validation)
             adapt_s.append(time.perf_counter() - started)
             after_task.append([results[label_j] for label_j in labels])
-            if checkpoint:
-                checkpoint.save(stamp, index + 1, predictor, strategies, generator, trainer.step, after_task, {
-                    "adapt_s": adapt_s, "n_train": n_train, "curve": recorder.curve, "run_info": run_info,
+            if checkpoint is not None:
+                session.save(checkpoint, "sequence", stamp, index + 1, {
+                    "after_task": [[{"ade": r.ade, "fde": r.fde} for r in row] for row in after_task],
+                    "adapt_s": adapt_s, "n_train": n_train, "curve": recorder.curve,
                     "data_stats": {k: v for k, v in data_stats.items() if k.endswith("/train")}})
 
         result: dict[str, Any] = {
@@ -150,12 +149,9 @@ def run_sequence(config: RunConfig, tasks: Sequence[TaskSpec] | None = None, run
             "timing": {"adapt_s": adapt_s, "task_s": config.task_length},
             "data_stats": data_stats,
             "curve": recorder.curve,
-            "mlflow_run_id": None,
-            **run_info,
         }
-        hooks.scl_run_end(result=result)
-    return RunOutcome(result, after_task, before, recorder.curve, predictor, validation)
+        result = session.run.end(result)
+    return RunOutcome(result, after_task, before, recorder.curve, predictor, validation,
+                      session.run.report_lines(result))
 
 
-def _default_run_name(config: RunConfig) -> str:
-    return f"{config.predictor}-{config.strategy}-{'-'.join(config.tasks)}-s{config.seed}"

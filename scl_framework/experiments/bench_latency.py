@@ -18,6 +18,7 @@ import numpy as np
 from scl_framework.core.frame import DT
 from scl_framework.drivers.online_learner import OnlineLearner
 from scl_framework.sources.environment import build_environment
+from scl_framework.core.config import RunConfig
 from scl_framework.learning.trainer import TrainConfig
 
 
@@ -33,8 +34,8 @@ def predict_latency_ms(pedestrians: int = 20, frames: int = 200, adapting: bool 
     stream = list(build_environment("synthetic", agents=pedestrians, seed=seed).frames((frames + 60) * DT))
     warmup, measured = stream[:40], stream[40:]
     steps = _steps_outlasting(len(measured) * 0.004 + 2.0, predictor, predictor_options, warmup) if adapting else 1
-    learner = OnlineLearner(predictor, predictor_options=predictor_options, task_length=math.inf, seed=seed,
-                            train=TrainConfig(steps=steps, eval_every=0))
+    learner = OnlineLearner(RunConfig(predictor=predictor, predictor_options=predictor_options, task_length=math.inf,
+                                      seed=seed, train=TrainConfig(steps=steps, eval_every=0), plugins=[]))
     try:
         for frame in warmup:
             learner.observe(frame)
@@ -58,8 +59,8 @@ def predict_latency_ms(pedestrians: int = 20, frames: int = 200, adapting: bool 
 
 def _steps_outlasting(seconds: float, predictor: str, options: dict[str, Any] | None, warmup) -> int:
     """Optimiser steps whose adaptation takes about ``seconds`` (from a timed 20-step adaptation)."""
-    learner = OnlineLearner(predictor, predictor_options=options, task_length=math.inf,
-                            train=TrainConfig(steps=20, eval_every=0))
+    learner = OnlineLearner(RunConfig(predictor=predictor, predictor_options=options, task_length=math.inf,
+                                      train=TrainConfig(steps=20, eval_every=0), plugins=[]))
     try:
         for frame in warmup:
             learner.observe(frame)

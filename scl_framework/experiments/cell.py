@@ -2,8 +2,8 @@
 
 :func:`run_cell` is the unit of work of every backend: it builds the cell's
 :class:`~scl_framework.core.config.RunConfig`, runs the sequence with the shared
-example cache, nests the cell's MLflow run under the reproduction's parent
-run and returns a small picklable :class:`CellResult` (the run result, the
+example cache as a run of the reproduction's study (tracking plugins nest it
+under the study's record and tag it with the cell) and returns a small picklable :class:`CellResult` (the run result, the
 per-example errors and, for the cells of the qualitative plot, a few
 predicted trajectories). Everything it depends on is in the cell and the
 :class:`CellSpec`, so a cell gives the same result in any process.
@@ -11,8 +11,6 @@ predicted trajectories). Everything it depends on is in the cell and the
 from __future__ import annotations
 
 import copy
-import logging
-import os
 import time
 from dataclasses import dataclass, field
 from typing import Any
@@ -37,9 +35,10 @@ class CellSpec:
     predictor: str
     run_options: dict[str, Any]
     """RunConfig fields of the profile (budget, task length, validation size, stride, train)."""
-    tracking_uri: str
-    experiment: str
-    parent_run_id: str | None = None
+    plugin_options: dict[str, Any] = field(default_factory=dict)
+    """The plugins' options (e.g. the tracking store), as every cell's plugins are configured."""
+    study: dict[str, Any] = field(default_factory=dict)
+    """What the plugins returned when the reproduction's study started (e.g. its parent run)."""
     cache_dir: str | None = None
     threads: int = 1
     """torch threads per cell: the same in every backend, so results are identical."""
@@ -61,28 +60,6 @@ class CellResult:
     wall_s: float
     trajectories: dict[str, np.ndarray] = field(default_factory=dict)
     """For qualitative cells: ``past`` [K, T, 2], ``truth``/``pred``/``start`` [K, H, 2] on the first task."""
-
-
-class _CellTags:
-    """Nests the cell's MLflow run under the parent run and tags it with the cell."""
-
-    def __init__(self, spec: CellSpec, cell: Cell) -> None:
-        self.spec, self.cell = spec, cell
-
-    @hookimpl
-    def scl_run_end(self, result: dict[str, Any]) -> None:
-        run_id = result.get("mlflow_run_id")
-        if not run_id:
-            return
-        import mlflow
-
-        client = mlflow.MlflowClient(self.spec.tracking_uri)
-        tags = {"order": ",".join(self.cell.order), "method": self.cell.method,
-                "agents": str(self.cell.agents or ""), "reproduction": self.spec.reproduction}
-        if self.spec.parent_run_id:
-            tags["mlflow.parentRunId"] = self.spec.parent_run_id
-        for key, value in tags.items():
-            client.set_tag(run_id, key, value)
 
 
 class _StepReporter:
@@ -119,26 +96,26 @@ class _StartModel:
 
 def cell_config(cell: Cell, spec: CellSpec) -> RunConfig:
     predictor, strategy = cell.predictor_strategy(spec.predictor)
-    plugins = [name for name in registry.names("plugins") if name != "progress"]
+    plugins = [name for name in registry.names("plugins") if name != "progress"]  # the grid has its own bars
     return RunConfig.resolve(None, **spec.run_options, predictor=predictor, strategy=strategy,
-                             tasks=list(cell.order), seed=cell.seed, agents=cell.agents, plugins=plugins,
-                             tracking_uri=spec.tracking_uri, experiment=spec.experiment)
+                             tasks=list(cell.order), seed=cell.seed, agents=cell.agents, plugins=plugins)
 
 
 def run_cell(cell: Cell, spec: CellSpec, index: int = 0, queue: Any = None) -> CellResult:
     """Run one cell (see module docstring); ``queue`` receives ``(index, steps)`` progress messages."""
     from scl_framework.drivers.sequence import run_sequence
 
-    os.environ.setdefault("MLFLOW_DISABLE_TELEMETRY", "true")
-    logging.getLogger("mlflow").setLevel(logging.WARNING)
     torch.set_num_threads(spec.threads)
     started = time.perf_counter()
     start_model = _StartModel()
-    plugins: list[Any] = [_CellTags(spec, cell), start_model]
+    plugins: list[Any] = [start_model]
     if queue is not None:
         plugins.append(_StepReporter(queue, index))
-    outcome = run_sequence(cell_config(cell, spec), run_name=cell.name, extra_plugins=plugins,
-                           cache=ExampleCache(spec.cache_dir))
+    tags = {"order": ",".join(cell.order), "method": cell.method, "agents": str(cell.agents or ""),
+            "reproduction": spec.reproduction}
+    outcome = run_sequence(cell_config(cell, spec), run_name=cell.run_name, extra_plugins=plugins,
+                           cache=ExampleCache(spec.cache_dir), plugin_options=spec.plugin_options, tags=tags,
+                           parent=spec.study)
     trajectories = {}
     if cell.seed == 0 and tuple(cell.order) == spec.qualitative_order:
         examples = outcome.validation[outcome.result["tasks"][0]]

@@ -37,6 +37,12 @@ class Cell:
         density = "" if self.agents is None else f"-n{self.agents}"
         return f"{'>'.join(self.order)}|{self.method}{density}|s{self.seed}"
 
+    @property
+    def run_name(self) -> str:
+        """``scl s0 square-obstacle-hall``: method and seed first, where a truncated column still shows them."""
+        density = "" if self.agents is None else f" n{self.agents}"
+        return f"{self.method}{density} s{self.seed} {'-'.join(self.order)}"
+
     def predictor_strategy(self, predictor: str) -> tuple[str, str]:
         """(predictor, strategy) of this cell, given the learned predictor's name."""
         return ("cv", "vanilla") if self.method == "cv" else (predictor, self.method)

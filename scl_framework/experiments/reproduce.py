@@ -1,8 +1,10 @@
 """``scl reproduce``: run the grid, then write the paper's tables, tests and figures.
 
-One MLflow parent run per reproduction holds the configuration, the rows as
-metrics and every output file as an artifact; each cell is a run nested
-under it (see :mod:`scl_framework.experiments.cell`). Finished cells are kept
+A reproduction is a study for the plugins (``scl_study_start`` / ``_end``):
+the MLflow plugin keeps one parent run per reproduction with the
+configuration, headline metrics with readable names and every output file as
+an artifact; each cell is a run of the study, nested under it (see
+:mod:`scl_framework.experiments.cell`). Finished cells are kept
 in ``OUT/cells/`` and a re-run with the same ``--out`` resumes (see
 :mod:`scl_framework.experiments.store`); the aggregated examples are cached
 there until the reproduction is complete, so each (environment, seed) is
@@ -30,7 +32,8 @@ from scl_framework.experiments.grid import METHODS, ORDERS, build_cells
 from scl_framework.experiments.profiles import PROFILES
 from scl_framework.experiments.progress import GridProgress
 from scl_framework.experiments.store import CellStore
-from scl_framework.learning.factories import strategy_parts
+from scl_framework.drivers.session import plugin_hooks
+from scl_framework.learning.factories import build_plugins, strategy_parts
 from scl_framework.sources.environment import build_environment
 
 OUTPUTS = ("table.md", "table.tex", "paper_comparison.md", "significance.md", "square_curve.png", "trajectories.png",
@@ -55,8 +58,8 @@ class Reproduction:
     threads: int = 1
     run_options: dict[str, Any] = field(default_factory=dict)
     """RunConfig fields over the profile's (e.g. a tinier budget for tests)."""
-    tracking_uri: str = "sqlite:///mlflow.db"
-    experiment: str = "scl-reproduce"
+    plugin_options: dict[str, Any] = field(default_factory=dict)
+    """The plugins' options (the parsed command line, e.g. ``tracking_uri``), for the study and every cell."""
     progress: bool | None = None
     """Progress bars: None = when stderr is a terminal."""
     fresh: bool = False
@@ -85,27 +88,16 @@ class Reproduction:
             registry.get("environments", env)
 
 
-def absolute_uri(uri: str) -> str:
-    """``sqlite:///relative.db`` -> an absolute path, so that workers in other directories agree."""
-    prefix = "sqlite:///"
-    if uri.startswith(prefix) and not uri.startswith(prefix + "/"):
-        return prefix + str(Path(uri[len(prefix):]).resolve())
-    return uri
-
-
 def default_agents(env: str) -> int:
     return int(getattr(build_environment(env, seed=0), "agents", 0)) or 0
 
 
 def reproduce(job: Reproduction) -> dict[str, Any]:
     """Run the grid of ``job`` and write its outputs; returns the reproduction JSON."""
-    import mlflow
-
     job.validate()
     started = time.perf_counter()
     out = Path(job.out)
     out.mkdir(parents=True, exist_ok=True)
-    tracking_uri = absolute_uri(job.tracking_uri)
     profile = dict(PROFILES[job.profile])
     run_options = {**profile, **job.run_options,
                    "train": {**profile.get("train", {}), **job.run_options.get("train", {})}}
@@ -123,11 +115,12 @@ def reproduce(job: Reproduction) -> dict[str, Any]:
     on_cluster = job.backend == "ray" and job.address is not None
     workers = job.workers or max(1, len(pending) if on_cluster else min(len(pending), os.cpu_count() or 1))
 
-    client = mlflow.MlflowClient(tracking_uri)
-    parent_id, name = _parent_run(client, job, store)
-    spec = CellSpec(predictor=job.predictor, run_options=run_options, tracking_uri=tracking_uri,
-                    experiment=job.experiment, parent_run_id=parent_id, cache_dir=str(store.examples_dir),
-                    threads=job.threads, qualitative_order=plots.figure_order(job.orders), reproduction=name)
+    hooks = plugin_hooks(build_plugins([n for n in registry.names("plugins") if n != "progress"]),
+                         job.plugin_options)
+    name, study = _start_study(hooks, job, store, run_options, workers)
+    spec = CellSpec(predictor=job.predictor, run_options=run_options, plugin_options=job.plugin_options,
+                    study=study, cache_dir=str(store.examples_dir), threads=job.threads,
+                    qualitative_order=plots.figure_order(job.orders), reproduction=name)
     steps = [0 if c.method == "cv" else run_options["train"].get("steps", 0) * len(c.order) for c in pending]
     progress = GridProgress(pending, steps, disable=None if job.progress is None else not job.progress)
 
@@ -140,7 +133,7 @@ def reproduce(job: Reproduction) -> dict[str, Any]:
         if pending:
             run_cells(pending, spec, progress, job.backend, workers, job.address, on_result=keep)
     except BaseException as error:
-        client.set_terminated(parent_id, "KILLED" if isinstance(error, KeyboardInterrupt) else "FAILED")
+        hooks.scl_study_failed(error=error)
         raise
     finally:
         progress.close()
@@ -151,23 +144,11 @@ def reproduce(job: Reproduction) -> dict[str, Any]:
     wall_s = time.perf_counter() - started
     data = _write_outputs(job, out, results, {
         "backend": job.backend, "workers": workers, "wall_s": wall_s,
-        "wall_s_all_sessions": store.total_wall_s, "sessions": len(store.state["sessions"]),
-        "mlflow_parent_run_id": parent_id, "tracking_uri": tracking_uri, "experiment": job.experiment})
-    rows = data["rows"]
-
-    client.log_batch(parent_id, params=_params(job, run_options, workers))
-    from mlflow.entities import Metric
-
-    now = int(time.time() * 1000)
-    metrics = [Metric(metric_name(r, key), float(r[key]), now, 0)
-               for r in rows for key in r if key.startswith(("forgotten_", "seq_end_"))]
-    metrics.append(Metric("wall_s", wall_s, now, 0))
-    for start in range(0, len(metrics), 1000):
-        client.log_batch(parent_id, metrics=metrics[start:start + 1000])
-    for file in OUTPUTS:
-        if (out / file).is_file():
-            client.log_artifact(parent_id, str(out / file))
-    client.set_terminated(parent_id, "FINISHED")
+        "wall_s_all_sessions": store.total_wall_s, "sessions": len(store.state["sessions"]), **study})
+    summary_metrics = {**headline_metrics(data["rows"], job.agents is not None), "wall_s": wall_s}
+    for extra in hooks.scl_study_end(summary=summary_metrics, artifacts=[out / file for file in OUTPUTS]):
+        data.update(extra or {})
+    data["report"] = [line for lines in hooks.scl_report_lines(result=data) if lines for line in lines]
     return data
 
 
@@ -215,40 +196,39 @@ def fingerprint(job: Reproduction, run_options: dict[str, Any]) -> dict[str, Any
             "run_options": run_options, "version": __version__}
 
 
-def _parent_run(client, job: Reproduction, store: CellStore) -> tuple[str, str]:
-    """The MLflow parent run: the one an interrupted run of this grid started, else a new one (a grown
-    grid, e.g. more seeds, is a new reproduction whose parent run has the new parameters)."""
-    from mlflow.exceptions import MlflowException
-
+def _start_study(hooks, job: Reproduction, store: CellStore, run_options: dict[str, Any], workers: int
+                 ) -> tuple[str, dict[str, Any]]:
+    """The study's name and info: those of the interrupted run of this grid, continued, else new ones
+    (a grown grid, e.g. more seeds, is a new reproduction with the new parameters)."""
     grid = json.loads(json.dumps({"seeds": job.seeds, "agents": job.agents, "methods": job.methods,
                                   "orders": job.orders}))
-    known = store.state.get("parent_run_id")
-    if known and store.state.get("parent_grid") == grid:
-        try:
-            run = client.get_run(known)
-            client.update_run(known, status="RUNNING")
-            return known, run.info.run_name
-        except MlflowException:
-            pass
-    experiment = client.get_experiment_by_name(job.experiment)
-    experiment_id = experiment.experiment_id if experiment else client.create_experiment(job.experiment)
-    name = f"reproduce-{job.profile}-{time.strftime('%Y%m%d-%H%M%S')}"
-    parent = client.create_run(experiment_id, run_name=name, tags={"kind": "reproduction", "profile": job.profile})
-    store.state |= {"parent_run_id": parent.info.run_id, "parent_grid": grid}
-    store.write_state()
-    return parent.info.run_id, name
-
-
-def metric_name(row: dict[str, Any], key: str) -> str:
-    """``square-obstacle-hall/si_coreset-6/forgotten_ade``: MLflow allows no ``,`` or ``+`` in names."""
-    return re.sub(r"[^\w\-. :/]", "_", f"{row['order'].replace(',', '-')}/{row['method']}-{row['agents']}/{key}")
-
-
-def _params(job: Reproduction, run_options: dict[str, Any], workers: int) -> list:
-    from mlflow.entities import Param
-
-    values = {"profile": job.profile, "seeds": job.seeds, "agents": job.agents, "predictor": job.predictor,
+    same = store.state.get("study_grid") == grid and store.state.get("study_name")
+    name = store.state["study_name"] if same else f"reproduce-{job.profile}-{time.strftime('%Y%m%d-%H%M%S')}"
+    params = {"profile": job.profile, "seeds": job.seeds, "agents": job.agents, "predictor": job.predictor,
               "methods": ",".join(job.methods), "orders": ";".join(",".join(o) for o in job.orders),
               "backend": job.backend, "workers": workers, "threads": job.threads,
               "run_options": json.dumps(run_options, sort_keys=True)}
-    return [Param(k, str(v)) for k, v in values.items()]
+    study: dict[str, Any] = {}
+    for info in hooks.scl_study_start(name=name, params=params, tags={"kind": "reproduction", "profile": job.profile},
+                                      resumed=store.state.get("study_info", {}) if same else {}):
+        study.update(info or {})
+    store.state |= {"study_name": name, "study_grid": grid, "study_info": study}
+    store.write_state()
+    return name, study
+
+
+def headline_metrics(rows: list[dict[str, Any]], dense: bool) -> dict[str, float]:
+    """``forgotten_ade/scl/square-obstacle-hall``: each row's figures under names a person reads in the
+    MLflow UI, and ``forgotten_ade/scl`` the mean over the orders (tracking names allow no ``,`` or ``+``)."""
+    metrics: dict[str, float] = {}
+    by_method: dict[str, dict[str, list[float]]] = {}
+    for row in rows:
+        method = row["method"].replace("+", " and ") + (f" n{row['agents']}" if dense else "")
+        for key, value in row.items():
+            if key.startswith(("forgotten_", "seq_end_")) and not key.endswith(("_std", "_ci")):
+                metrics[f"{key}/{method}/{row['order'].replace(',', '-')}"] = float(value)
+                by_method.setdefault(method, {}).setdefault(key, []).append(float(value))
+    for method, keys in by_method.items():
+        for key, values in keys.items():
+            metrics[f"{key}/{method}"] = sum(values) / len(values)
+    return metrics

@@ -63,7 +63,7 @@ class CellStore:
                                 f"({_difference(self.state.get('fingerprint') or {}, self.fingerprint)}); "
                                 "pass another --out, or --fresh to discard them")
         else:
-            self.state = {"fingerprint": self.fingerprint, "parent_run_id": None, "sessions": []}
+            self.state = {"fingerprint": self.fingerprint, "sessions": []}
             self.write_state()
 
     @property

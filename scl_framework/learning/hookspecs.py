@@ -1,44 +1,58 @@
 """Every extension point of the framework, as pluggy hookspecs, in one module.
 
-Strategies (EWC, coreset, SI, ...) and plugins (MLflow tracking, progress bars,
-...) are plain objects whose methods are marked with :data:`hookimpl`; the
-trainer and the runner call these hooks and know no plugin by name. An object
-implements only the hooks it needs, and only the arguments it needs (pluggy
-passes arguments by name).
+Strategies (EWC, coreset, SI, A-GEM, ...) and plugins (MLflow tracking,
+progress bars, ...) are plain objects whose ``scl_*`` methods implement these
+hooks; the trainer and the drivers call the hooks and know no plugin by name.
+An object implements only the hooks it needs, and only the arguments it needs
+(pluggy passes arguments by name). A method named ``scl_*`` that matches no
+hook below is an error at registration (a misspelled hook is never silently
+dead). Hooks never mutate their arguments: what a hook contributes, it returns.
 
 Order of calls in one run::
 
-    scl_run_start
+    scl_add_options                            (building the command line: plugins add their flags)
+    scl_configure                              (the parsed options, before anything runs)
+    scl_run_start                              (-> run info, e.g. {"mlflow_run_id": ...})
     for each task:
         scl_before_task
-        scl_train_data                         (rehearsal data joined with the task's)
+        scl_train_data                         (-> rehearsal data joined with the task's)
         for each epoch:
             scl_before_epoch
             for each batch:
                 scl_before_batch
-                loss = prediction loss
-                loss.backward()
+                loss = prediction loss; loss.backward()
                 scl_after_backward             (grads = task-loss gradient only)
-                scl_loss_penalty -> summed, backward (penalty gradients added)
-                optimiser step
+                scl_loss_penalty               (-> terms summed; their gradients are added)
+                scl_before_step                (-> replacement gradients, e.g. A-GEM's projection)
+                gradient clipping, optimiser step
                 scl_after_step
                 scl_after_batch
-                scl_evaluation                 (every eval_every steps)
+                scl_evaluation                 (on the evaluation schedule)
             scl_after_epoch
-        scl_after_task                         (the task boundary: importances, memories)
+        scl_after_task                         (the task boundary: consolidation)
         scl_evaluation                         (after the task, on every validation set)
+        scl_task_end                           (the task is over, with its results)
         scl_log_metrics                        (any time: metrics for trackers)
-    scl_run_end                                (or scl_run_failed, if the run raised)
+    scl_run_end                                (-> fields for the run result), or scl_run_failed
+
+A reproduction groups its runs into a study: ``scl_study_start`` (-> study
+info, handed to every run of the study as ``parent``), then the runs, then
+``scl_study_end`` or ``scl_study_failed``. ``scl_report_lines`` gives the
+lines a command prints about where a run or study was recorded.
 """
 from __future__ import annotations
 
-from typing import Any, Callable
+import argparse
+from pathlib import Path
+from typing import Any, Callable, Mapping, Sequence
 
 import pluggy
 import torch
 from tensordict import TensorDictBase
 
 PROJECT = "scl_framework"
+PREFIX = "scl_"
+"""Every hook's name starts with this; so must every method meant as a hook implementation."""
 hookspec = pluggy.HookspecMarker(PROJECT)
 hookimpl = pluggy.HookimplMarker(PROJECT)
 
@@ -46,19 +60,38 @@ LossFn = Callable[[torch.nn.Module, TensorDictBase], torch.Tensor]
 """``loss_fn(model, batch) -> [B]`` per-example prediction loss (the paper's L_pred)."""
 
 
+# --- options --------------------------------------------------------------------------------
+
+@hookspec
+def scl_add_options(parser: argparse.ArgumentParser, command: str) -> None:
+    """Add this plugin's command-line flags to ``scl COMMAND`` (every command that trains or
+    evaluates). Flags a plugin adds are its own: the core never reads them."""
+
+
+@hookspec
+def scl_configure(options: Mapping[str, Any]) -> None:
+    """The options of this run (the parsed command line as a dict, or what a caller of the
+    Python API passed as ``plugin_options``), before anything runs; keep what you need."""
+
+
 # --- run ----------------------------------------------------------------------------------
 
 @hookspec
-def scl_run_start(config: dict[str, Any], run_name: str) -> dict[str, Any] | None:
-    """A run begins; ``config`` is the fully resolved configuration (flat dict).
+def scl_run_start(config: dict[str, Any], run_name: str, tags: Mapping[str, str],
+                  parent: Mapping[str, Any], resumed: Mapping[str, Any]) -> dict[str, Any] | None:
+    """A run begins. ``config``: the fully resolved configuration (flat dict); ``tags``: labels of
+    the run (method, strategy, predictor, seed, tasks, and a study's cell tags); ``parent``: the
+    study info of the study this run belongs to (empty outside one); ``resumed``: what the plugins
+    returned at the start of the run this one continues (empty for a fresh run).
 
-    Return a dict to merge into the run result (e.g. ``{"mlflow_run_id": ...}``).
-    """
+    Return a dict of run info (e.g. ``{"mlflow_run_id": ...}``): it goes into checkpoints, so that
+    a resumed run continues the same record."""
 
 
 @hookspec
-def scl_run_end(result: dict[str, Any]) -> None:
-    """A run ended with ``result`` (the run result of CLI_CONTRACT.md)."""
+def scl_run_end(result: Mapping[str, Any]) -> dict[str, Any] | None:
+    """A run ended with ``result`` (the run result of docs/cli-contract.md). Return a dict of fields
+    to add to the result (e.g. ``{"mlflow_run_id": ...}``)."""
 
 
 @hookspec
@@ -68,8 +101,34 @@ def scl_run_failed(error: BaseException) -> None:
 
 
 @hookspec
-def scl_log_metrics(metrics: dict[str, float], step: int) -> None:
+def scl_log_metrics(metrics: Mapping[str, float], step: int) -> None:
     """Scalar metrics at a step; trackers record them (batched, not one call each)."""
+
+
+@hookspec
+def scl_report_lines(result: Mapping[str, Any]) -> list[str] | None:
+    """Lines for the person at the terminal about ``result`` (a run result or a reproduction's
+    data), e.g. where it was recorded and how to browse it."""
+
+
+# --- study (a group of runs: a reproduction) -------------------------------------------------
+
+@hookspec
+def scl_study_start(name: str, params: Mapping[str, Any], tags: Mapping[str, str],
+                    resumed: Mapping[str, Any]) -> dict[str, Any] | None:
+    """A study of many runs begins (``resumed``: what the plugins returned when the study this
+    one continues started). Return study info: it is passed to each of its runs as ``parent``."""
+
+
+@hookspec
+def scl_study_end(summary: Mapping[str, float], artifacts: Sequence[Path]) -> dict[str, Any] | None:
+    """The study finished: ``summary`` holds its headline metrics, ``artifacts`` its output files.
+    Return fields to add to the study's result."""
+
+
+@hookspec
+def scl_study_failed(error: BaseException) -> None:
+    """The study raised ``error`` (KeyboardInterrupt: it was interrupted)."""
 
 
 # --- task boundary --------------------------------------------------------------------------
@@ -91,7 +150,14 @@ def scl_train_data(task: "TaskInfo", task_data: TensorDictBase) -> TensorDictBas
 def scl_after_task(task: "TaskInfo", model: torch.nn.Module, task_data: TensorDictBase,
                    loss_fn: LossFn) -> None:
     """Adaptation to ``task`` ended: the task boundary, where strategies consolidate
-    (EWC importances and anchors, SI importances, coreset updates)."""
+    (EWC importances and anchors, SI importances, coreset and episodic-memory updates)."""
+
+
+@hookspec
+def scl_task_end(task: "TaskInfo", results: Mapping[str, "EvalResult"]) -> None:
+    """The task is over: consolidated and evaluated. ``results`` holds the errors on every
+    validation set after it (empty where there is no validation, as in the live learner).
+    The drivers write their checkpoint right after this hook."""
 
 
 # --- training loop --------------------------------------------------------------------------
@@ -122,19 +188,28 @@ def scl_after_backward(task: "TaskInfo", model: torch.nn.Module) -> None:
 
 
 @hookspec
+def scl_before_step(task: "TaskInfo", model: torch.nn.Module,
+                    gradients: Sequence[torch.Tensor]) -> list[torch.Tensor] | None:
+    """Every gradient of the step exists (task loss and penalties), before clipping and the
+    optimiser step. ``gradients`` are those of the trainable parameters, in order (read only).
+    Return replacement gradients (e.g. a projection, as A-GEM and GEM do) or None; at most one
+    implementation may return them."""
+
+
+@hookspec
 def scl_after_step(task: "TaskInfo", model: torch.nn.Module, step: int) -> None:
     """The optimiser updated the parameters."""
 
 
 @hookspec
-def scl_after_batch(task: "TaskInfo", step: int, losses: dict[str, float]) -> None:
+def scl_after_batch(task: "TaskInfo", step: int, losses: Mapping[str, float]) -> None:
     """A mini-batch was trained on; ``losses`` has ``task`` and ``penalty`` values."""
 
 
 # --- evaluation -----------------------------------------------------------------------------
 
 @hookspec
-def scl_evaluation(task: "TaskInfo", step: int, results: dict[str, "EvalResult"]) -> None:
+def scl_evaluation(task: "TaskInfo", step: int, results: Mapping[str, "EvalResult"]) -> None:
     """Errors on every validation set (keyed by environment/task name) at ``step``."""
 
 

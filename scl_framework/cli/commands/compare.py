@@ -6,8 +6,10 @@ from scl_framework.cli.commands._common import write_json
 
 def register(subparsers) -> None:
     parser = subparsers.add_parser("compare", help="table of past runs from the MLflow store")
-    parser.add_argument("--tracking-uri", default="sqlite:///mlflow.db",
-                        help="MLflow tracking URI (default: sqlite:///mlflow.db in the working directory)")
+    from scl_framework.plugins.mlflow_tracking import DEFAULT_TRACKING_URI
+
+    parser.add_argument("--tracking-uri", default=DEFAULT_TRACKING_URI,
+                        help=f"MLflow tracking URI (default: {DEFAULT_TRACKING_URI} in the working directory)")
     parser.add_argument("--experiment", help="only this experiment (default: all)")
     parser.add_argument("--strategy", help="only runs of this strategy")
     parser.add_argument("--predictor", help="only runs of this predictor")

@@ -6,14 +6,11 @@ from scl_framework.cli.commands.reproduce import add_reproduce_args, execute
 
 def register(subparsers) -> None:
     parser = subparsers.add_parser("demo", help="a quick reproduction of the paper's table (~10 min on 2 cores)")
-    add_reproduce_args(parser, out="demo")
+    add_reproduce_args(parser, out="demo", command="demo")
     parser.set_defaults(func=run, quick=True)
 
 
 def run(args) -> int:
     args.quick = True
-    data = execute(args)
-    if not data.get("report_only"):
-        print(f"  browse: mlflow ui --backend-store-uri {data['tracking_uri']}   or: scl compare "
-              f"--tracking-uri {data['tracking_uri']} --experiment {data['experiment']}")
+    execute(args)
     return 0

@@ -7,7 +7,7 @@ standard deviation are over these windows.
 """
 from __future__ import annotations
 
-from scl_framework.cli.commands._common import add_tracking_args, split_names, write_json
+from scl_framework.cli.commands._common import add_plugin_options, plugin_options, split_names, write_json
 
 DEFAULT_STRIDE = 5
 
@@ -23,11 +23,12 @@ def register(subparsers) -> None:
                         help=f"steps between two evaluated windows of a pedestrian (default {DEFAULT_STRIDE})")
     parser.add_argument("--threads", type=int, help="torch CPU threads (default: torch's; 1 is much faster "
                         "on a machine shared with other jobs)")
-    add_tracking_args(parser)
+    add_plugin_options(parser, "evaluate")
     parser.set_defaults(func=run)
 
 
 def run(args) -> int:
+    from scl_framework.drivers.session import TrackedRun, plugin_hooks
     from scl_framework.learning import factories as build
     from scl_framework.core.errors import UserError
     from scl_framework.drivers.pretraining import evaluate_scenes
@@ -45,13 +46,16 @@ def run(args) -> int:
     result, counts = evaluate_scenes(predictor, args.data, scenes, args.stride)
     summary = result.summary()
     config = {"command": "evaluate", "predictor": args.predictor, "checkpoint": args.checkpoint or "default",
-              "data": args.data, "scenes": ",".join(scenes), "stride": args.stride,
-              "tracking_uri": args.tracking_uri, "experiment": args.experiment}
-    hooks = build.plugin_manager(build.build_plugins(["mlflow"])).hook
-    with build.tracked_run(hooks, config, f"evaluate-{args.predictor}-{'-'.join(scenes)}") as run_info:
+              "data": args.data, "scenes": ",".join(scenes), "stride": args.stride}
+    hooks = plugin_hooks(build.build_plugins(), plugin_options(args))
+    run = TrackedRun(hooks)
+    run.start(config, f"evaluate {args.predictor} {'-'.join(scenes)}",
+              tags={"command": "evaluate", "predictor": args.predictor})
+    with run.failing():
         hooks.scl_evaluation(task=TaskInfo(0, "eth_ucy"), step=0, results={"eth_ucy": result})
-        hooks.scl_run_end(result={**summary, "counts": counts, **config})
-    write_json(args.json_out, {**summary, "counts": counts, **run_info})
+        final = run.end({**summary, "counts": counts, **config})
+    write_json(args.json_out, {**summary, "counts": counts,
+                               **{k: v for k, v in final.items() if k not in summary and k not in config}})
     print(f"{args.predictor} on {','.join(scenes)}: ADE {summary['ade']:.3f} m (std {summary['ade_std']:.3f}), "
           f"FDE {summary['fde']:.3f} m (std {summary['fde_std']:.3f}), n={summary['n']}")
     return 0

@@ -12,7 +12,7 @@ import dataclasses
 import sys
 import time
 
-from scl_framework.cli.commands._common import add_tracking_args, split_names, write_json
+from scl_framework.cli.commands._common import add_plugin_options, plugin_options, split_names, write_json
 from scl_framework.cli.commands.evaluate import DEFAULT_STRIDE as EVAL_STRIDE
 from scl_framework.sources.eth_ucy import DATA_DIR, TEST_SCENES, TRAIN_SCENES
 
@@ -35,13 +35,15 @@ def register(subparsers) -> None:
     parser.add_argument("--weight-decay", type=float,
                         help="Adam L2 weight decay (default: the authors' 5e-4, scl_framework.drivers.pretraining.PRETRAIN)")
     parser.add_argument("--encoder-steps", type=int, default=300, help="grid autoencoder training steps")
-    add_tracking_args(parser)
+    add_plugin_options(parser, "pretrain")
     parser.set_defaults(func=run)
 
 
 def run(args) -> int:
     import torch
 
+    from scl_framework.core import registry
+    from scl_framework.drivers.session import TrackedRun, plugin_hooks
     from scl_framework.learning import factories as build
     from scl_framework.core.errors import UserError
     from scl_framework.features.grid import GridPatches
@@ -67,12 +69,16 @@ def run(args) -> int:
     train_config = dataclasses.replace(PRETRAIN, weight_decay=args.weight_decay)
     config = {"command": "pretrain", "predictor": "lstm_grid", "seed": args.seed, "epochs": args.epochs,
               "stride": args.stride, "scenes": ",".join(scenes), "test_scenes": ",".join(test_scenes),
-              "encoder_steps": args.encoder_steps, "threads": torch.get_num_threads(), "data": args.data,
-              "tracking_uri": args.tracking_uri, "experiment": args.experiment, "n_train": len(examples),
+              "encoder_steps": args.encoder_steps, "threads": torch.get_num_threads(),
+              "data": "shipped" if args.data == str(DATA_DIR) else args.data, "n_train": len(examples),
               **{f"train.{k}": v for k, v in vars(train_config).items() if k != "steps"}}
-    manager = build.plugin_manager([*build.build_plugins(["mlflow"]), EpochProgress(args.epochs)])
-    hooks = manager.hook
-    with build.tracked_run(hooks, config, f"pretrain-lstm_grid-e{args.epochs}-s{args.seed}") as run_info:
+    # the per-task bars of a progress plugin would show one bar for all epochs: EpochProgress instead
+    plugins = build.build_plugins([name for name in registry.names("plugins") if name != "progress"])
+    hooks = plugin_hooks([*plugins, EpochProgress(args.epochs)], plugin_options(args))
+    run = TrackedRun(hooks)
+    run.start(config, f"pretrain lstm_grid e{args.epochs} s{args.seed}",
+              tags={"command": "pretrain", "predictor": "lstm_grid", "seed": str(args.seed)})
+    with run.failing():
         train_started = time.perf_counter()
         trainer = pretrain(model, examples, args.epochs, hooks, args.seed, train_config)
         train_s = time.perf_counter() - train_started
@@ -84,9 +90,9 @@ def run(args) -> int:
                    "n_train": len(examples), "train_counts": counts, "train_s": train_s,
                    "step_s": train_s / max(1, trainer.step), "wall_s": time.perf_counter() - started,
                    "encoder_loss": encoder_loss, "test": result.summary(), "test_counts": test_counts,
-                   "out": args.out, **run_info}
+                   "out": args.out, **run.info}
         model.save(args.out, **{k: v for k, v in summary.items() if isinstance(v, (int, float, str))})
-        hooks.scl_run_end(result=summary)
+        summary = run.end(summary)
     write_json(args.json_out, summary)
     print(f"saved {args.out}: {trainer.step} steps in {train_s:.0f} s; test ADE {result.summary()['ade']:.3f} m "
           f"FDE {result.summary()['fde']:.3f} m on {result.n} windows")

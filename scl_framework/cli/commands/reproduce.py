@@ -3,7 +3,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from scl_framework.cli.commands._common import split_names, write_json
+from scl_framework.cli.commands._common import add_plugin_options, plugin_options, split_names, write_json
 from scl_framework.experiments import BACKENDS
 
 
@@ -13,7 +13,7 @@ def register(subparsers) -> None:
     parser.set_defaults(func=run)
 
 
-def add_reproduce_args(parser, out: str = "reproduction") -> None:
+def add_reproduce_args(parser, out: str = "reproduction", command: str = "reproduce") -> None:
     parser.add_argument("--quick", action="store_true", help="the quick budget (~10 min on 2 cores with --seeds 2)")
     parser.add_argument("--seeds", type=int, default=None, help="seeds per cell (default: 5, quick: 2)")
     parser.add_argument("--agents", type=int, help="pedestrians per environment (10/20: the dense rows)")
@@ -32,9 +32,7 @@ def add_reproduce_args(parser, out: str = "reproduction") -> None:
     parser.add_argument("--report-only", action="store_true",
                         help="write the outputs from the cells finished so far in OUT/cells and run nothing")
     parser.add_argument("--json", dest="json_out", help="also write the reproduction JSON here")
-    parser.add_argument("--tracking-uri", default="sqlite:///mlflow.db",
-                        help="MLflow tracking URI (default: sqlite:///mlflow.db in the working directory)")
-    parser.add_argument("--experiment", default="scl-reproduce", help="MLflow experiment (default scl-reproduce)")
+    add_plugin_options(parser, command)
 
 
 def job_from_args(args):
@@ -47,7 +45,7 @@ def job_from_args(args):
         seeds=args.seeds if args.seeds is not None else (2 if args.quick else 5), agents=args.agents,
         methods=split_names(args.methods) or list(METHODS), orders=orders, predictor=args.predictor,
         backend=args.backend, address=args.address, workers=args.workers, threads=args.threads,
-        tracking_uri=args.tracking_uri, experiment=args.experiment, fresh=args.fresh,
+        plugin_options=plugin_options(args), fresh=args.fresh,
         report_only=args.report_only,
     )
 
@@ -57,13 +55,15 @@ def execute(args) -> dict:
     from scl_framework.experiments.reproduce import reproduce
 
     data = reproduce(job_from_args(args))
+    report = data.pop("report", [])
     write_json(args.json_out, data)
     print((Path(args.out) / "table.md").read_text())
     if data.get("report_only"):
         print(f"outputs in {args.out}/ from {data['cells_finished']} of {data['cells_total']} finished cells")
     else:
-        print(f"outputs in {args.out}/; {data['wall_s']:.0f} s; MLflow parent run {data['mlflow_parent_run_id']} "
-              f"(experiment {data['experiment']}) in {data['tracking_uri']}")
+        print(f"outputs in {args.out}/; {data['wall_s']:.0f} s")
+        for line in report:
+            print(line)
     return data
 
 

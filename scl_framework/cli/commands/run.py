@@ -1,7 +1,7 @@
 """``scl run``: one continual-learning sequence over simulated environments."""
 from __future__ import annotations
 
-from scl_framework.cli.commands._common import add_tracking_args, print_run_summary, split_names, write_json
+from scl_framework.cli.commands._common import add_plugin_options, plugin_options, print_run_summary, split_names, write_json
 from scl_framework.core.config import BUDGETS, RunConfig
 
 
@@ -16,7 +16,7 @@ def register(subparsers) -> None:
     parser.add_argument("--config", help="TOML or JSON file with RunConfig fields")
     parser.add_argument("--json", dest="json_out", help="write the run result JSON here")
     parser.add_argument("--device", help="torch device (default cpu)")
-    add_tracking_args(parser)
+    add_plugin_options(parser, "run")
     parser.set_defaults(func=run)
 
 
@@ -26,9 +26,8 @@ def run(args) -> int:
     config = RunConfig.resolve(
         args.config, predictor=args.predictor, strategy=args.strategy, tasks=split_names(args.tasks),
         agents=args.agents, seed=args.seed, budget=args.budget, device=args.device,
-        tracking_uri=args.tracking_uri, experiment=args.experiment,
     )
-    result = run_sequence(config).result
-    write_json(args.json_out, result)
-    print_run_summary(result, config.tracking_uri)
+    outcome = run_sequence(config, plugin_options=plugin_options(args))
+    write_json(args.json_out, outcome.result)
+    print_run_summary(outcome.result, outcome.report)
     return 0

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from scl_framework.cli.commands._common import add_tracking_args, print_run_summary, split_names, write_json
+from scl_framework.cli.commands._common import add_plugin_options, plugin_options, print_run_summary, split_names, write_json
 from scl_framework.core.config import BUDGETS, RunConfig
 from scl_framework.core.errors import UserError
 
@@ -28,14 +28,14 @@ def register(subparsers) -> None:
     parser.add_argument("--resume", action="store_true",
                         help="continue from the checkpoint of the same run, if there is one")
     parser.add_argument("--device", help="torch device (default cpu)")
-    add_tracking_args(parser)
+    add_plugin_options(parser, "stream")
     parser.set_defaults(func=run)
 
 
 def run(args) -> int:
     from scl_framework.core.frame import DT
     from scl_framework.sources.recorded import parse_columns, recorded_tasks
-    from scl_framework.drivers.run_state import RunCheckpoint, fingerprint
+    from scl_framework.drivers.session import fingerprint
     from scl_framework.drivers.sequence import run_sequence
     from scl_framework.sources.tasks import task_labels
 
@@ -46,7 +46,7 @@ def run(args) -> int:
     spans = [sum(1 for _ in task.train_frames()) * DT / (1 - args.val_fraction) for task in tasks]
     config = RunConfig.resolve(
         args.config, predictor=args.predictor, strategy=args.strategy, tasks=labels, seed=args.seed,
-        budget=args.budget, device=args.device, tracking_uri=args.tracking_uri, experiment=args.experiment,
+        budget=args.budget, device=args.device,
         task_length=args.task_length or round(sum(spans) / len(spans), 3),
     )
     window_s = (config.t_tbptt + config.t_pred) * DT
@@ -57,10 +57,11 @@ def run(args) -> int:
                             f"{window_s:.0f} s example; use a longer --task-length or --val-fraction")
     # the checkpoint file is named by what the run is, so --resume finds the right one
     identity = [[str(Path(t).resolve()) for t in tracks], args.maps, args.columns, args.time_unit, args.val_fraction]
-    checkpoint = RunCheckpoint(Path(args.checkpoint_dir) / f"stream-{fingerprint(config.flat(), identity)}.pt",
-                               resume=args.resume)
-    result = run_sequence(config, tasks, checkpoint=checkpoint).result
+    checkpoint = Path(args.checkpoint_dir) / f"stream-{fingerprint(config.flat(), identity)}.pt"
+    outcome = run_sequence(config, tasks, checkpoint=checkpoint, resume=args.resume,
+                           plugin_options=plugin_options(args))
+    result = outcome.result
     result["data_stats"] = {**result.get("data_stats", {}), **{f"{k}/ingest": v for k, v in ingest.items()}}
     write_json(args.json_out, result)
-    print_run_summary(result, config.tracking_uri, f"   checkpoint {checkpoint.path}")
+    print_run_summary(result, outcome.report, f"checkpoint {checkpoint}")
     return 0
