@@ -9,7 +9,7 @@
   reproduction's name) and the git commit of the code;
 - metrics: everything sent through ``scl_log_metrics`` plus the evaluation
   errors, buffered and written with ``log_batch`` at each task boundary (one
-  ``log_metric`` call costs ~8 ms on sqlite: a call per step would dominate);
+  ``log_metric`` call costs milliseconds on sqlite, docs/performance.md: a call per step would dominate);
 - artifacts: the run result as ``result.json``;
 - a study (``scl reproduce``) is a parent run: its parameters, headline
   metrics and output files; its cells are runs nested under it.

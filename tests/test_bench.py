@@ -1,10 +1,14 @@
-"""`scl bench` returns every key of CLI_CONTRACT.md (tiny model and budget: this checks the keys and
+"""`scl bench` returns every key of docs/cli-contract.md (tiny model and budget: this checks the keys and
 that each measurement ran, never a speed)."""
 from __future__ import annotations
 
 import math
 
+import pytest
+
 from scl_framework.experiments.bench import run_bench
+
+pytestmark = pytest.mark.slow  # every test here takes >= ~3 s: deselected by default
 
 CONTRACT = ("trainer_vs_bare_loop", "ewc_step_vs_vanilla", "si_step_vs_vanilla", "coreset_step_vs_vanilla",
             "fisher_vs_epoch", "adapt_realtime_factor", "train_flops_fraction_of_peak", "sim_realtime_factor",

@@ -17,23 +17,17 @@ learning goes on with the next task: the serving model is never a broken one.
 Latency: :meth:`OnlineLearner.observe` runs the serving model with
 ``serving_threads`` torch intra-op threads in the calling thread (1 by
 default: a batch of 20 pedestrians gains nothing from more, and on a loaded
-2-core machine two OpenMP threads made one step ~9x slower, 98 ms against
-11 ms) and the worker trains with ``training_threads`` (1), so an adaptation
-does not take the core the predictions need. Intra-op thread counts are per
-OS thread, so neither setting changes the other's. The worker thread also
-runs ``training_nice`` (19) nice levels below the caller (Linux): on the
-2-core development machine shared with another busy process, an
-equal-priority worker made the serving thread wait for a core about as long
-as it computed (p50 23 ms against 10.4 ms niced; nice 10 still left 1-2 ms of
-run-queue wait a frame, 19 leaves 0.3 ms, and adaptations took as long). The
-serving model shares the learning model's feature extractors, so each
-pedestrian's occupancy patch is sampled and encoded once per frame, for the
-examples and the prediction together. With ``lstm_grid`` and 20 pedestrians
-one observe + predict costs ~9.5 ms of CPU, ~6.5 of them the LSTM step (its
-matrix products, ~47 M multiply-adds, 5.2 ms); measured with
-:mod:`scl_framework.experiments.bench_latency` on that machine, p50 / p99 = 8.6-10.6 /
-14-18 ms idle and 9.4-11 / 15-19 ms with an adaptation running. Where patches
-hold obstacles (``hall``), encoding them adds ~12 ms a frame (24 / 34 ms).
+machine more OpenMP threads make a step much slower) and the worker trains
+with ``training_threads`` (1), so an adaptation does not take the core the
+predictions need. Intra-op thread counts are per OS thread, so neither
+setting changes the other's. The worker thread also runs ``training_nice``
+(19) nice levels below the caller (Linux): an equal-priority worker makes the
+serving thread wait for a core about as long as it computes. The serving
+model shares the learning model's feature extractors, so each pedestrian's
+occupancy patch is sampled and encoded once per frame, for the examples and
+the prediction together. The measurements behind these choices, and the
+latency :mod:`scl_framework.experiments.bench_latency` measures, are in
+docs/performance.md.
 
 Input defects never raise: rows with non-finite values or duplicate ids are
 left out of predictions and examples, frames that go back in time or come

@@ -2,7 +2,7 @@
 
 Ratios, not seconds, so that they hold on a noisy shared machine: each pair of
 things compared is measured alternately in the same process. Keys follow
-CLI_CONTRACT.md; a key whose component is not installed is ``null``.
+docs/cli-contract.md; a key whose component is not installed is ``null``.
 """
 from __future__ import annotations
 
@@ -162,7 +162,7 @@ def _train_flops_per_step(model: torch.nn.Module, data, batch_size: int) -> floa
 
 
 def run_bench(quick: bool = False, predictor: str | None = None, steps: int | None = None) -> dict[str, Any]:
-    """Every key of CLI_CONTRACT.md's benchmark result, plus the absolute figures behind the ratios.
+    """Every key of docs/cli-contract.md's benchmark result, plus the absolute figures behind the ratios.
 
     ``predictor`` (default: the paper's ``lstm_grid``, random weights) and ``steps`` per measurement
     (default 30 quick, 100 full: enough that one-off setup is amortised as in a task) are for tests.

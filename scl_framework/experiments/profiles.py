@@ -4,19 +4,18 @@
 per environment, every example of a track (stride 1), the authors' driver's
 250 optimiser steps per task, evaluated every 50). EWC's importances, the mean
 of per-example squared gradients over the task's ~5,800 examples, are estimated
-on 1,000 of them drawn at random (seeded): over all of them they would cost ~2.5 min
-per task on one core, as much as the rest of the cell, for an estimate of a
-mean over windows that overlap 29 steps in 30.
+on 1,000 of them drawn at random (seeded): over all of them they would cost as
+much as the rest of the cell (docs/performance.md), for an estimate of a mean
+over windows that overlap 29 steps in 30.
 
 ``quick`` is what fits in 10 minutes on 2 cores for 4 orders x 8 methods x 2
-seeds (168 adaptations of the learned methods plus 8 CV cells): one Adam step of
-the full model costs ~92 ms on 2 threads, ~160 ms on 1, so the training steps
-per task are the lever; shorter tasks and a larger stride cut simulation,
-aggregation, EWC importances and the offline method's joint data, fewer
-validation examples cut evaluation; the paper's learning rate is kept. Measured
-(README): the 64 cells took 12 min of CPU in all (~6 min spread over 2 free
-cores). 15 steps per task are enough for Vanilla to forget and SCL not to, but
-not for the model to improve on the task it learns.
+seeds (168 adaptations of the learned methods plus 8 CV cells): Adam steps of
+the full model dominate (docs/performance.md), so the training steps per task
+are the lever; shorter tasks and a larger stride cut simulation, aggregation,
+EWC importances and the offline method's joint data, fewer validation examples
+cut evaluation; the paper's learning rate is kept. 15 steps per task are
+enough for Vanilla to forget and SCL not to, but not for the model to improve
+on the task it learns (docs/reproduction.md).
 """
 from __future__ import annotations
 

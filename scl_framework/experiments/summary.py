@@ -55,7 +55,7 @@ def group(cells: Sequence[CellResult]) -> dict[tuple[tuple[str, ...], str, int |
 
 
 def rows(cells: Sequence[CellResult], default_agents: int) -> list[dict[str, Any]]:
-    """The rows of the reproduction JSON (CLI_CONTRACT.md), one per (order, method, agents)."""
+    """The rows of the reproduction JSON (docs/cli-contract.md), one per (order, method, agents)."""
     out = []
     for (order, method, agents), members in group(cells).items():
         row: dict[str, Any] = {"order": ",".join(order), "method": method,

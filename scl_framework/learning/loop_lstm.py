@@ -12,8 +12,8 @@ Per-example gradients, two ways (:mod:`scl_framework.learning.per_example`):
 
 - under vmap: written naively, every step's ``h @ weight_hh.T`` makes vmap's
   backward materialise and accumulate a per-example [4H, H] gradient per step
-  (memory-bound: 5x slower than a per-example loop over ``nn.LSTM`` for
-  416 -> 512). So the recurrence runs with ``weight_hh`` detached, and the
+  (memory-bound: slower than a per-example loop over ``nn.LSTM``, see
+  docs/performance.md). So the recurrence runs with ``weight_hh`` detached, and the
   gradient reaches ``weight_hh`` through one zero-valued product
   ``h_prev @ (weight_hh - weight_hh.detach()).T`` over all steps at once, with
   ``h_prev`` the previous states from a first, gradient-free pass: the same

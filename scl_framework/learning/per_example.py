@@ -61,8 +61,8 @@ more efficient; beyond ~100 examples the gain is a few per cent (lstm_grid)."""
 
 CACHE_BLOCK = 2 ** 22
 """Bytes of per-example weight gradients the activations path computes, transforms and sums
-at once (4 MiB): they stay in cache between the three steps, 3x faster than a chunk's
-per-example gradients in memory (2-core EPYC, 8 MiB L3)."""
+at once (4 MiB): they stay in cache between the three steps, several times faster than a
+chunk's per-example gradients in memory (docs/performance.md)."""
 
 MIN_ROWS = 16
 """Fewest output rows of a block where it can (thinner blocks make the batched product slow)."""
@@ -132,8 +132,8 @@ def weighted_squared_distance(model: torch.nn.Module, importance: dict[str, torc
 class _WeightedSquaredDistance(torch.autograd.Function):
     """sum_i w_i (theta_i - a_i)^2 over lists of tensors, with the gradient 2 w (theta - a) kept from
     the forward pass: a few fused passes over the parameters (``torch._foreach_*``) instead of
-    autograd's chain of elementwise ops per parameter. It runs once per optimiser step: forward and
-    backward on ``lstm_grid``'s 2.46 M parameters took 11-13 ms, against 20-22 ms as plain autograd."""
+    autograd's chain of elementwise ops per parameter. It runs once per optimiser step (its measured
+    gain over plain autograd: docs/performance.md)."""
 
     @staticmethod
     def forward(ctx, weights: list[torch.Tensor], anchors: list[torch.Tensor], *params: torch.Tensor

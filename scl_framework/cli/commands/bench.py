@@ -1,4 +1,4 @@
-"""``scl bench``: the speed ratios of CLI_CONTRACT.md, measured side by side."""
+"""``scl bench``: the speed ratios of docs/cli-contract.md, measured side by side."""
 from __future__ import annotations
 
 import json
