@@ -1,4 +1,4 @@
-"""The trainer's hooks: call order at task boundaries, penalties, task-loss-only gradients."""
+"""The trainer's hooks: call order at task boundaries, penalties, task-loss-only gradients, replacement gradients."""
 from __future__ import annotations
 
 import torch
@@ -52,10 +52,12 @@ class Recorder:
     scl_before_batch = _log("scl_before_batch")
     scl_after_backward = _log("scl_after_backward")
     scl_loss_penalty = _log("scl_loss_penalty")
+    scl_before_step = _log("scl_before_step")
     scl_after_step = _log("scl_after_step")
     scl_after_batch = _log("scl_after_batch")
     scl_after_task = _log("scl_after_task")
     scl_evaluation = _log("scl_evaluation")
+    scl_task_end = _log("scl_task_end")
 
     @hookimpl
     def scl_train_data(self, task):
@@ -68,13 +70,14 @@ def test_hook_order_at_task_boundaries():
     trainer = Trainer(model, plugin_manager([recorder]).hook, TrainConfig(steps=3, batch_size=12, eval_every=0))
     for index in range(2):
         trainer.adapt(TaskInfo(index, f"t{index}", 2, steps=3), dataset(), {"val": dataset(4)})
-    step = ["scl_before_batch", "scl_after_backward", "scl_loss_penalty", "scl_after_step", "scl_after_batch"]
+    step = ["scl_before_batch", "scl_after_backward", "scl_loss_penalty", "scl_before_step", "scl_after_step",
+            "scl_after_batch"]
     expected = []
     for i in range(2):
         expected += [f"scl_before_task:{i}", f"scl_train_data:{i}"]
         for epoch in range(3):  # 12 examples, batch 12: one batch per epoch
             expected += [f"scl_before_epoch:{i}"] + [f"{s}:{i}" for s in step] + [f"scl_after_epoch:{i}"]
-        expected += [f"scl_after_task:{i}", f"scl_evaluation:{i}"]
+        expected += [f"scl_after_task:{i}", f"scl_evaluation:{i}", f"scl_task_end:{i}"]
     assert recorder.calls == expected
     assert trainer.step == 6
 
@@ -137,4 +140,4 @@ def test_fixed_predictors_are_not_trained_but_still_hit_the_boundary_hooks():
     from scl_framework.predictors.cv import ConstantVelocity
 
     Trainer(ConstantVelocity(horizon=2), plugin_manager([recorder]).hook).adapt(TaskInfo(0, "t", steps=0), dataset())
-    assert recorder.calls == ["scl_before_task:0", "scl_train_data:0", "scl_after_task:0"]
+    assert recorder.calls == ["scl_before_task:0", "scl_train_data:0", "scl_after_task:0", "scl_task_end:0"]

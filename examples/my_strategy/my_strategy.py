@@ -3,6 +3,11 @@
 After each task the weights are remembered; later tasks pay
 (strength / 2) * ||theta - theta_previous||^2, every parameter equally
 important (EWC with the Fisher replaced by ones).
+
+A strategy is any object with ``state_dict`` / ``load_state_dict`` (what a
+checkpoint keeps: :class:`scl_framework.learning.strategy.Strategy`) and the
+``scl_*`` hook methods it needs; ``@hookimpl`` is optional for them, and a
+method whose name is no hook is an error when the run starts.
 """
 from __future__ import annotations
 

@@ -8,8 +8,8 @@ plugin manager; tracking and progress bars are plugins too. See
 
 Defaults follow the paper and its authors' code: Adam, lr 2e-3, weight decay
 5e-4, gradient-norm clipping 0.5, batches of 20. A fresh optimiser is created
-for every task (torch's fused Adam: the same update in one kernel; on
-``lstm_grid``, 2 threads, 3.3 ms a step against 12.7 ms for the for-loop Adam).
+for every task (torch's fused Adam: the same update in one kernel, several
+times faster than the for-loop Adam: docs/performance.md).
 
 Divergence guard: a step whose loss or gradient is not finite is skipped (the
 parameters and the optimiser stay as they were; ``skipped_steps``). A
@@ -19,6 +19,13 @@ non-finite, and the parameters are checked then, at every epoch's end and at
 the task's end. It is undone by restoring the last good state (taken at the
 task's start and after every epoch) with a reset optimiser (``rollbacks``).
 Both are logged as ``guard/*`` metrics and learning goes on.
+
+Replacement gradients (``scl_before_step``, e.g. A-GEM's projection) are
+assigned before clipping, so the guard sees them: a non-finite projected
+gradient skips the step like any other. Whether any plugin implements that
+hook is looked up once per task: without one, a step does no extra work.
+At the task's end, after its final evaluation, ``scl_task_end`` gets the
+results (empty without validation).
 """
 from __future__ import annotations
 
@@ -28,8 +35,10 @@ from typing import Mapping
 import torch
 from tensordict import TensorDictBase
 
-from scl_framework.learning.buffers import task_buffer
 from scl_framework.core.config import TrainConfig
+from scl_framework.core.errors import UserError
+from scl_framework.learning.buffers import task_buffer
+from scl_framework.learning.factories import plugin_label
 from scl_framework.learning.hookspecs import LossFn
 from scl_framework.learning.metrics import evaluate, prediction_loss
 from scl_framework.core.types import EvalResult, TaskInfo
@@ -52,6 +61,7 @@ class Trainer:
         self.skipped_steps = 0
         self.rollbacks = 0
         self._good: list[torch.Tensor] = []
+        self._replaces_gradients = False
 
     def training_set(self, task: TaskInfo, task_data: TensorDictBase) -> TensorDictBase:
         """The task's examples joined with whatever the strategies rehearse."""
@@ -71,6 +81,7 @@ class Trainer:
         hooks.scl_before_task(task=task, model=model, task_data=task_data)
         trainable = [p for p in model.parameters() if p.requires_grad]
         data = self.training_set(task, task_data)
+        self._replaces_gradients = bool(hooks.scl_before_step.get_hookimpls())
         if trainable and task.steps > 0 and len(data) > 0:
             optimizer = adam(trainable, cfg)
             buffer = task_buffer(data, cfg.batch_size, self.generator)
@@ -90,7 +101,9 @@ class Trainer:
                 self._keep_good(trainable, optimizer, task)
                 epoch += 1
         hooks.scl_after_task(task=task, model=model, task_data=task_data, loss_fn=self.loss_fn)
-        return self._evaluate(task, validation) if validation else {}
+        results = self._evaluate(task, validation) if validation else {}
+        hooks.scl_task_end(task=task, results=results)
+        return results
 
     def _train_step(self, task: TaskInfo, batch: TensorDictBase, optimizer: torch.optim.Optimizer,
                     trainable: list[torch.nn.Parameter]) -> None:
@@ -106,6 +119,8 @@ class Trainer:
         penalty = torch.stack(penalties).sum() if penalties else None
         if penalty is not None and penalty.requires_grad:
             penalty.backward()
+        if self._replaces_gradients:
+            self._replace_gradients(task, trainable)
         norm = torch.nn.utils.clip_grad_norm_(trainable, self.config.grad_clip or float("inf"))
         if not torch.isfinite(norm):
             return self._skip(task, "gradient", optimizer, trainable)
@@ -116,6 +131,28 @@ class Trainer:
         hooks.scl_after_batch(task=task, step=self.step, losses=losses)
         hooks.scl_log_metrics(metrics={"loss/task": losses["task"], "loss/penalty": losses["penalty"]},
                               step=self.step)
+
+    def _replace_gradients(self, task: TaskInfo, trainable: list[torch.nn.Parameter]) -> None:
+        """``scl_before_step``: the one implementation that returns gradients sets them."""
+        hook = self.hooks.scl_before_step
+        returned = [g for g in hook(task=task, model=self.model, gradients=[p.grad for p in trainable])
+                    if g is not None]
+        if not returned:
+            return
+        if len(returned) > 1:
+            raise UserError(f"scl_before_step: {len(returned)} plugins returned replacement gradients, at most one "
+                            f"may (implemented by {_implementers(hook)}); combine them into one strategy")
+        gradients = list(returned[0])
+        if len(gradients) != len(trainable):
+            raise UserError(f"scl_before_step ({_implementers(hook)}) returned {len(gradients)} gradients for "
+                            f"{len(trainable)} trainable parameters")
+        for parameter, gradient in zip(trainable, gradients):
+            if gradient is not None and gradient.shape != parameter.shape:
+                name = next(n for n, p in self.model.named_parameters() if p is parameter)
+                raise UserError(f"scl_before_step ({_implementers(hook)}) returned a gradient of shape "
+                                f"{tuple(gradient.shape)} for parameter '{name}' of shape {tuple(parameter.shape)}")
+        for parameter, gradient in zip(trainable, gradients):
+            parameter.grad = None if gradient is None else gradient.detach().to(parameter.device, parameter.dtype)
 
     def _keep_good(self, trainable: list[torch.nn.Parameter], optimizer: torch.optim.Optimizer,
                    task: TaskInfo) -> None:
@@ -149,6 +186,10 @@ class Trainer:
         results = {name: evaluate(self.model, examples) for name, examples in validation.items()}
         self.hooks.scl_evaluation(task=task, step=self.step, results=results)
         return results
+
+
+def _implementers(hook) -> str:
+    return ", ".join(plugin_label(impl.plugin) for impl in hook.get_hookimpls())
 
 
 def all_finite(parameters) -> bool:
