@@ -251,7 +251,9 @@ class MlflowTracking:
                     log.warning("MLflow run %s to resume is not in %s; starting a new one", resumed, uri)
             experiment = self._client.get_experiment_by_name(experiment_name)
             experiment_id = (experiment.experiment_id if experiment else
-                             self._client.create_experiment(experiment_name, artifact_location(uri)))
+                             self._client.create_experiment(experiment_name, artifact_location(uri), tags={
+                                 # the UI then opens on the runs table, not on its GenAI trace page
+                                 "mlflow.experimentKind": "custom_model_development"}))
             self._run_id = self._client.create_run(experiment_id, run_name=run_name, tags=tags).info.run_id
         elif kind == "params":
             self._client.log_batch(self._run_id, params=payload)

@@ -203,7 +203,7 @@ def _start_study(hooks, job: Reproduction, store: CellStore, run_options: dict[s
     grid = json.loads(json.dumps({"seeds": job.seeds, "agents": job.agents, "methods": job.methods,
                                   "orders": job.orders}))
     same = store.state.get("study_grid") == grid and store.state.get("study_name")
-    name = store.state["study_name"] if same else f"reproduce-{job.profile}-{time.strftime('%Y%m%d-%H%M%S')}"
+    name = store.state["study_name"] if same else f"{job.profile} reproduction {time.strftime('%Y-%m-%d %H:%M:%S')}"
     params = {"profile": job.profile, "seeds": job.seeds, "agents": job.agents, "predictor": job.predictor,
               "methods": ",".join(job.methods), "orders": ";".join(",".join(o) for o in job.orders),
               "backend": job.backend, "workers": workers, "threads": job.threads,
