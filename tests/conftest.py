@@ -1,4 +1,4 @@
-"""Shared fixtures: small streams, tiny run configurations, a throwaway MLflow store."""
+"""Shared fixtures: each test in its own tmp directory, small streams, tiny run configurations, a throwaway MLflow store."""
 from __future__ import annotations
 
 import os
@@ -18,6 +18,13 @@ def straight_walk(steps: int, agent: int = 0, start=(0.0, 0.0), velocity=(1.0, 0
     """Frames of one pedestrian walking in a straight line."""
     v = np.asarray(velocity, float)
     return [Frame(t0 + k * DT, [agent], [np.asarray(start) + v * DT * k], [v]) for k in range(steps)]
+
+
+@pytest.fixture(autouse=True)
+def _in_tmp_path(tmp_path, monkeypatch):
+    """Every test runs in its own temporary directory, so whatever it writes to a relative path
+    (./mlruns, a spool file, a plot) lands under pytest's tmp dirs, never in the checkout."""
+    monkeypatch.chdir(tmp_path)
 
 
 @pytest.fixture

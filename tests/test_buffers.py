@@ -52,6 +52,7 @@ def test_replacement_is_uniform_over_slots():
     assert hits.sum() == trials * m
 
 
+@pytest.mark.slow
 def test_survival_of_an_old_example_decays_like_one_minus_m_over_n():
     n, m, updates, runs = 10, 2, 3, 3000
     survived = 0

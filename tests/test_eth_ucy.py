@@ -79,6 +79,7 @@ def tracking(tmp_path_factory):
     return ["--tracking-uri", f"sqlite:///{tmp_path_factory.mktemp('mlflow') / 'mlflow.db'}"]
 
 
+@pytest.mark.slow
 def test_evaluate_command_writes_the_contract_keys(tmp_path, tracking):
     out = tmp_path / "r.json"
     code = main(["evaluate", "--predictor", "cv", "--data", str(straight_scene(tmp_path)), "--scenes", "line",
@@ -88,6 +89,7 @@ def test_evaluate_command_writes_the_contract_keys(tmp_path, tracking):
     assert {"ade", "fde", "ade_std", "fde_std", "n"} <= set(result) and result["ade"] < 1e-5
 
 
+@pytest.mark.slow
 def test_pretrain_writes_a_checkpoint_that_evaluate_loads(tmp_path, tracking):
     data, ckpt = straight_scene(tmp_path), tmp_path / "m.pt"
     assert main(["pretrain", "--data", str(data), "--scenes", "line", "--test-scenes", "line", "--epochs", "1",

@@ -24,6 +24,7 @@ def tiny(tmp_path_factory, tracking):
     return out, reproduce(tiny_job(out, tracking))
 
 
+@pytest.mark.slow
 def test_tiny_reproduction_writes_every_output(tiny):
     out, data = tiny
     for name in OUTPUTS:
@@ -31,6 +32,7 @@ def test_tiny_reproduction_writes_every_output(tiny):
     assert json.loads((out / "reproduction.json").read_text())["rows"] == json.loads(json.dumps(data["rows"]))
 
 
+@pytest.mark.slow
 def test_rows_follow_the_contract(tiny):
     _, data = tiny
     keys = {"order", "method", "agents", "forgotten_ade", "forgotten_ade_std", "forgotten_fde",
@@ -46,6 +48,7 @@ def test_rows_follow_the_contract(tiny):
     assert data["significance"] == []  # no scl in this grid
 
 
+@pytest.mark.slow
 def test_mlflow_parent_and_nested_cell_runs(tiny, tracking):
     import mlflow
 
@@ -63,6 +66,7 @@ def test_mlflow_parent_and_nested_cell_runs(tiny, tracking):
     assert len(history) > 2  # the learning curve as step metrics
 
 
+@pytest.mark.slow
 def test_compare_lists_the_cell_runs(tiny, tracking):
     runs = list_runs(tracking, "test-experiments", strategy="vanilla", predictor="lstm")
     assert len(runs) == 2 and all(r["strategy"] == "vanilla" for r in runs)

@@ -7,6 +7,8 @@ from scl_framework.experiments.reproduce import reproduce
 
 from _experiments_tiny import tiny_job
 
+pytestmark = pytest.mark.slow  # every test here takes >= ~3 s: deselected by default
+
 ORDERS = [("synthetic", "synthetic")]
 
 

@@ -223,6 +223,7 @@ def test_end_task_without_examples_starts_nothing(strategy):
         assert learner.end_task() is None and not learner.adapting
 
 
+@pytest.mark.slow
 def test_latency_bench_measures_while_an_adaptation_runs():
     from scl_framework.experiments.bench_latency import predict_latency_ms
 

@@ -155,6 +155,7 @@ def scl(*args, cwd):
                           text=True, timeout=300, env=ONE_THREAD)
 
 
+@pytest.mark.slow
 def test_scl_stream_on_hand_made_20hz_ms_csv_with_pgm_map(tmp_path):
     write_20hz_ms(tmp_path / "a.csv", seconds=40)
     write_20hz_ms(tmp_path / "b.csv", seconds=40, agents=2)
@@ -171,6 +172,7 @@ def test_scl_stream_on_hand_made_20hz_ms_csv_with_pgm_map(tmp_path):
     assert len(result["timing"]["adapt_s"]) == 2
 
 
+@pytest.mark.slow
 def test_scl_stream_missing_column_is_one_line_error(tmp_path):
     write_20hz_ms(tmp_path / "a.csv", seconds=10)
     out = scl("stream", "--tracks", "a.csv", "--predictor", "lstm", "--strategy", "vanilla", cwd=tmp_path)
@@ -178,6 +180,7 @@ def test_scl_stream_missing_column_is_one_line_error(tmp_path):
     assert out.stderr.strip().count("\n") == 0 and "a.csv: missing column 'time'" in out.stderr
 
 
+@pytest.mark.slow
 def test_scl_stream_on_files_written_by_scl_simulate(tmp_path):
     for env, seed in (("square", 1), ("hall", 2)):
         out = scl("simulate", "--env", env, "--agents", "3", "--duration", "40", "--seed", str(seed),

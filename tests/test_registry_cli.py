@@ -77,6 +77,7 @@ class Throwaway:
 '''
 
 
+@pytest.mark.slow
 def test_a_third_party_plugin_distribution_is_found_and_called(tmp_path, tiny_config):
     source = tmp_path / "src"
     source.mkdir()

@@ -84,6 +84,7 @@ def server(tmp_path):
     server.stop()
 
 
+@pytest.mark.slow
 def test_server_down_mid_run_then_back_loses_no_metric(server, tmp_path, monkeypatch, caplog):
     monkeypatch.chdir(tmp_path)
     caplog.set_level("WARNING", logger="scl_framework.plugins.mlflow_tracking")

@@ -43,6 +43,7 @@ def test_checkpoint_is_plain_and_loads_weights_only(tmp_path):
     assert [p.name for p in tmp_path.iterdir()] == ["c.pt"]  # no temporary file left behind
 
 
+@pytest.mark.slow
 def test_sigkill_mid_adaptation_then_resume_gives_the_uninterrupted_result(recorded):
     run_dir, ref_dir = recorded / "run", recorded / "ref"
     run_dir.mkdir(), ref_dir.mkdir()
@@ -91,6 +92,7 @@ def test_sigkill_mid_adaptation_then_resume_gives_the_uninterrupted_result(recor
     assert len(steps) == len(set(steps)) == 3 * 1000
 
 
+@pytest.mark.slow
 def test_resume_refuses_a_checkpoint_of_another_configuration(recorded):
     ckpt_dir = recorded / "ckpt"
     (recorded / "c.toml").write_text(CONFIG.replace("steps = 1000", "steps = 2"))

@@ -9,6 +9,8 @@ import pytest
 from scl_framework.cli.main import main
 from scl_framework.learning.hookspecs import hookimpl as scl_hookimpl
 
+pytestmark = pytest.mark.slow  # each test pays for an MLflow sqlite store (~3-5 s)
+
 
 @pytest.fixture(scope="module")
 def tracked_run(tmp_path_factory):

@@ -12,6 +12,8 @@ import pytest
 
 from scl_framework.cli.main import main
 
+pytestmark = pytest.mark.slow  # every test here takes >= ~3 s: deselected by default
+
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "my_strategy"
 TINY = ("task_length = 16.0\nval_size = 8\nstride = 5\n"
         "[train]\nsteps = 4\nbatch_size = 8\neval_every = 0\n")
