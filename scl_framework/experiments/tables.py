@@ -11,7 +11,7 @@ from typing import Any, Sequence
 from scl_framework.experiments.grid import METHODS
 
 LABELS = {"cv": "CV", "vanilla": "Vanilla", "ewc": "EWC", "coreset": "Coreset", "scl": "SCL", "si": "SI",
-          "si+coreset": "SI+Coreset", "offline": "Offline"}
+          "si+coreset": "SI+Coreset", "offline": "Offline", "agem": "A-GEM", "mas": "MAS"}
 
 
 def method_label(method: str, agents: int, default_agents: int) -> str:
