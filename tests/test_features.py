@@ -88,7 +88,8 @@ def reference_patches(patcher, f):
     from scl_framework.features.ego_coordinates import heading
     angle = heading(f.velocities) if patcher.frame == "ego" else np.zeros(len(f))
     c, s = np.cos(angle)[:, None, None], np.sin(angle)[:, None, None]
-    u, v = patcher._local[..., 0], patcher._local[..., 1]
+    centres = (np.arange(patcher.cells) + 0.5) * (patcher.extent / patcher.cells) - patcher.extent / 2
+    u, v = np.meshgrid(centres, centres, indexing="xy")  # (ahead, left) = (centres[col], centres[row])
     world = np.stack([c * u - s * v, s * u + c * v], axis=-1) + f.positions[:, None, None, :]
     cells = f.occupancy.world_to_cell(world)
     rows, cols = f.occupancy.shape

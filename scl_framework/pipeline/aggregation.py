@@ -20,6 +20,15 @@ Streams are imperfect; each defect has a defined outcome, counted in
 ``time_gap``        a frame more than 1.25 dt after the previous one restarts every track
 ``track_breaks``    a track that disappears (or is dropped) restarts when it comes back
 ==================  ======================================================================
+
+Features are computed frame by frame as frames arrive (the live learner, whose
+serving needs each frame's features at once), or, with ``defer_features=True``,
+when :meth:`TaskAggregator.examples` is called, for all frames observed so far
+in batches over frames (:func:`~scl_framework.features.extractor.extract_many`):
+the offline aggregation of a whole task. Then the tracks buffer row numbers
+instead of features, and each example gathers its rows from the features of all
+rows. The examples (which, in which order, and their values within float
+rounding) are the same either way.
 """
 from __future__ import annotations
 
@@ -32,7 +41,7 @@ import torch
 from tensordict import TensorDict
 
 from scl_framework.core import schema
-from scl_framework.features.extractor import FeatureExtractor, extract
+from scl_framework.features.extractor import FeatureExtractor, extract, extract_many
 from scl_framework.core.frame import DT, Frame
 
 
@@ -93,6 +102,8 @@ class TaskAggregator:
     task_index: int = 0
     max_speed: float = 3.0
     stats: Counter = field(default_factory=Counter)
+    defer_features: bool = False
+    """Compute the features in :meth:`examples`, batched over all frames so far (module docstring)."""
 
     def __post_init__(self) -> None:
         if self.t_tbptt < 1 or self.t_pred < 1 or self.stride < 1:
@@ -100,6 +111,12 @@ class TaskAggregator:
         self._tracks: dict[int, _Track] = {}
         self._examples: list[dict] = []
         self._last_time: float | None = None
+        self._rows = 0
+        """Deferred features: rows observed so far (the row numbers the tracks buffer)."""
+        self._pending: list[Frame] = []
+        """Deferred features: the (cleaned) frames whose features are not computed yet."""
+        self._features: dict[str, np.ndarray] = {}
+        """Deferred features: the flat features of the rows before the pending frames'."""
         self._future = np.arange(self.t_tbptt)[:, None] + np.arange(1, self.t_pred + 1)[None, :]
         """[t_tbptt, t_pred] window rows of the targets: step k's target is velocities k + 1 ... k + t_pred."""
 
@@ -121,8 +138,12 @@ class TaskAggregator:
             self.stats["track_breaks"] += 1
         if len(frame) == 0:
             return 0
-        rows = extract(frame, self.extractors).to_dict()
-        flat = _flatten(rows)
+        if self.defer_features:
+            flat = {_ROW: np.arange(self._rows, self._rows + len(frame))}
+            self._rows += len(frame)
+            self._pending.append(frame)
+        else:
+            flat = _flatten(extract(frame, self.extractors).to_dict())
         before = len(self._examples)
         for row, agent in enumerate(frame.ids.tolist()):
             track = self._tracks.get(agent)
@@ -143,7 +164,24 @@ class TaskAggregator:
         """All examples so far as one TensorDict [N] (schema in :mod:`scl_framework.core.schema`)."""
         if not self._examples:
             return TensorDict({}, batch_size=[0])
+        if self.defer_features:
+            return self._gathered_examples()
         stacked = {key: torch.from_numpy(np.stack([e[key] for e in self._examples])) for key in self._examples[0]}
+        return TensorDict(_unflatten(stacked), batch_size=[len(self._examples)])
+
+    def _gathered_examples(self) -> TensorDict:
+        """Deferred features: compute the pending frames' features, then gather every example's rows."""
+        if self._pending:
+            block = _flatten(extract_many(self._pending, self.extractors).to_dict())
+            self._features = ({key: np.concatenate([self._features[key], block[key]]) for key in block}
+                              if self._features else block)
+            self._pending = []
+        windows = np.stack([e[_ROW] for e in self._examples])  # [N, t_buff] row numbers
+        inputs = windows[:, :self.t_tbptt]
+        stacked = {key: torch.from_numpy(value[inputs]) for key, value in self._features.items()}
+        stacked[_TARGET] = torch.from_numpy(self._features[_VEL][windows[:, self._future]].astype(np.float32))
+        for key in (_TASK, _AGENT, _TIME):
+            stacked[key] = torch.from_numpy(np.stack([e[key] for e in self._examples]))
         return TensorDict(_unflatten(stacked), batch_size=[len(self._examples)])
 
     def _accept_time(self, time: float) -> bool:
@@ -179,8 +217,11 @@ class TaskAggregator:
     def _window(self, track: _Track, agent: int, time: float) -> dict:
         steps = track.window()  # [t_buff, ...] per input
         T = self.t_tbptt
-        example = {key: value[:T].copy() for key, value in steps.items()}
-        example[_TARGET] = steps[_VEL][self._future].astype(np.float32)  # [T, H, 2]
+        if self.defer_features:  # the row numbers of all t_buff steps; gathered in examples()
+            example = {_ROW: steps[_ROW].copy()}
+        else:
+            example = {key: value[:T].copy() for key, value in steps.items()}
+            example[_TARGET] = steps[_VEL][self._future].astype(np.float32)  # [T, H, 2]
         example[_TASK] = np.int64(self.task_index)
         example[_AGENT] = np.int64(agent)
         example[_TIME] = np.float64(time - (self.t_buff - 1) * self.dt)
@@ -198,6 +239,8 @@ _TARGET = _SEP.join(schema.TARGET_VEL)
 _TASK = _SEP.join(schema.META_TASK)
 _AGENT = _SEP.join(schema.META_AGENT)
 _TIME = _SEP.join(schema.META_TIME)
+_ROW = "row"
+"""Deferred features: the key of a step's row number (not an example key)."""
 
 
 def _flatten(nested: dict, prefix: str = "") -> dict[str, np.ndarray]:

@@ -1,4 +1,10 @@
-"""A task's frames -> its training examples and its validation set (TensorDicts [N])."""
+"""A task's frames -> its training examples and its validation set (TensorDicts [N]).
+
+A task is aggregated offline, all its frames at once, so its features are
+computed in batches over frames (``TaskAggregator(defer_features=True)``), not
+frame by frame as the live learner must: the same examples, within float
+rounding, in a fraction of the time.
+"""
 from __future__ import annotations
 
 from typing import Iterable, Sequence
@@ -13,7 +19,9 @@ from scl_framework.pipeline.aggregation import TaskAggregator
 
 def aggregate_task(frames: Iterable[Frame], extractors: Sequence[FeatureExtractor], task_index: int,
                    t_tbptt: int, t_pred: int, stride: int) -> tuple[TensorDict, dict[str, int]]:
-    aggregator = TaskAggregator(extractors, t_tbptt=t_tbptt, t_pred=t_pred, stride=stride, task_index=task_index)
+    """All examples of a task's ``frames`` [N] and the aggregator's counts of stream defects."""
+    aggregator = TaskAggregator(extractors, t_tbptt=t_tbptt, t_pred=t_pred, stride=stride, task_index=task_index,
+                                defer_features=True)
     aggregator.extend(frames)
     return aggregator.examples(), dict(aggregator.stats)
 
