@@ -3,9 +3,14 @@
 Built-ins register in this project's ``pyproject.toml`` exactly as a third-party
 package registers its own, under the groups below; discovery uses pluggy's
 ``load_setuptools_entrypoints``. The core never imports a built-in by name.
+
+:func:`names` reads the entry points' names from the installed distributions'
+metadata and imports nothing (``scl list`` and building the command line stay
+fast); :func:`get` loads the group's objects on first use.
 """
 from __future__ import annotations
 
+import importlib.metadata
 import inspect
 from functools import lru_cache
 from typing import Any, Mapping
@@ -37,9 +42,26 @@ def _discover(kind: str) -> dict[str, Any]:
     return dict(sorted(manager.list_name_plugin()))
 
 
+@lru_cache(maxsize=None)
+def _entry_point_names() -> dict[str, tuple[str, ...]]:
+    """{kind: sorted entry-point names}, from the distributions' metadata alone (nothing imported).
+
+    Every distribution is read, as ``load_setuptools_entrypoints`` reads them; a name registered
+    twice is listed once (the loaded registry keeps the first)."""
+    found: dict[str, set[str]] = {kind: set() for kind in GROUPS}
+    kinds = {group: kind for kind, group in GROUPS.items()}
+    for dist in importlib.metadata.distributions():
+        for ep in dist.entry_points:
+            if ep.group in kinds:
+                found[kinds[ep.group]].add(ep.name)
+    return {kind: tuple(sorted(names)) for kind, names in found.items()}
+
+
 def names(kind: str) -> list[str]:
-    """Registered names of one kind ('strategies', 'predictors', 'environments', 'plugins')."""
-    return list(_discover(kind))
+    """Registered names of one kind ('strategies', 'predictors', 'environments', 'plugins'), sorted.
+
+    Read from the entry points' metadata: no registered object is imported."""
+    return list(_entry_point_names()[kind])
 
 
 def get(kind: str, name: str) -> Any:
@@ -68,6 +90,5 @@ def create(kind: str, name: str, options: Mapping[str, Any] | None = None) -> An
 def refresh() -> None:
     """Forget cached discoveries (after installing a distribution at run time)."""
     _discover.cache_clear()
-    import importlib
-
+    _entry_point_names.cache_clear()
     importlib.invalidate_caches()

@@ -42,13 +42,18 @@ lines a command prints about where a run or study was recorded.
 """
 from __future__ import annotations
 
-import argparse
-from pathlib import Path
-from typing import Any, Callable, Mapping, Sequence
+from typing import TYPE_CHECKING, Any, Callable, Mapping, Sequence
 
 import pluggy
-import torch
-from tensordict import TensorDictBase
+
+if TYPE_CHECKING:  # names for the annotations only: importing this module must not import torch
+    import argparse
+    from pathlib import Path
+
+    import torch
+    from tensordict import TensorDictBase
+
+    from scl_framework.core.types import EvalResult, TaskInfo
 
 PROJECT = "scl_framework"
 PREFIX = "scl_"
@@ -56,7 +61,7 @@ PREFIX = "scl_"
 hookspec = pluggy.HookspecMarker(PROJECT)
 hookimpl = pluggy.HookimplMarker(PROJECT)
 
-LossFn = Callable[[torch.nn.Module, TensorDictBase], torch.Tensor]
+LossFn = Callable[["torch.nn.Module", "TensorDictBase"], "torch.Tensor"]
 """``loss_fn(model, batch) -> [B]`` per-example prediction loss (the paper's L_pred)."""
 
 
@@ -211,6 +216,3 @@ def scl_after_batch(task: "TaskInfo", step: int, losses: Mapping[str, float]) ->
 @hookspec
 def scl_evaluation(task: "TaskInfo", step: int, results: Mapping[str, "EvalResult"]) -> None:
     """Errors on every validation set (keyed by environment/task name) at ``step``."""
-
-
-from scl_framework.core.types import EvalResult, TaskInfo  # noqa: E402  (names for the annotations)

@@ -1,4 +1,9 @@
-"""Argument groups and output helpers shared by several sub-commands."""
+"""Argument groups and output helpers shared by several sub-commands.
+
+Everything here is light: the command modules import it while the parser is
+built, which must not import torch (``scl --help`` and ``scl list`` stay
+fast), and :func:`announce` prints a command's first line before its work begins.
+"""
 from __future__ import annotations
 
 import argparse
@@ -20,6 +25,42 @@ def add_plugin_options(parser: argparse.ArgumentParser, command: str) -> None:
 def plugin_options(args: argparse.Namespace) -> dict[str, Any]:
     """The parsed command line as the plugins' options (``scl_configure``)."""
     return {k: v for k, v in vars(args).items() if not callable(v)}
+
+
+def announce(args: argparse.Namespace, config: Any = None) -> str:
+    """Print the command's first line at once (stdout, flushed), before the slow imports and work.
+
+    With a :class:`~scl_framework.core.config.RunConfig` (``scl run``, ``scl stream``)::
+
+        scl run: lstm_grid / scl on square,obstacle,hall, budget quick (50 steps per task), seed 0, cpu
+
+    without one, from the arguments of ``scl reproduce`` / ``scl demo``::
+
+        scl demo: quick reproduction, 8 methods x 4 orders x 2 seeds = 64 cells, local backend, out demo/
+
+    Returns the line."""
+    command = f"scl {getattr(args, 'command', None) or 'run'}"
+    if config is not None:
+        precision = getattr(config, "precision", "fp32")
+        what = (f"{config.predictor} / {config.strategy} on {','.join(config.tasks)}, budget {config.budget} "
+                f"({config.train.steps} steps per task), seed {config.seed}, {config.device}"
+                + ("" if precision in (None, "fp32") else f" {precision}"))
+    elif getattr(args, "report_only", False):
+        what = f"report on the finished cells in {args.out}/cells"
+    else:
+        from scl_framework.experiments.grid import METHODS, ORDERS
+
+        methods = split_names(getattr(args, "methods", None)) or list(METHODS)
+        orders = [o for o in args.orders.split(";") if o.strip()] if getattr(args, "orders", None) else ORDERS
+        seeds = args.seeds if getattr(args, "seeds", None) is not None else (2 if args.quick else 5)
+        agents = f", {args.agents} agents" if getattr(args, "agents", None) else ""
+        agents += f", {args.device}" if getattr(args, "device", None) else ""
+        what = (f"{'quick' if args.quick else 'paper'} reproduction, {len(methods)} methods x {len(orders)} orders"
+                f" x {seeds} seeds = {len(methods) * len(orders) * seeds} cells{agents}, {args.backend} backend, "
+                f"out {args.out}/")
+    line = f"{command}: {what}"
+    print(line, flush=True)
+    return line
 
 
 def split_names(text: str | None) -> list[str] | None:

@@ -5,8 +5,6 @@ import argparse
 import math
 from pathlib import Path
 
-from tqdm import tqdm
-
 from scl_framework.core import registry
 from scl_framework.core.errors import UserError
 from scl_framework.core.frame import DT
@@ -38,6 +36,8 @@ def run(args: argparse.Namespace) -> int:
         raise UserError(f"--agents must be at least 1, got {args.agents}")
     if not (math.isfinite(args.duration) and args.duration > 0):
         raise UserError(f"--duration must be a positive number of seconds, got {args.duration}")
+    from tqdm import tqdm
+
     sensor = Sensor(args.position_noise, args.velocity_noise, args.loss_rate)
     environment = registry.get("environments", args.env)(agents=args.agents, seed=args.seed)
     # the sensor wraps the stream here (not an environment option), so plugin environments get it too
