@@ -17,6 +17,9 @@ from typing import Any
 
 from scl_framework.core.errors import UserError
 
+PRECISIONS = ("fp32", "bf16")
+"""``--precision``: see :mod:`scl_framework.core.numerics`."""
+
 
 @dataclass(frozen=True)
 class TrainConfig:
@@ -29,7 +32,24 @@ class TrainConfig:
     weight_decay: float = 5e-4
     grad_clip: float = 0.5
     eval_every: int = 50
-    """Evaluate on every validation set every this many steps (0: only after the task)."""
+    """Evaluate during a task every this many steps (0: only after the task)."""
+    eval_sets: str = "all"
+    """Which validation sets the evaluations during a task cover: ``all`` (every task's: the
+    learning curves of every task), ``seen`` (the tasks learned so far and the current one: the
+    forgetting curves, no forward transfer) or ``current`` (the current task's only). After a
+    task every set is evaluated, whatever this says: the error matrix needs them all."""
+    eval_batch_size: int = 1024
+    """Validation examples per forward pass (all validation sets are joined into big batches)."""
+
+    def __post_init__(self) -> None:
+        if self.eval_sets not in EVAL_SETS:
+            raise UserError(f"unknown eval_sets '{self.eval_sets}'; known: {', '.join(EVAL_SETS)}")
+        if self.eval_every < 0 or self.eval_batch_size < 1:
+            raise UserError(f"eval_every must be >= 0 and eval_batch_size >= 1, got {self.eval_every} "
+                            f"and {self.eval_batch_size}")
+
+
+EVAL_SETS = ("all", "seen", "current")
 
 
 BUDGETS: dict[str, dict[str, Any]] = {
@@ -68,8 +88,15 @@ class RunConfig:
     plugins: list[str] | None = None
     """Plugins to use, by entry-point name (None: every installed plugin)."""
     device: str = "cpu"
+    """Where the model computes: ``cpu``, ``cuda``, ``cuda:N`` or ``mps`` (checked where it runs,
+    :func:`scl_framework.core.numerics.check_device`)."""
+    precision: str = "fp32"
+    """``fp32``, or ``bf16``: forward passes of training and evaluation under bf16 autocast
+    (parameters, gradients and optimiser stay fp32), where the device computes bf16 natively."""
 
     def __post_init__(self) -> None:
+        if self.precision not in PRECISIONS:
+            raise UserError(f"unknown precision '{self.precision}'; known: {', '.join(PRECISIONS)}")
         if self.budget not in BUDGETS:
             raise UserError(f"unknown budget '{self.budget}'; known: {', '.join(BUDGETS)}")
         if isinstance(self.train, dict):
@@ -82,13 +109,15 @@ class RunConfig:
     @classmethod
     def resolve(cls, file: str | Path | None = None, **overrides: Any) -> "RunConfig":
         """Defaults <- ``file`` (TOML/JSON) <- non-None ``overrides``; the budget sets train steps
-        unless the file sets them explicitly."""
+        unless the file sets them explicitly. ``overrides["train"]`` (a dict) is merged over the
+        file's ``[train]``, its None values left out (e.g. ``train={"eval_every": None}``)."""
         values: dict[str, Any] = load_config_file(file) if file else {}
+        train_overrides = {k: v for k, v in (overrides.pop("train", None) or {}).items() if v is not None}
         values.update({k: v for k, v in overrides.items() if v is not None})
         budget = values.get("budget", cls.budget)
         if budget not in BUDGETS:
             raise UserError(f"unknown budget '{budget}'; known: {', '.join(BUDGETS)}")
-        train = {**BUDGETS[budget], **values.pop("train", {})}
+        train = {**BUDGETS[budget], **values.pop("train", {}), **train_overrides}
         known = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(values) - known)
         if unknown:

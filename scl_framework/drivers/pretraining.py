@@ -21,7 +21,7 @@ from scl_framework.pipeline.aggregation import TaskAggregator
 from scl_framework.sources.eth_ucy import load_scene, scene_path
 from scl_framework.features.extractor import FeatureExtractor
 from scl_framework.learning.hookspecs import hookimpl
-from scl_framework.learning.metrics import evaluate
+from scl_framework.learning.metrics import evaluate, model_device
 from scl_framework.core.types import EvalResult, TaskInfo
 from scl_framework.learning.trainer import Trainer, TrainConfig
 
@@ -46,17 +46,20 @@ def scene_examples(data_dir: str | Path, scenes: Sequence[str], extractors: Sequ
 
 
 def evaluate_scenes(model: torch.nn.Module, data_dir: str | Path, scenes: Sequence[str],
-                    stride: int) -> tuple[EvalResult, dict[str, int]]:
-    """ADE/FDE at 3 s of ``model`` on every window (every ``stride`` steps) of ``scenes``."""
+                    stride: int, precision: str = "fp32") -> tuple[EvalResult, dict[str, int]]:
+    """ADE/FDE at 3 s of ``model`` on every window (every ``stride`` steps) of ``scenes``, on the
+    model's device."""
     examples, counts = scene_examples(data_dir, scenes, model.feature_extractors(), stride)
-    return evaluate(model, examples), counts
+    return evaluate(model, examples, precision=precision), counts
 
 
 def pretrain(model: torch.nn.Module, examples: TensorDict, epochs: int, hooks, seed: int,
-             config: TrainConfig = PRETRAIN) -> Trainer:
-    """``epochs`` passes over ``examples`` (shuffled batches, seeded) with the framework's trainer."""
+             config: TrainConfig = PRETRAIN, precision: str = "fp32") -> Trainer:
+    """``epochs`` passes over ``examples`` (shuffled batches, seeded) with the framework's trainer,
+    on the model's device (``examples`` are moved there)."""
     steps = epochs * math.ceil(len(examples) / config.batch_size)
-    trainer = Trainer(model, hooks, config, generator=torch.Generator().manual_seed(seed))
+    examples = examples.to(model_device(model))
+    trainer = Trainer(model, hooks, config, generator=torch.Generator().manual_seed(seed), precision=precision)
     trainer.adapt(TaskInfo(index=0, name="eth_ucy", n_tasks=1, steps=steps), examples)
     return trainer
 

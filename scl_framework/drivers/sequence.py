@@ -14,10 +14,11 @@ from typing import Any, Mapping, Sequence
 
 import torch
 
+from scl_framework.core import numerics
 from scl_framework.core.config import RunConfig
 from scl_framework.pipeline.example_cache import ExampleCache
 from scl_framework.learning.hookspecs import hookimpl
-from scl_framework.learning.metrics import evaluate, sequence_summary
+from scl_framework.learning.metrics import sequence_summary
 from scl_framework.core.types import EvalResult, TaskInfo
 from scl_framework.drivers.session import Session, fingerprint
 from scl_framework.sources.tasks import TaskSpec, simulated_tasks, stream_seed, task_labels
@@ -48,12 +49,14 @@ class _CurveRecorder:
         self.curve: dict[str, Any] = {"step": [], "task": [], "ade": {k: [] for k in labels},
                                       "fde": {k: [] for k in labels}}
 
-    def record(self, step: int, task: int, results: dict[str, EvalResult]) -> None:
+    def record(self, step: int, task: int, results: Mapping[str, EvalResult]) -> None:
+        """One point of every curve; NaN for a set this evaluation left out (``eval_sets``)."""
         self.curve["step"].append(step)
         self.curve["task"].append(task)
-        for label, res in results.items():
-            self.curve["ade"][label].append(float(res.ade.mean()))
-            self.curve["fde"][label].append(float(res.fde.mean()))
+        for metric in ("ade", "fde"):
+            for label, values in self.curve[metric].items():
+                res = results.get(label)
+                values.append(float(getattr(res, metric).mean()) if res is not None else float("nan"))
 
     @hookimpl
     def scl_evaluation(self, task: TaskInfo, step: int, results: dict[str, EvalResult]) -> None:
@@ -71,8 +74,19 @@ def run_sequence(config: RunConfig, tasks: Sequence[TaskSpec] | None = None, run
     With a ``checkpoint`` path, the session is saved after every task; with ``resume`` a run
     continues after the last saved task (see :mod:`scl_framework.drivers.session`).
     ``plugin_options`` configure the plugins (e.g. ``{"tracking_uri": ...}``); ``tags`` and
-    ``parent`` (a study's info) label the run for trackers.
+    ``parent`` (a study's info) label the run for trackers. Subnormal floats are flushed to zero
+    while it runs (aggregation too), in the calling thread
+    (:func:`scl_framework.core.numerics.subnormals_flushed`).
     """
+    with numerics.subnormals_flushed():
+        return _run_sequence(config, tasks, run_name, extra_plugins, cache, checkpoint, resume, plugin_options,
+                             tags, parent)
+
+
+def _run_sequence(config: RunConfig, tasks: Sequence[TaskSpec] | None, run_name: str | None,
+                  extra_plugins: Sequence[Any], cache: ExampleCache | None, checkpoint: str | Path | None,
+                  resume: bool, plugin_options: Mapping[str, Any] | None, tags: Mapping[str, str] | None,
+                  parent: Mapping[str, Any] | None) -> RunOutcome:
     if tasks is None:
         tasks = simulated_tasks(config.tasks, config.seed, config.task_length, config.agents,
                                 **config.environment_options)
@@ -101,18 +115,22 @@ def run_sequence(config: RunConfig, tasks: Sequence[TaskSpec] | None = None, run
                 lambda task=task, label=label, index=index: validation_set(
                     task.val_frames(), extractors, index, size=config.val_size,
                     seed=stream_seed(label, config.seed, "val-draw"), **window)))
-        validation = {k: v.to(config.device) for k, v in validation.items()}
-        before = [evaluate(predictor, validation[label]) for label in labels]
-        recorder.record(0, -1, dict(zip(labels, before)))
+        validation = {k: v.to(session.device) for k, v in validation.items()}
+        before_results = trainer.evaluate(validation)
+        before = [before_results[label] for label in labels]
+        recorder.record(0, -1, before_results)
 
         steps = config.train.steps if predictor.trainable else 0
         after_task: list[list[EvalResult]] = []
         adapt_s, n_train = [], []
+        train_s = 0.0  # the adaptations' seconds less their evaluations
         if saved is not None:
             session.load(saved)
             progress = saved["progress"]
             after_task = [[EvalResult(r["ade"], r["fde"]) for r in row] for row in progress["after_task"]]
             adapt_s, n_train = progress["adapt_s"], progress["n_train"]
+            trainer.eval_s += progress.get("eval_s", 0.0)
+            train_s = progress.get("train_s", 0.0)
             data_stats.update(progress["data_stats"])
             recorder.curve = progress["curve"]
         for index, (label, task) in enumerate(zip(labels, tasks)):
@@ -126,14 +144,16 @@ def run_sequence(config: RunConfig, tasks: Sequence[TaskSpec] | None = None, run
             hooks.scl_log_metrics(metrics={f"data/{label}/{k}": float(v) for k, v in stats.items()}
                                   | {f"data/{label}/examples": float(len(task_data))}, step=trainer.step)
             info = TaskInfo(index=index, name=label, n_tasks=len(tasks), steps=steps)
-            started = time.perf_counter()
-            results = trainer.adapt(info, task_data.to(config.device), validation)
+            started, eval_started = time.perf_counter(), trainer.eval_s
+            results = trainer.adapt(info, task_data.to(session.device), validation)
             adapt_s.append(time.perf_counter() - started)
+            train_s += adapt_s[-1] - (trainer.eval_s - eval_started)
             after_task.append([results[label_j] for label_j in labels])
             if checkpoint is not None:
                 session.save(checkpoint, "sequence", stamp, index + 1, {
                     "after_task": [[{"ade": r.ade, "fde": r.fde} for r in row] for row in after_task],
                     "adapt_s": adapt_s, "n_train": n_train, "curve": recorder.curve,
+                    "eval_s": trainer.eval_s, "train_s": train_s,
                     "data_stats": {k: v for k, v in data_stats.items() if k.endswith("/train")}})
 
         result: dict[str, Any] = {
@@ -146,7 +166,8 @@ def run_sequence(config: RunConfig, tasks: Sequence[TaskSpec] | None = None, run
             "before_fde": [float(r.fde.mean()) for r in before],
             "n_train": n_train,
             "n_val": [len(validation[label]) for label in labels],
-            "timing": {"adapt_s": adapt_s, "task_s": config.task_length},
+            "timing": {"adapt_s": adapt_s, "task_s": config.task_length, "eval_s": trainer.eval_s,
+                       "train_s": train_s},
             "data_stats": data_stats,
             "curve": recorder.curve,
         }

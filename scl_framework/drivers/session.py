@@ -38,7 +38,7 @@ from typing import Any, Iterator, Mapping, Sequence
 import numpy as np
 import torch
 
-from scl_framework.core import checkpoint_io
+from scl_framework.core import checkpoint_io, numerics
 from scl_framework.core.config import RunConfig
 from scl_framework.core.errors import UserError
 from scl_framework.learning import factories
@@ -46,13 +46,17 @@ from scl_framework.learning.trainer import Trainer
 
 FORMAT, VERSION = "scl-session", 2
 DRIVERS = ("sequence", "online")
-_NOT_CONFIG = ("device", "plugins")
+_NOT_CONFIG = ("device", "plugins", "train.eval_batch_size")
 """Fields that change where a run computes or what records it, not what it learns."""
+_ADDED = {"precision": "fp32", "train.eval_sets": "all"}
+"""Fields added after format 2, at their defaults left out of fingerprints: the checkpoints written
+before them still resume."""
 
 
 def fingerprint(config_flat: Mapping[str, Any], extra: Any = None) -> str:
     """What a checkpoint belongs to: the configuration (less :data:`_NOT_CONFIG`) and ``extra``."""
-    content = {k: v for k, v in config_flat.items() if k not in _NOT_CONFIG}
+    content = {k: v for k, v in config_flat.items()
+               if k not in _NOT_CONFIG and not (k in _ADDED and v == _ADDED[k])}
     return hashlib.sha256(json.dumps([content, extra], sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
@@ -135,20 +139,26 @@ class Session:
     ``{"tracking_uri": "sqlite:///runs.db"}``); ``extra_plugins``: objects registered after the
     installed plugins (a caller's own hooks); ``predictor``: a model to use instead of building
     ``config.predictor``.
+
+    Building a session checks ``config.device`` and ``config.precision`` (one-line errors). Its
+    trainer flushes subnormal floats to zero while it adapts or evaluates, in whichever thread
+    that runs (the live learner's adaptation thread too): see :mod:`scl_framework.core.numerics`.
     """
 
     def __init__(self, config: RunConfig, plugin_options: Mapping[str, Any] | None = None,
                  extra_plugins: Sequence[Any] = (), predictor: torch.nn.Module | None = None) -> None:
+        self.device, self.precision = numerics.prepare(config.device, config.precision)
         torch.manual_seed(config.seed)
         self.config = config
         self.predictor = (predictor if predictor is not None
                           else factories.build_predictor(config.predictor, config.predictor_options))
-        self.predictor = self.predictor.to(config.device)
+        self.predictor = self.predictor.to(self.device)
         self.strategies = factories.build_strategies(config.strategy, config.strategy_options, config.seed)
         self.plugins = [*factories.build_plugins(config.plugins), *extra_plugins]
         self.hooks = plugin_hooks([*self.strategies, *self.plugins], plugin_options)
         self.generator = torch.Generator().manual_seed(config.seed)
-        self.trainer = Trainer(self.predictor, self.hooks, config.train, generator=self.generator)
+        self.trainer = Trainer(self.predictor, self.hooks, config.train, generator=self.generator,
+                               precision=self.precision)
         self.run = TrackedRun(self.hooks)
         self.model_key = model_key(config)
 

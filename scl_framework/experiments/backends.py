@@ -7,6 +7,11 @@ in this process (no pool start-up). A pool uses ``spawn`` (forking a process
 that already ran torch can deadlock in OpenMP); with 2 cores, 2 workers of 1
 thread each keep both cores busy without oversubscription. (A script that calls
 the pool needs the usual ``if __name__ == "__main__":`` guard of ``spawn``.)
+
+Every worker process flushes subnormal floats to zero for good
+(:func:`~scl_framework.core.numerics.flush_subnormals`): a pool worker when it
+starts, a Ray worker before each cell. Cells run inline (one worker) share the
+caller's process, which only the cell's own computation flushes (``run_sequence``).
 """
 from __future__ import annotations
 
@@ -14,6 +19,7 @@ import queue as queue_module
 from typing import Any, Callable, Sequence
 
 from scl_framework.core.errors import UserError
+from scl_framework.core.numerics import flush_subnormals
 from scl_framework.experiments import BACKENDS
 from scl_framework.experiments.cell import CellResult, CellSpec, run_cell
 from scl_framework.experiments.grid import Cell
@@ -59,7 +65,8 @@ def _run_local(cells: Sequence[Cell], spec: CellSpec, progress: GridProgress, wo
 
     context = multiprocessing.get_context("spawn")
     results: list[CellResult | None] = [None] * len(cells)
-    with context.Manager() as manager, ProcessPoolExecutor(workers, mp_context=context) as pool:
+    with context.Manager() as manager, ProcessPoolExecutor(workers, mp_context=context,
+                                                                       initializer=flush_subnormals) as pool:
         queue = manager.Queue()
         futures = {pool.submit(run_cell, cell, spec, index, queue): index for index, cell in enumerate(cells)}
         pending = set(futures)
@@ -86,7 +93,7 @@ def _run_ray(cells: Sequence[Cell], spec: CellSpec, progress: GridProgress, work
                  log_to_driver=False, include_dashboard=False)
     try:
         queue = Queue()
-        remote = ray.remote(num_cpus=spec.threads)(run_cell)
+        remote = ray.remote(num_cpus=spec.threads)(_flushed_cell)
         refs = {remote.remote(cell, spec, index, queue): index for index, cell in enumerate(cells)}
         results: list[CellResult | None] = [None] * len(cells)
         pending = list(refs)
@@ -102,6 +109,12 @@ def _run_ray(cells: Sequence[Cell], spec: CellSpec, progress: GridProgress, work
     finally:
         if started_here:
             ray.shutdown()
+
+
+def _flushed_cell(cell: Cell, spec: CellSpec, index: int, queue: Any) -> CellResult:
+    """:func:`run_cell` in a Ray worker process, which computes nothing else: subnormals flushed for good."""
+    flush_subnormals()
+    return run_cell(cell, spec, index, queue)
 
 
 class _InlineQueue:

@@ -42,6 +42,10 @@ class CellSpec:
     cache_dir: str | None = None
     threads: int = 1
     """torch threads per cell: the same in every backend, so results are identical."""
+    device: str = "cpu"
+    """Every cell's ``RunConfig.device``."""
+    precision: str = "fp32"
+    """Every cell's ``RunConfig.precision``."""
     qualitative_order: tuple[str, ...] | None = None
     qualitative_examples: int = 4
     reproduction: str = ""
@@ -97,8 +101,9 @@ class _StartModel:
 def cell_config(cell: Cell, spec: CellSpec) -> RunConfig:
     predictor, strategy = cell.predictor_strategy(spec.predictor)
     plugins = [name for name in registry.names("plugins") if name != "progress"]  # the grid has its own bars
-    return RunConfig.resolve(None, **spec.run_options, predictor=predictor, strategy=strategy,
-                             tasks=list(cell.order), seed=cell.seed, agents=cell.agents, plugins=plugins)
+    return RunConfig.resolve(None, **{"device": spec.device, "precision": spec.precision, **spec.run_options},
+                             predictor=predictor, strategy=strategy, tasks=list(cell.order), seed=cell.seed,
+                             agents=cell.agents, plugins=plugins)
 
 
 def run_cell(cell: Cell, spec: CellSpec, index: int = 0, queue: Any = None) -> CellResult:
@@ -136,14 +141,14 @@ def predicted_trajectories(model: torch.nn.Module, start: torch.nn.Module | None
     if len(examples) == 0:
         return {}
     picks = torch.linspace(0, len(examples) - 1, min(count, len(examples))).round().long()
-    batch = examples[picks].exclude(schema.PRED)
+    batch = examples[picks.to(examples.device)].exclude(schema.PRED)
     past = batch.get(schema.OBS_POS)  # [K, T, 2]
     here = past[:, -1:, :]
 
     def positions(vel: torch.Tensor) -> np.ndarray:
-        return (here + torch.cumsum(vel, dim=-2) * DT).numpy()
+        return (here + torch.cumsum(vel.float(), dim=-2) * DT).cpu().numpy()
 
-    out = {"past": past.numpy(), "truth": positions(batch.get(schema.TARGET_VEL)[:, -1])}
+    out = {"past": past.cpu().numpy(), "truth": positions(batch.get(schema.TARGET_VEL)[:, -1])}
     for key, net in (("pred", model), ("start", start)):
         if net is not None:
             net.eval()

@@ -8,14 +8,16 @@ on 1,000 of them drawn at random (seeded): over all of them they would cost as
 much as the rest of the cell (docs/performance.md), for an estimate of a mean
 over windows that overlap 29 steps in 30.
 
-``quick`` is what fits in 10 minutes on 2 cores for 4 orders x 8 methods x 2
-seeds (168 adaptations of the learned methods plus 8 CV cells): Adam steps of
-the full model dominate (docs/performance.md), so the training steps per task
-are the lever; shorter tasks and a larger stride cut simulation, aggregation,
-EWC importances and the offline method's joint data, fewer validation examples
-cut evaluation; the paper's learning rate is kept. 15 steps per task are
-enough for Vanilla to forget and SCL not to, but not for the model to improve
-on the task it learns (docs/reproduction.md).
+``quick`` is the smallest budget whose numbers still tell the paper's story:
+every learned method ends the first task below the pre-trained model's error
+and below constant velocity's, and Vanilla then forgets more than SCL (a
+profile exists only if its numbers show learning; 15 steps per task, the
+earlier quick profile, did not: the error on the task being learned rose).
+Adam steps of the full model dominate a cell (docs/performance.md), so the
+training steps per task are the lever: 100 steps of batch 20 on 60 s of each
+environment (every third window), 60 validation windows from a separate 60 s
+stream, EWC importances on 500 examples; the paper's learning rate is kept.
+``scl demo`` runs it on one order (square -> obstacle -> hall) and one seed.
 """
 from __future__ import annotations
 
@@ -24,9 +26,9 @@ from typing import Any
 PROFILES: dict[str, dict[str, Any]] = {
     "paper": {"budget": "paper", "task_length": 200.0, "val_size": 100, "stride": 1,
               "strategy_options": {"ewc": {"fisher_examples": 1000}}},
-    "quick": {"budget": "quick", "task_length": 30.0, "val_size": 30, "stride": 6,
+    "quick": {"budget": "quick", "task_length": 60.0, "val_size": 60, "stride": 3,
               "environment_options": {"val_duration": 60.0},
-              "train": {"steps": 15, "eval_every": 8}},
+              "train": {"steps": 100, "eval_every": 25}, "strategy_options": {"ewc": {"fisher_examples": 500}}},
 }
 """``environment_options.val_duration``: the validation stream's length (default: T); the quick
 profile's short tasks would otherwise leave fewer than ``val_size`` non-overlapping windows."""

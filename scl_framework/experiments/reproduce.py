@@ -22,10 +22,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from scl_framework.core import registry
+from scl_framework.core import numerics, registry
 from scl_framework.core.json_io import write_json
 from scl_framework.core.errors import UserError
-from scl_framework.experiments import paper, plots, summary, tables
+from scl_framework.experiments import paper, plots, story, summary, tables
 from scl_framework.experiments.backends import BACKENDS, run_cells
 from scl_framework.experiments.cell import CellSpec
 from scl_framework.experiments.grid import METHODS, ORDERS, build_cells
@@ -36,7 +36,7 @@ from scl_framework.drivers.session import plugin_hooks
 from scl_framework.learning.factories import build_plugins, strategy_parts
 from scl_framework.sources.environment import build_environment
 
-OUTPUTS = ("table.md", "table.tex", "paper_comparison.md", "significance.md", "square_curve.png", "trajectories.png",
+OUTPUTS = ("table.md", "story.md", "table.tex", "paper_comparison.md", "significance.md", "square_curve.png", "trajectories.png",
            "reproduction.json")
 
 
@@ -56,6 +56,10 @@ class Reproduction:
     workers: int | None = None
     """Cells at once (default: one per CPU core; on a Ray cluster the cluster decides)."""
     threads: int = 1
+    device: str = "cpu"
+    """Where every cell computes (``--device``; checked here unless the cells run on a Ray cluster)."""
+    precision: str = "fp32"
+    """``--precision`` of every cell."""
     run_options: dict[str, Any] = field(default_factory=dict)
     """RunConfig fields over the profile's (e.g. a tinier budget for tests)."""
     plugin_options: dict[str, Any] = field(default_factory=dict)
@@ -75,6 +79,8 @@ class Reproduction:
             raise UserError(f"unknown profile '{self.profile}'; known: {', '.join(PROFILES)}")
         if self.backend not in BACKENDS:
             raise UserError(f"unknown backend '{self.backend}'; known: {', '.join(BACKENDS)}")
+        if not (self.backend == "ray" and self.address):  # a cluster's workers check their own devices
+            numerics.prepare(self.device, self.precision)
         if self.seeds < 1:
             raise UserError(f"--seeds must be at least 1, got {self.seeds}")
         if not self.methods or not self.orders:
@@ -120,6 +126,7 @@ def reproduce(job: Reproduction) -> dict[str, Any]:
     name, study = _start_study(hooks, job, store, run_options, workers)
     spec = CellSpec(predictor=job.predictor, run_options=run_options, plugin_options=job.plugin_options,
                     study=study, cache_dir=str(store.examples_dir), threads=job.threads,
+                    device=job.device, precision=job.precision,
                     qualitative_order=plots.figure_order(job.orders), reproduction=name)
     steps = [0 if c.method == "cv" else run_options["train"].get("steps", 0) * len(c.order) for c in pending]
     progress = GridProgress(pending, steps, disable=None if job.progress is None else not job.progress)
@@ -167,6 +174,10 @@ def _write_outputs(job: Reproduction, out: Path, results: list, extra: dict[str,
     (out / "table.tex").write_text(tables.latex_table(rows, agents))
     (out / "significance.md").write_text(tables.significance_markdown(tests))
     (out / "paper_comparison.md").write_text(paper.comparison_markdown(rows, agents))
+    order = plots.figure_order(job.orders)
+    told = story.first_task_story(results, order)
+    (out / "story.md").write_text(story.story_markdown(told, order) + "\n" + story.reading(told, order) + "\n")
+    data["story"] = {"order": list(order), "rows": told, "reading": story.reading(told, order)}
     plots.square_curve(results, str(out / "square_curve.png"))
     plots.trajectories(results, str(out / "trajectories.png"))
     write_json(out / "reproduction.json", data)
@@ -192,8 +203,9 @@ def fingerprint(job: Reproduction, run_options: dict[str, Any]) -> dict[str, Any
     """What a finished cell's result depends on beyond its (order, method, seed, agents)."""
     from scl_framework import __version__
 
+    extra = {"precision": job.precision} if job.precision != "fp32" else {}  # fp32 stores from before it resume
     return {"profile": job.profile, "predictor": job.predictor, "threads": job.threads,
-            "run_options": run_options, "version": __version__}
+            "run_options": run_options, "version": __version__, **extra}
 
 
 def _start_study(hooks, job: Reproduction, store: CellStore, run_options: dict[str, Any], workers: int
@@ -207,6 +219,7 @@ def _start_study(hooks, job: Reproduction, store: CellStore, run_options: dict[s
     params = {"profile": job.profile, "seeds": job.seeds, "agents": job.agents, "predictor": job.predictor,
               "methods": ",".join(job.methods), "orders": ";".join(",".join(o) for o in job.orders),
               "backend": job.backend, "workers": workers, "threads": job.threads,
+              "device": job.device, "precision": job.precision,
               "run_options": json.dumps(run_options, sort_keys=True)}
     study: dict[str, Any] = {}
     for info in hooks.scl_study_start(name=name, params=params, tags={"kind": "reproduction", "profile": job.profile},

@@ -11,12 +11,12 @@
 """
 from __future__ import annotations
 
-from typing import Sequence
+from typing import Mapping, Sequence
 
 import torch
 from tensordict import TensorDictBase
 
-from scl_framework.core import schema
+from scl_framework.core import numerics, schema
 from scl_framework.core.frame import DT
 from scl_framework.core.types import EvalResult
 
@@ -36,23 +36,63 @@ def displacement_errors(pred_vel: torch.Tensor, true_vel: torch.Tensor, dt: floa
     return distance.mean(-1), distance[..., -1]
 
 
-@torch.no_grad()
+EVAL_BATCH = 1024
+"""Validation examples per forward pass: a paper-budget run's every validation set in one batch."""
+
+
 def evaluate(model: torch.nn.Module, examples: TensorDictBase, dt: float = DT,
-             batch_size: int = 256) -> EvalResult:
-    """Per-example ADE/FDE of ``model`` on ``examples`` [B] at the last step of each window."""
+             batch_size: int = EVAL_BATCH, precision: str = "fp32") -> EvalResult:
+    """Per-example ADE/FDE of ``model`` on ``examples`` [B] at the last step of each window.
+
+    Forward passes in ``torch.inference_mode`` (bf16 autocast for ``precision="bf16"``), with
+    subnormal floats flushed to zero, on the model's device (``examples`` are moved there batch by batch if they are elsewhere); the
+    errors come back on the CPU.
+    """
     was_training = model.training
     model.eval()
+    device = model_device(model)
     ades, fdes = [], []
-    for start in range(0, len(examples), batch_size):
-        batch = examples[start:start + batch_size].exclude(schema.PRED)
-        pred = model(batch).get(schema.PRED_VEL)[:, -1]
-        ade, fde = displacement_errors(pred, batch.get(schema.TARGET_VEL)[:, -1], dt)
-        ades.append(ade)
-        fdes.append(fde)
-    model.train(was_training)
+    try:
+        with torch.inference_mode(), numerics.autocast(device, precision), numerics.subnormals_flushed():
+            for start in range(0, len(examples), batch_size):
+                batch = examples[start:start + batch_size].exclude(schema.PRED)
+                if batch.device != device:
+                    batch = batch.to(device)
+                pred = model(batch).get(schema.PRED_VEL)[:, -1].float()
+                ade, fde = displacement_errors(pred, batch.get(schema.TARGET_VEL)[:, -1].float(), dt)
+                ades.append(ade)
+                fdes.append(fde)
+    finally:
+        model.train(was_training)
     if not ades:
         return EvalResult(torch.zeros(0), torch.zeros(0))
-    return EvalResult(torch.cat(ades), torch.cat(fdes))
+    return EvalResult(torch.cat(ades).cpu(), torch.cat(fdes).cpu())
+
+
+def evaluate_sets(model: torch.nn.Module, sets: Mapping[str, TensorDictBase], dt: float = DT,
+                  batch_size: int = EVAL_BATCH, precision: str = "fp32") -> dict[str, EvalResult]:
+    """:func:`evaluate` on several validation sets at once: joined into big batches (one forward
+    pass for a paper-budget run's three sets of 100), the errors split back per set."""
+    names = [name for name in sets]
+    parts = [sets[name] for name in names]
+    keys = [frozenset(p.keys(True, True)) for p in parts]
+    joinable = len(parts) > 1 and all(k == keys[0] for k in keys) and all(p.batch_dims == 1 for p in parts)
+    if not joinable:
+        return {name: evaluate(model, part, dt, batch_size, precision) for name, part in zip(names, parts)}
+    joined = evaluate(model, torch.cat([p.exclude(schema.PRED) for p in parts], 0), dt, batch_size, precision)
+    out, start = {}, 0
+    for name, part in zip(names, parts):
+        stop = start + len(part)
+        out[name] = EvalResult(joined.ade[start:stop].clone(), joined.fde[start:stop].clone())
+        start = stop
+    return out
+
+
+def model_device(model: torch.nn.Module) -> torch.device:
+    """Where ``model`` computes: its first parameter's or buffer's device (cpu for none)."""
+    for tensor in (*model.parameters(), *model.buffers()):
+        return tensor.device
+    return torch.device("cpu")
 
 
 def _mean_std(values: Sequence[torch.Tensor]) -> tuple[float, float]:

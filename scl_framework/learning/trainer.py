@@ -26,21 +26,39 @@ gradient skips the step like any other. Whether any plugin implements that
 hook is looked up once per task: without one, a step does no extra work.
 At the task's end, after its final evaluation, ``scl_task_end`` gets the
 results (empty without validation).
+
+Evaluation schedule (``TrainConfig``): during a task every ``eval_every``
+steps (0: never), on the validation sets ``eval_sets`` names (``all``,
+``seen``: the tasks up to the current one, ``current``); after the task on
+every set. All the sets of one evaluation are joined into big batches and run
+under ``torch.inference_mode``; :attr:`Trainer.eval_s` counts the seconds.
+
+Adaptation and evaluation flush subnormal floats to zero in the thread they run
+in, and put the thread's flag back afterwards (the shipped checkpoint is mostly
+subnormals, which x86 computes on a slow path; docs/performance.md).
+
+Precision: with ``precision="bf16"`` the forward passes (the loss function in
+training, the model in evaluation) run under ``torch.autocast`` with bf16;
+backward passes, penalties, clipping and the optimiser stay as they are (fp32
+parameters and gradients). Hooks that run the model themselves (a strategy's
+importances) do so in the precision they choose.
 """
 from __future__ import annotations
 
 import logging
+import time
 from typing import Mapping
 
 import torch
 from tensordict import TensorDictBase
 
+from scl_framework.core import numerics
 from scl_framework.core.config import TrainConfig
 from scl_framework.core.errors import UserError
 from scl_framework.learning.buffers import task_buffer
 from scl_framework.learning.factories import plugin_label
 from scl_framework.learning.hookspecs import LossFn
-from scl_framework.learning.metrics import evaluate, prediction_loss
+from scl_framework.learning.metrics import evaluate_sets, model_device, prediction_loss
 from scl_framework.core.types import EvalResult, TaskInfo
 
 log = logging.getLogger(__name__)
@@ -50,7 +68,8 @@ class Trainer:
     """Adapts ``model`` task after task; ``hooks`` is a pluggy ``HookRelay``."""
 
     def __init__(self, model: torch.nn.Module, hooks, config: TrainConfig = TrainConfig(),
-                 loss_fn: LossFn = prediction_loss, generator: torch.Generator | None = None) -> None:
+                 loss_fn: LossFn = prediction_loss, generator: torch.Generator | None = None,
+                 precision: str = "fp32") -> None:
         self.model = model
         self.hooks = hooks
         self.config = config
@@ -60,8 +79,14 @@ class Trainer:
         """Optimiser steps taken over the whole run (the x axis of learning curves)."""
         self.skipped_steps = 0
         self.rollbacks = 0
+        self.precision = precision
+        """``fp32`` or ``bf16`` (autocast around forward passes; checked by the caller,
+        :func:`scl_framework.core.numerics.check_precision`)."""
+        self.eval_s = 0.0
+        """Wall seconds spent computing evaluations (:meth:`evaluate`), over the whole run."""
         self._good: list[torch.Tensor] = []
         self._replaces_gradients = False
+        self._device = model_device(model)
 
     def training_set(self, task: TaskInfo, task_data: TensorDictBase) -> TensorDictBase:
         """The task's examples joined with whatever the strategies rehearse."""
@@ -76,12 +101,20 @@ class Trainer:
         """Learn one task for ``task.steps`` optimiser steps over its training set.
 
         Returns the errors on every validation set after the task (empty without validation).
+        Subnormal floats are flushed to zero meanwhile, in the calling thread
+        (:func:`scl_framework.core.numerics.subnormals_flushed`).
         """
+        with numerics.subnormals_flushed():
+            return self._adapt(task, task_data, validation)
+
+    def _adapt(self, task: TaskInfo, task_data: TensorDictBase,
+               validation: Mapping[str, TensorDictBase] | None) -> dict[str, EvalResult]:
         hooks, model, cfg = self.hooks, self.model, self.config
         hooks.scl_before_task(task=task, model=model, task_data=task_data)
         trainable = [p for p in model.parameters() if p.requires_grad]
         data = self.training_set(task, task_data)
         self._replaces_gradients = bool(hooks.scl_before_step.get_hookimpls())
+        self._device = model_device(model)
         if trainable and task.steps > 0 and len(data) > 0:
             optimizer = adam(trainable, cfg)
             buffer = task_buffer(data, cfg.batch_size, self.generator)
@@ -93,8 +126,8 @@ class Trainer:
                 for batch in buffer:
                     self._train_step(task, batch, optimizer, trainable)
                     task_step += 1
-                    if validation and cfg.eval_every and task_step % cfg.eval_every == 0 and task_step < task.steps:
-                        self._evaluate(task, validation)
+                    if validation and self.evaluates_at(task, task_step):
+                        self._evaluate(task, self.eval_sets(task, validation))
                     if task_step >= task.steps:
                         break
                 hooks.scl_after_epoch(task=task, epoch=epoch)
@@ -110,7 +143,8 @@ class Trainer:
         hooks, model = self.hooks, self.model
         hooks.scl_before_batch(task=task, step=self.step, batch=batch)
         optimizer.zero_grad(set_to_none=True)
-        task_loss = self.loss_fn(model, batch).mean()
+        with numerics.autocast(self._device, self.precision):
+            task_loss = self.loss_fn(model, batch).mean()
         if not torch.isfinite(task_loss):
             return self._skip(task, "loss", optimizer, trainable)
         task_loss.backward()
@@ -182,8 +216,39 @@ class Trainer:
                     task.name, self.step)
         self.hooks.scl_log_metrics(metrics={"guard/rollbacks": float(self.rollbacks)}, step=self.step)
 
+    def evaluates_at(self, task: TaskInfo, task_step: int) -> bool:
+        """Whether the schedule evaluates after ``task_step`` steps of ``task`` (not its last step:
+        the evaluation after the task follows it)."""
+        every = self.config.eval_every
+        return bool(every) and task_step % every == 0 and task_step < task.steps
+
+    def eval_sets(self, task: TaskInfo, validation: Mapping[str, TensorDictBase]
+                  ) -> Mapping[str, TensorDictBase]:
+        """The validation sets an evaluation during ``task`` covers (``TrainConfig.eval_sets``).
+
+        Sets are matched to tasks by name (``task.name``) and otherwise by position (the i-th set
+        is task i's); where neither finds the current task, every set is evaluated."""
+        which = self.config.eval_sets
+        if which == "all":
+            return validation
+        names = list(validation)
+        current = names.index(task.name) if task.name in validation else task.index
+        if not 0 <= current < len(names):
+            return validation
+        chosen = names[current:current + 1] if which == "current" else names[:current + 1]
+        return {name: validation[name] for name in chosen}
+
+    def evaluate(self, validation: Mapping[str, TensorDictBase]) -> dict[str, EvalResult]:
+        """The model's errors on ``validation`` (no hooks): batched, in inference mode, timed."""
+        started = time.perf_counter()
+        with numerics.subnormals_flushed():
+            results = evaluate_sets(self.model, validation, batch_size=self.config.eval_batch_size,
+                                    precision=self.precision)
+        self.eval_s += time.perf_counter() - started
+        return results
+
     def _evaluate(self, task: TaskInfo, validation: Mapping[str, TensorDictBase]) -> dict[str, EvalResult]:
-        results = {name: evaluate(self.model, examples) for name, examples in validation.items()}
+        results = self.evaluate(validation)
         self.hooks.scl_evaluation(task=task, step=self.step, results=results)
         return results
 

@@ -8,6 +8,7 @@ standard deviation are over these windows.
 from __future__ import annotations
 
 from scl_framework.cli.commands._common import add_plugin_options, plugin_options, split_names, write_json
+from scl_framework.cli.commands.run import add_compute_args
 
 DEFAULT_STRIDE = 5
 
@@ -23,11 +24,20 @@ def register(subparsers) -> None:
                         help=f"steps between two evaluated windows of a pedestrian (default {DEFAULT_STRIDE})")
     parser.add_argument("--threads", type=int, help="torch CPU threads (default: torch's; 1 is much faster "
                         "on a machine shared with other jobs)")
+    add_compute_args(parser)
     add_plugin_options(parser, "evaluate")
     parser.set_defaults(func=run)
 
 
 def run(args) -> int:
+    from scl_framework.core.numerics import subnormals_flushed
+
+    with subnormals_flushed():  # the shipped weights are mostly subnormal floats
+        return _run(args)
+
+
+def _run(args) -> int:
+    from scl_framework.core import numerics
     from scl_framework.drivers.session import TrackedRun, plugin_hooks
     from scl_framework.learning import factories as build
     from scl_framework.core.errors import UserError
@@ -37,16 +47,18 @@ def run(args) -> int:
     scenes = split_names(args.scenes)
     if not scenes or args.stride < 1:
         raise UserError("--scenes needs at least one name and --stride must be >= 1")
+    device, precision = numerics.prepare(args.device, args.precision)
     if args.threads:
         import torch
 
         torch.set_num_threads(args.threads)
     options = {"checkpoint": args.checkpoint} if args.checkpoint else {}
-    predictor = build.build_predictor(args.predictor, options)
-    result, counts = evaluate_scenes(predictor, args.data, scenes, args.stride)
+    predictor = build.build_predictor(args.predictor, options).to(device)
+    result, counts = evaluate_scenes(predictor, args.data, scenes, args.stride, precision)
     summary = result.summary()
     config = {"command": "evaluate", "predictor": args.predictor, "checkpoint": args.checkpoint or "default",
-              "data": args.data, "scenes": ",".join(scenes), "stride": args.stride}
+              "data": args.data, "scenes": ",".join(scenes), "stride": args.stride, "device": str(device),
+              "precision": precision}
     hooks = plugin_hooks(build.build_plugins(), plugin_options(args))
     run = TrackedRun(hooks)
     run.start(config, f"evaluate {args.predictor} {'-'.join(scenes)}",

@@ -3,7 +3,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from scl_framework.cli.commands._common import add_plugin_options, plugin_options, split_names, write_json
+from scl_framework.cli.commands._common import add_plugin_options, announce, plugin_options, split_names, write_json
+from scl_framework.cli.commands.run import add_compute_args
 from scl_framework.experiments import BACKENDS
 
 
@@ -26,6 +27,7 @@ def add_reproduce_args(parser, out: str = "reproduction", command: str = "reprod
     parser.add_argument("--address", help="Ray cluster address (ray backend; default: a local Ray instance)")
     parser.add_argument("--workers", type=int, help="cells at once (default: one per CPU core)")
     parser.add_argument("--threads", type=int, default=1, help="torch threads per cell (default 1)")
+    add_compute_args(parser)
     parser.add_argument("--out", default=out, help=f"output directory (default {out})")
     parser.add_argument("--fresh", action="store_true",
                         help="recompute every cell (default: resume from the finished cells in OUT/cells)")
@@ -45,13 +47,14 @@ def job_from_args(args):
         seeds=args.seeds if args.seeds is not None else (2 if args.quick else 5), agents=args.agents,
         methods=split_names(args.methods) or list(METHODS), orders=orders, predictor=args.predictor,
         backend=args.backend, address=args.address, workers=args.workers, threads=args.threads,
-        plugin_options=plugin_options(args), fresh=args.fresh,
+        device=args.device or "cpu", precision=args.precision or "fp32", plugin_options=plugin_options(args), fresh=args.fresh,
         report_only=args.report_only,
     )
 
 
 def execute(args) -> dict:
     """Run (or with ``--report-only`` report on) the reproduction of ``args``, print its table and summary."""
+    announce(args)
     from scl_framework.experiments.reproduce import reproduce
 
     data = reproduce(job_from_args(args))

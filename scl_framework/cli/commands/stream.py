@@ -4,6 +4,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from scl_framework.cli.commands._common import add_plugin_options, plugin_options, print_run_summary, split_names, write_json
+from scl_framework.cli.commands.run import add_compute_args, add_eval_args, compute_line
 from scl_framework.core.config import BUDGETS, RunConfig
 from scl_framework.core.errors import UserError
 
@@ -27,18 +28,21 @@ def register(subparsers) -> None:
                         help="where the task-boundary checkpoints go (default .scl-checkpoints)")
     parser.add_argument("--resume", action="store_true",
                         help="continue from the checkpoint of the same run, if there is one")
-    parser.add_argument("--device", help="torch device (default cpu)")
+    add_compute_args(parser)
+    add_eval_args(parser)
     add_plugin_options(parser, "stream")
     parser.set_defaults(func=run)
 
 
 def run(args) -> int:
+    from scl_framework.core import numerics
     from scl_framework.core.frame import DT
     from scl_framework.sources.recorded import parse_columns, recorded_tasks
     from scl_framework.drivers.session import fingerprint
     from scl_framework.drivers.sequence import run_sequence
     from scl_framework.sources.tasks import task_labels
 
+    numerics.prepare(args.device, args.precision)  # before anything computes; one-line errors
     tracks = split_names(args.tracks) or []
     tasks, ingest = recorded_tasks(tracks, split_names(args.maps), parse_columns(args.columns), args.time_unit,
                                    args.task_length, args.val_fraction)
@@ -46,7 +50,8 @@ def run(args) -> int:
     spans = [sum(1 for _ in task.train_frames()) * DT / (1 - args.val_fraction) for task in tasks]
     config = RunConfig.resolve(
         args.config, predictor=args.predictor, strategy=args.strategy, tasks=labels, seed=args.seed,
-        budget=args.budget, device=args.device,
+        budget=args.budget, device=args.device, precision=args.precision,
+        train={"eval_every": args.eval_every, "eval_sets": args.eval_sets},
         task_length=args.task_length or round(sum(spans) / len(spans), 3),
     )
     window_s = (config.t_tbptt + config.t_pred) * DT
@@ -63,5 +68,5 @@ def run(args) -> int:
     result = outcome.result
     result["data_stats"] = {**result.get("data_stats", {}), **{f"{k}/ingest": v for k, v in ingest.items()}}
     write_json(args.json_out, result)
-    print_run_summary(result, outcome.report, f"checkpoint {checkpoint}")
+    print_run_summary(result, outcome.report, "\n".join(filter(None, [compute_line(result), f"checkpoint {checkpoint}"])))
     return 0
