@@ -70,8 +70,8 @@ def reading(story: Sequence[dict[str, Any]], order: Sequence[str]) -> str:
     against = f"the pre-trained model's {pretrained:.2f} m" + (f" and constant velocity's {cv['learned']:.2f} m"
                                                                if cv is not None else "")
     if len(below) == len(learned):
-        sentences.append(f"Learning {first} brought every learned method below {against} "
-                         f"({min(lows):.2f}-{max(lows):.2f} m right after it).")
+        span = f"{min(lows):.2f} m" if f"{min(lows):.2f}" == f"{max(lows):.2f}" else f"{min(lows):.2f}-{max(lows):.2f} m"
+        sentences.append(f"Learning {first} brought every learned method below {against} ({span} right after it).")
     else:
         missed = ", ".join(LABELS.get(row["method"], row["method"]) for row in learned if row not in below)
         sentences.append(f"Learning {first} did not bring every method below {against}: {missed} stayed above; "
