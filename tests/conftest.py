@@ -27,6 +27,16 @@ def _in_tmp_path(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
 
 
+@pytest.fixture(autouse=True)
+def _arithmetic_as_found():
+    """Subnormal floats as the test found them: code that flushes them for good (a worker process's
+    set-up run in-process, say) must not change later tests' arithmetic (hypothesis refuses to run)."""
+    yield
+    import torch
+
+    torch.set_flush_denormal(False)
+
+
 @pytest.fixture
 def one_thread():
     """One intra-op thread for this test, even if an earlier test (a cell, the bench) changed it."""

@@ -51,6 +51,7 @@ import numpy as np
 import torch
 from tensordict import TensorDictBase
 
+from scl_framework.core import numerics
 from scl_framework.pipeline.aggregation import TaskAggregator, clean_frame
 from scl_framework.core.frame import DT, Frame
 from scl_framework.core.maps import OccupancyMap
@@ -122,6 +123,7 @@ class OnlineLearner:
 
     # --- the live API -------------------------------------------------------------------------
 
+    @numerics.subnormals_flushed()
     def observe(self, time: float | Frame, ids: Any = None, positions: Any = None, velocities: Any = None) -> None:
         """One tracker frame: a :class:`Frame`, or its parts (velocities derived when None)."""
         try:

@@ -459,6 +459,14 @@ def _run_timing_fraction(timing: dict[str, Any]) -> float | None:
 
 def run_bench(quick: bool = False, predictor: str | None = None, steps: int | None = None,
               demo: bool | None = None) -> dict[str, Any]:
+    """:func:`measure` with subnormals flushed, as every model computes (the flag is put back after,
+    so that a caller's own arithmetic, e.g. a test process's, is left as it was)."""
+    with numerics.subnormals_flushed():
+        return measure(quick, predictor, steps, demo)
+
+
+def measure(quick: bool = False, predictor: str | None = None, steps: int | None = None,
+            demo: bool | None = None) -> dict[str, Any]:
     """Every key of docs/cli-contract.md's benchmark result, plus the absolute figures behind the ratios.
 
     ``predictor`` (default: the paper's ``lstm_grid``, random weights) and ``steps`` per measurement
@@ -469,7 +477,7 @@ def run_bench(quick: bool = False, predictor: str | None = None, steps: int | No
     default_steps, repeats = (20, 2) if quick else (100, 3)
     steps = steps or default_steps
     demo = (not quick) if demo is None else demo
-    flush_supported = numerics.flush_subnormals()  # as every process that trains does (Session)
+    flush_supported = numerics.flushing()  # run_bench flushes, as every model computes
     predictor_name, model, shipped, data = _setup(quick, predictor)
     config = TrainConfig(steps=steps, eval_every=0)
     result: dict[str, Any] = {"predictor": predictor_name, "examples": len(data), "steps": steps,

@@ -45,8 +45,8 @@ def evaluate(model: torch.nn.Module, examples: TensorDictBase, dt: float = DT,
     """Per-example ADE/FDE of ``model`` on ``examples`` [B] at the last step of each window.
 
     Forward passes in ``torch.inference_mode`` (bf16 autocast for ``precision="bf16"``), with
-    subnormal floats flushed to zero, on the model's device (``examples`` are moved there batch by batch if they are elsewhere); the
-    errors come back on the CPU.
+    subnormal floats flushed to zero, on the model's device (``examples`` are moved there batch
+    by batch if they are elsewhere); the errors come back on the CPU.
     """
     was_training = model.training
     model.eval()

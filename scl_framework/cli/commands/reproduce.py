@@ -47,7 +47,8 @@ def job_from_args(args):
         seeds=args.seeds if args.seeds is not None else (2 if args.quick else 5), agents=args.agents,
         methods=split_names(args.methods) or list(METHODS), orders=orders, predictor=args.predictor,
         backend=args.backend, address=args.address, workers=args.workers, threads=args.threads,
-        device=args.device or "cpu", precision=args.precision or "fp32", plugin_options=plugin_options(args), fresh=args.fresh,
+        device=args.device or "cpu", precision=args.precision or "fp32",
+        plugin_options=plugin_options(args), fresh=args.fresh,
         report_only=args.report_only,
     )
 

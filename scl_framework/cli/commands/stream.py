@@ -68,5 +68,6 @@ def run(args) -> int:
     result = outcome.result
     result["data_stats"] = {**result.get("data_stats", {}), **{f"{k}/ingest": v for k, v in ingest.items()}}
     write_json(args.json_out, result)
-    print_run_summary(result, outcome.report, "\n".join(filter(None, [compute_line(result), f"checkpoint {checkpoint}"])))
+    extra = [line for line in (compute_line(result), f"checkpoint {checkpoint}") if line]
+    print_run_summary(result, outcome.report, "\n".join(extra))
     return 0
