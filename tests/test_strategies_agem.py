@@ -1,14 +1,11 @@
 """A-GEM: the projection, the episodic memory, its checkpoint, and `scl run --strategy agem`."""
 from __future__ import annotations
 
-import json
-from pathlib import Path
 
 import pytest
 import torch
 from tensordict import TensorDict
 
-from scl_framework.cli.main import main
 from scl_framework.core import checkpoint_io, schema
 from scl_framework.core.errors import UserError
 from scl_framework.core.types import TaskInfo
@@ -17,10 +14,8 @@ from scl_framework.learning.metrics import prediction_loss
 from scl_framework.learning.trainer import TrainConfig, Trainer
 from scl_framework.strategies.agem import AGEM, flatten, project
 from scl_framework.strategies.coreset import Coreset
+from tests.test_strategies_cli import run
 from tests.test_trainer_hooks import LinearPredictor, dataset
-
-TINY = ("task_length = 16.0\nval_size = 8\nstride = 5\n"
-        "[train]\nsteps = 4\nbatch_size = 8\neval_every = 0\n")
 
 
 def tagged(n: int, tag: float, seed: int = 0) -> TensorDict:
@@ -197,15 +192,6 @@ def test_agem_and_coreset_combine_side_by_side():
 
 
 # --- scl run ---------------------------------------------------------------------------------------
-
-def run(tmp: Path, strategy: str) -> dict:
-    config, out = tmp / "tiny.toml", tmp / f"{strategy}.json"
-    config.write_text(TINY)
-    argv = ["run", "--predictor", "lstm", "--strategy", strategy, "--tasks", "synthetic,synthetic",
-            "--config", str(config), "--json", str(out), "--tracking-uri", f"sqlite:///{tmp / 'mlflow.db'}"]
-    assert main(argv) == 0
-    return json.loads(out.read_text())
-
 
 @pytest.mark.slow
 def test_scl_run_with_agem_and_agem_plus_coreset(tmp_path):
