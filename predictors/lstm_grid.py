@@ -10,8 +10,9 @@ Inputs and outputs are in the heading-aligned ego frame of the current step
 (:mod:`scl_framework.features.ego_coordinates`; ``frame="world"`` disables the rotation);
 the predicted velocities are rotated back to the world frame. With
 ``residual=True`` (default) the head predicts the *change* from the current
-velocity, and a fresh model's last layer starts at zero: it starts as the
-constant-velocity baseline and learns corrections to it.
+velocity, and a fresh model's last layer starts small (std 1e-3, not zero, so
+that gradients reach every layer): it starts within millimetres per second of
+the constant-velocity baseline and learns corrections to it.
 
 Every window starts from a zero state and the loss uses every step's
 prediction (real truncated BPTT). The frozen grid encoder is not a parameter
@@ -30,6 +31,7 @@ from torch import nn
 
 import scl_framework
 from scl_framework.core import schema
+from scl_framework.core.checkpoint_io import warn_if_dead
 from scl_framework.features.ego_coordinates import heading_torch, rotate_torch
 from scl_framework.core.errors import UserError
 from scl_framework.features.extractor import FeatureExtractor
@@ -42,6 +44,9 @@ from scl_framework.learning.predictor import Predictor
 DEFAULT_CHECKPOINT = Path(scl_framework.__file__).parent / "data" / "checkpoints" / "lstm_grid.pt"
 STREAMS = ("ego", "grid", "social", "joint")
 PREV_VEL = "prev_vel"
+RESIDUAL_INIT_STD = 1e-3
+"""Std of the last head layer of a fresh residual model. Not zero: a zero last layer passes no
+gradient to the layers before it, and the old checkpoint collapsed that way (docs/pretraining.md)."""
 
 
 class _Network(nn.Module):
@@ -104,6 +109,7 @@ def _read_checkpoint(checkpoint: str | Path) -> dict[str, Any]:
         raise UserError(f"{path}: not an lstm_grid checkpoint ({str(exc).splitlines()[0]})") from None
     if not isinstance(data, dict) or not {"options", "model", "encoder"} <= set(data):
         raise UserError(f"{path}: not an lstm_grid checkpoint (needs options, model and encoder)")
+    warn_if_dead(path, data["model"])
     return data
 
 
@@ -145,8 +151,8 @@ class LSTMGrid(Predictor):
             self.net.load_state_dict(data["model"])
             frozen.load_state_dict(data["encoder"])
         else:
-            if o["residual"]:  # start exactly as constant velocity
-                nn.init.zeros_(head[-1].weight)
+            if o["residual"]:  # start within millimetres per second of constant velocity
+                nn.init.normal_(head[-1].weight, std=RESIDUAL_INIT_STD)
                 nn.init.zeros_(head[-1].bias)
             if encoder is not None:
                 frozen.load_state_dict(encoder.state_dict())

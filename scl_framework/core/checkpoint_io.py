@@ -10,6 +10,7 @@ checkpoint or the new one, never half of one. Loading uses
 from __future__ import annotations
 
 import os
+import warnings
 import tempfile
 from pathlib import Path
 from typing import Any
@@ -77,3 +78,29 @@ def load(path: str | Path) -> dict[str, Any]:
         raise
     except Exception as exc:  # a foreign or damaged file
         raise UserError(f"{path}: not a readable checkpoint ({str(exc).splitlines()[0]})") from None
+
+
+DEAD_LIMIT = 0.5
+"""A checkpoint whose floating-point parameters are more than this share zero or subnormal is
+dead: ``scl pretrain`` refuses to write it and loading warns."""
+
+
+def dead_share(state_dict: dict[str, torch.Tensor]) -> float:
+    """The share of floating-point values in ``state_dict`` that are zero or subnormal (|x| below
+    the smallest normal float): a network that learned nothing, or decayed to nothing."""
+    dead = total = 0
+    for tensor in state_dict.values():
+        if torch.is_tensor(tensor) and tensor.is_floating_point():
+            tiny = torch.finfo(tensor.dtype).tiny
+            dead += int((tensor.abs() < tiny).sum())
+            total += tensor.numel()
+    return dead / total if total else 0.0
+
+
+def warn_if_dead(path: str | Path, state_dict: dict[str, torch.Tensor]) -> None:
+    """Warn (one line) when a loaded model is mostly zero or subnormal: it predicts whatever its
+    architecture does with no weights (for a residual predictor: constant velocity)."""
+    share = dead_share(state_dict)
+    if share > DEAD_LIMIT:
+        warnings.warn(f"{path}: {share:.0%} of the model's parameters are zero or subnormal: a dead network "
+                      "(retrain it with `scl pretrain`)", stacklevel=3)

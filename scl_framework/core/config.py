@@ -30,6 +30,11 @@ class TrainConfig:
     batch_size: int = 20
     lr: float = 2e-3
     weight_decay: float = 5e-4
+    decoupled_weight_decay: bool = False
+    """False: the paper's L2 term, added to the gradient (``torch.optim.Adam``). True: AdamW's
+    decoupled decay. Under Adam a coupled L2 pulls every weight whose loss gradient is weak
+    towards zero at the full learning rate (Adam normalises the summed gradient): pre-training
+    from a CV start with it collapsed the whole network (docs/pretraining.md)."""
     grad_clip: float = 0.5
     eval_every: int = 50
     """Evaluate during a task every this many steps (0: only after the task)."""

@@ -1,45 +1,81 @@
 """Pre-training a predictor on recorded ETH/UCY scenes, through the framework's own path.
 
 Scenes -> frames (:mod:`scl_framework.sources.eth_ucy`) -> :class:`TaskAggregator`
-with the predictor's feature extractors -> one task of examples -> the
+with the predictor's feature extractors -> one set of examples -> the
 :class:`Trainer` with the plugin manager's hooks (MLflow tracking, progress
-bars), exactly as online adaptation runs; only the budget differs (epochs
-over the whole set instead of a fixed number of steps).
+bars), exactly as online adaptation runs; only the budget differs: epochs over
+the whole set, one optimiser (AdamW) kept over all of them.
+
+After every epoch the model is evaluated on the validation scenes (never a test
+scene) and the whole state is written atomically to a *state file* (model,
+optimiser, batch order, best epoch so far, per-epoch history): a run killed at
+any point continues from its last finished epoch with ``resume=True`` and ends
+where an uninterrupted run ends. The checkpoint shipped at the end is the epoch
+with the lowest validation ADE (early stopping by model selection).
 """
 from __future__ import annotations
 
+import dataclasses
+import hashlib
+import inspect
+import json
 import math
 import sys
+import time
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Sequence
+from typing import Any, Iterable, Sequence
 
+import numpy as np
 import torch
 from tensordict import TensorDict
 from tqdm.auto import tqdm
 
+from scl_framework.core import checkpoint_io, registry, schema
+from scl_framework.core.config import TrainConfig
+from scl_framework.core.errors import UserError
+from scl_framework.core.frame import Frame
+from scl_framework.core.types import EvalResult, TaskInfo
+from scl_framework.features.extractor import FeatureExtractor
+from scl_framework.features.grid import GridPatches
+from scl_framework.features.grid_encoder import train_grid_encoder
+from scl_framework.learning.hookspecs import hookimpl
+from scl_framework.learning.metrics import displacement_errors, evaluate, model_device
+from scl_framework.learning.trainer import Trainer, adam
 from scl_framework.pipeline.aggregation import TaskAggregator
 from scl_framework.sources.eth_ucy import load_scene, scene_path
-from scl_framework.features.extractor import FeatureExtractor
-from scl_framework.learning.hookspecs import hookimpl
-from scl_framework.learning.metrics import evaluate, model_device
-from scl_framework.core.types import EvalResult, TaskInfo
-from scl_framework.learning.trainer import Trainer, TrainConfig
 
-PRETRAIN = TrainConfig(steps=0, batch_size=20, lr=2e-3, weight_decay=5e-4, grad_clip=0.5, eval_every=0)
-"""The authors' pre-training optimiser: Adam lr 2e-3, weight decay 5e-4, clipping 0.5, batch 20."""
+PRETRAIN = TrainConfig(steps=0, batch_size=20, lr=2e-3, weight_decay=5e-4, decoupled_weight_decay=True,
+                       grad_clip=0.5, eval_every=0)
+"""The authors' pre-training optimiser (lr 2e-3, weight decay 5e-4, clipping 0.5, batch 20) with
+the decay decoupled (AdamW): coupled, it collapsed the network (docs/pretraining.md)."""
+
+STATE_FORMAT = "scl-pretrain"
+
+
+def mirrored(frames: Iterable[Frame]) -> list[Frame]:
+    """The scene reflected across the x axis (y -> -y): pedestrians who keep to the other side."""
+    flip = np.array([1.0, -1.0])
+    return [dataclasses.replace(f, positions=f.positions * flip, velocities=f.velocities * flip) for f in frames]
 
 
 def scene_examples(data_dir: str | Path, scenes: Sequence[str], extractors: Sequence[FeatureExtractor],
-                   stride: int, t_tbptt: int = 15, t_pred: int = 15) -> tuple[TensorDict, dict[str, int]]:
-    """Examples of every scene (each scene its own stream: ids are unique per file only)."""
+                   stride: int, t_tbptt: int = 15, t_pred: int = 15, mirror: bool = False
+                   ) -> tuple[TensorDict, dict[str, int]]:
+    """Examples of every scene (each scene its own stream: ids are unique per file only); with
+    ``mirror`` every scene also in its mirror image (twice the examples)."""
     paths = [scene_path(data_dir, s) for s in scenes]  # fail on a missing scene before any work
     parts, counts = [], {}
     for index, (scene, path) in enumerate(zip(scenes, paths)):
-        aggregator = TaskAggregator(extractors, t_tbptt=t_tbptt, t_pred=t_pred, stride=stride, task_index=index)
-        examples = aggregator.extend(load_scene(path)).examples()
-        counts[scene] = len(examples)
-        if len(examples):
-            parts.append(examples)
+        frames = load_scene(path)
+        counts[scene] = 0
+        for version in ([frames, mirrored(frames)] if mirror else [frames]):
+            aggregator = TaskAggregator(extractors, t_tbptt=t_tbptt, t_pred=t_pred, stride=stride,
+                                        task_index=index)
+            examples = aggregator.extend(version).examples()
+            counts[scene] += len(examples)
+            if len(examples):
+                parts.append(examples)
     if not parts:
         raise ValueError(f"no examples in scenes {', '.join(scenes)}")
     return torch.cat(parts, 0), counts
@@ -53,22 +89,190 @@ def evaluate_scenes(model: torch.nn.Module, data_dir: str | Path, scenes: Sequen
     return evaluate(model, examples, precision=precision), counts
 
 
-def pretrain(model: torch.nn.Module, examples: TensorDict, epochs: int, hooks, seed: int,
-             config: TrainConfig = PRETRAIN, precision: str = "fp32") -> Trainer:
-    """``epochs`` passes over ``examples`` (shuffled batches, seeded) with the framework's trainer,
-    on the model's device (``examples`` are moved there)."""
-    steps = epochs * math.ceil(len(examples) / config.batch_size)
+def distance_from_cv(model: torch.nn.Module, examples: TensorDict) -> float:
+    """Mean displacement (m, over the horizon) between the model's and constant velocity's
+    predicted paths at the last step of each window: 0 for a model that *is* CV."""
     examples = examples.to(model_device(model))
-    trainer = Trainer(model, hooks, config, generator=torch.Generator().manual_seed(seed), precision=precision)
-    trainer.adapt(TaskInfo(index=0, name="eth_ucy", n_tasks=1, steps=steps), examples)
-    return trainer
+    with torch.inference_mode():
+        pred = model(examples.exclude(schema.PRED)).get(schema.PRED_VEL)[:, -1]
+    cv = examples.get(schema.OBS_VEL)[:, -1:].expand_as(pred)
+    return float(displacement_errors(pred, cv)[0].mean())
+
+
+@dataclass
+class EpochRecord:
+    epoch: int
+    loss: float
+    val_ade: float
+    val_fde: float
+    seconds: float
+
+
+@dataclass
+class PretrainResult:
+    """What :func:`pretrain` did: the per-epoch history and the selected epoch."""
+
+    history: list[EpochRecord] = field(default_factory=list)
+    best_epoch: int = 0
+    best_state: dict[str, torch.Tensor] | None = None
+    steps: int = 0
+    resumed_from: int = 0
+    """Epochs already done in the state file this run continued (0: a fresh start)."""
+
+    @property
+    def best(self) -> EpochRecord | None:
+        return next((r for r in self.history if r.epoch == self.best_epoch), None)
+
+
+def pretrain(model: torch.nn.Module, examples: TensorDict, epochs: int, hooks, seed: int,
+             config: TrainConfig = PRETRAIN, precision: str = "fp32",
+             validation: TensorDict | None = None, state_path: str | Path | None = None,
+             resume: bool = False, fingerprint: str = "", progress: "EpochProgress | None" = None
+             ) -> PretrainResult:
+    """``epochs`` passes over ``examples`` (shuffled batches, seeded) with the framework's trainer
+    and one optimiser, on the model's device; after each epoch an evaluation on ``validation``
+    (logged through ``scl_evaluation`` as ``val``) and, with ``state_path``, the state file.
+
+    ``resume``: continue the state file at ``state_path`` (it must carry ``fingerprint``, the
+    configuration's). The model ends with the weights of the best validation epoch (the last
+    epoch without ``validation``). ``progress``: the :class:`EpochProgress` registered in
+    ``hooks``, whose epoch losses go into the history (NaN without).
+    """
+    steps_per_epoch = math.ceil(len(examples) / config.batch_size)
+    examples = examples.to(model_device(model))
+    trainable = [p for p in model.parameters() if p.requires_grad]
+    optimizer = adam(trainable, config)
+    generator = torch.Generator().manual_seed(seed)
+    trainer = Trainer(model, hooks, config, generator=generator, precision=precision, optimizer=optimizer)
+    result = PretrainResult()
+    if resume and state_path is not None and Path(state_path).is_file():
+        _restore(state_path, fingerprint, model, optimizer, generator, trainer, result)
+    for epoch in range(len(result.history), epochs):
+        started = time.perf_counter()
+        info = TaskInfo(index=0, name="eth_ucy", n_tasks=1, steps=steps_per_epoch)
+        results = trainer.adapt(info, examples, {"val": validation} if validation is not None else None)
+        record = EpochRecord(epoch + 1, progress.last_loss if progress else math.nan, math.nan, math.nan,
+                             time.perf_counter() - started)
+        if "val" in results:
+            record.val_ade, record.val_fde = float(results["val"].ade.mean()), float(results["val"].fde.mean())
+        result.history.append(record)
+        if validation is None or result.best is None or record.val_ade < result.best.val_ade:
+            result.best_epoch = record.epoch
+            result.best_state = {k: v.detach().cpu().clone() for k, v in model.state_dict().items()}
+        result.steps = trainer.step
+        if state_path is not None:
+            _save(state_path, fingerprint, model, optimizer, generator, trainer, result)
+    if result.best_state is not None:
+        model.load_state_dict(result.best_state)
+    return result
+
+
+def _save(path, fingerprint, model, optimizer, generator, trainer, result) -> None:
+    checkpoint_io.save_atomic({
+        "format": STATE_FORMAT, "fingerprint": fingerprint, "model": model.state_dict(),
+        "optimizer": optimizer.state_dict(), "generator": generator.get_state(), "step": trainer.step,
+        "history": [vars(r) for r in result.history], "best_epoch": result.best_epoch,
+        "best_state": result.best_state}, path)
+
+
+def _restore(path, fingerprint, model, optimizer, generator, trainer, result) -> None:
+    state = checkpoint_io.load(path)
+    if state.get("format") != STATE_FORMAT:
+        raise UserError(f"{path}: not a pre-training state file; remove it or run without --resume")
+    if state["fingerprint"] != fingerprint:
+        raise UserError(f"{path}: state of another pre-training configuration; remove it or run without --resume")
+    model.load_state_dict(state["model"])
+    optimizer.load_state_dict(state["optimizer"])
+    generator.set_state(state["generator"])
+    trainer.step = state["step"]
+    result.history = [EpochRecord(**r) for r in state["history"]]
+    result.best_epoch, result.best_state = state["best_epoch"], state["best_state"]
+    result.steps, result.resumed_from = trainer.step, len(result.history)
+
+
+@dataclass(frozen=True)
+class PretrainSpec:
+    """What one pre-training run learns: the predictor, the scenes and the budget (docs/pretraining.md)."""
+
+    predictor: str
+    data: str
+    scenes: tuple[str, ...]
+    val_scenes: tuple[str, ...]
+    epochs: int
+    seed: int = 0
+    stride: int = 3
+    mirror: bool = True
+    val_stride: int = 5
+    encoder_steps: int = 300
+    train: TrainConfig = PRETRAIN
+
+    def flat(self) -> dict[str, Any]:
+        """The spec as flat parameters (MLflow, the state file's fingerprint)."""
+        out = {k: (",".join(v) if isinstance(v, tuple) else v) for k, v in vars(self).items() if k != "train"}
+        out.update({f"train.{k}": v for k, v in vars(self.train).items() if k != "steps"})
+        return out
+
+    def fingerprint(self) -> str:
+        """What a state file must match to be continued: everything but the number of epochs."""
+        content = {k: v for k, v in self.flat().items() if k != "epochs"}
+        return hashlib.sha256(json.dumps(content, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+def fresh_predictor(name: str, seed: int = 0, encoder_steps: int = 300) -> tuple[torch.nn.Module, float | None]:
+    """A randomly initialised registered predictor (seeded); one whose constructor takes a grid
+    ``encoder`` gets a freshly trained frozen one (returns its loss, else None)."""
+    factory = registry.get("predictors", name)
+    parameters = inspect.signature(factory).parameters
+    options: dict[str, Any] = {"checkpoint": None} if "checkpoint" in parameters else {}
+    encoder_loss = None
+    if "encoder" in parameters:
+        options["encoder"], encoder_loss = train_grid_encoder(GridPatches(), steps=encoder_steps, seed=seed)
+    torch.manual_seed(seed)
+    model = registry.construct("predictors", name, factory, options)
+    if not any(p.requires_grad for p in model.parameters()) or not callable(getattr(model, "save", None)):
+        raise UserError(f"predictor '{name}' has nothing to pre-train (no trainable parameters or no save())")
+    return model, encoder_loss
+
+
+def run_pretraining(spec: PretrainSpec, hooks, device: torch.device | str = "cpu", precision: str = "fp32",
+                    state_path: str | Path | None = None, resume: bool = False,
+                    progress: "EpochProgress | None" = None) -> tuple[torch.nn.Module, PretrainResult, dict]:
+    """Build, feed and train ``spec``'s predictor; returns the model (best validation epoch), the
+    outcome and a summary of the data (counts, sizes)."""
+    model, encoder_loss = fresh_predictor(spec.predictor, spec.seed, spec.encoder_steps)
+    model = model.to(device)
+    extractors = model.feature_extractors()
+    examples, counts = scene_examples(spec.data, spec.scenes, extractors, spec.stride, mirror=spec.mirror)
+    validation, val_counts = (scene_examples(spec.data, spec.val_scenes, extractors, spec.val_stride)
+                              if spec.val_scenes else (None, {}))
+    print(f"{spec.predictor}: {len(examples)} training examples ({counts}), "
+          f"{len(validation) if validation is not None else 0} validation ({val_counts})", file=sys.stderr)
+    outcome = pretrain(model, examples, spec.epochs, hooks, spec.seed, spec.train, precision,
+                       validation=validation, state_path=state_path, resume=resume,
+                       fingerprint=spec.fingerprint(), progress=progress)
+    data = {"n_train": len(examples), "train_counts": counts, "val_counts": val_counts,
+            "n_val": len(validation) if validation is not None else 0, "encoder_loss": encoder_loss,
+            "val_cv_distance_m": distance_from_cv(model, validation) if validation is not None else None}
+    return model, outcome, data
+
+
+def save_pretrained(model: torch.nn.Module, path: str | Path, **meta: Any) -> Path:
+    """Write ``model``'s checkpoint (its own ``save``), unless it is a dead network."""
+    dead = checkpoint_io.dead_share(model.state_dict())
+    if dead > checkpoint_io.DEAD_LIMIT:
+        raise UserError(f"{path}: not written: {dead:.0%} of the trained parameters are zero or subnormal "
+                        "(a dead network; see docs/pretraining.md)")
+    return model.to("cpu").save(path, **meta)
 
 
 class EpochProgress:
-    """One tqdm bar over the epochs of pre-training, with the last epoch's mean loss."""
+    """One tqdm bar over the epochs of pre-training, with the last epoch's mean loss and
+    validation ADE; :attr:`last_loss` is the mean task loss of the last finished epoch."""
 
-    def __init__(self, epochs: int) -> None:
-        self.bar = tqdm(total=epochs, desc="pretrain", unit="epoch", file=sys.stderr, mininterval=0)
+    def __init__(self, epochs: int, done: int = 0) -> None:
+        self.bar = tqdm(total=epochs, initial=done, desc="pretrain", unit="epoch", file=sys.stderr,
+                        mininterval=0)
+        self.last_loss = math.nan
         self._losses: list[float] = []
 
     @hookimpl
@@ -76,11 +280,18 @@ class EpochProgress:
         self._losses.append(losses["task"])
 
     @hookimpl
-    def scl_after_epoch(self, epoch: int) -> None:
-        self.bar.set_postfix(loss=f"{sum(self._losses) / max(1, len(self._losses)):.4f}")
-        self.bar.update(1)
+    def scl_after_epoch(self) -> None:
+        self.last_loss = sum(self._losses) / max(1, len(self._losses))
         self._losses.clear()
 
     @hookimpl
-    def scl_after_task(self) -> None:
+    def scl_evaluation(self, results) -> None:
+        if "val" in results:
+            self.bar.set_postfix(loss=f"{self.last_loss:.4f}", val_ade=f"{float(results['val'].ade.mean()):.3f}")
+
+    @hookimpl
+    def scl_task_end(self) -> None:  # one task = one epoch
+        self.bar.update(1)
+
+    def close(self) -> None:
         self.bar.close()

@@ -48,7 +48,7 @@ FORMAT, VERSION = "scl-session", 2
 DRIVERS = ("sequence", "online")
 _NOT_CONFIG = ("device", "plugins", "train.eval_batch_size")
 """Fields that change where a run computes or what records it, not what it learns."""
-_ADDED = {"precision": "fp32", "train.eval_sets": "all"}
+_ADDED = {"precision": "fp32", "train.eval_sets": "all", "train.decoupled_weight_decay": False}
 """Fields added after format 2, at their defaults left out of fingerprints: the checkpoints written
 before them still resume."""
 

@@ -8,7 +8,7 @@ plugin manager; tracking and progress bars are plugins too. See
 
 Defaults follow the paper and its authors' code: Adam, lr 2e-3, weight decay
 5e-4, gradient-norm clipping 0.5, batches of 20. A fresh optimiser is created
-for every task (torch's fused Adam: the same update in one kernel, several
+for every task unless the caller owns one (pre-training: one AdamW over all epochs), torch's fused Adam: the same update in one kernel, several
 times faster than the for-loop Adam: docs/performance.md).
 
 Divergence guard: a step whose loss or gradient is not finite is skipped (the
@@ -69,7 +69,7 @@ class Trainer:
 
     def __init__(self, model: torch.nn.Module, hooks, config: TrainConfig = TrainConfig(),
                  loss_fn: LossFn = prediction_loss, generator: torch.Generator | None = None,
-                 precision: str = "fp32") -> None:
+                 precision: str = "fp32", optimizer: torch.optim.Optimizer | None = None) -> None:
         self.model = model
         self.hooks = hooks
         self.config = config
@@ -82,6 +82,9 @@ class Trainer:
         self.precision = precision
         """``fp32`` or ``bf16`` (autocast around forward passes; checked by the caller,
         :func:`scl_framework.core.numerics.check_precision`)."""
+        self.optimizer = optimizer
+        """A caller-owned optimiser used for every task (pre-training: one over all epochs, saved in
+        its checkpoints); None: a fresh :func:`adam` per task, the paper's protocol."""
         self.eval_s = 0.0
         """Wall seconds spent computing evaluations (:meth:`evaluate`), over the whole run."""
         self._good: list[torch.Tensor] = []
@@ -116,7 +119,7 @@ class Trainer:
         self._replaces_gradients = bool(hooks.scl_before_step.get_hookimpls())
         self._device = model_device(model)
         if trainable and task.steps > 0 and len(data) > 0:
-            optimizer = adam(trainable, cfg)
+            optimizer = self.optimizer or adam(trainable, cfg)
             buffer = task_buffer(data, cfg.batch_size, self.generator)
             model.train()
             task_step, epoch = 0, 0
@@ -262,6 +265,8 @@ def all_finite(parameters) -> bool:
 
 
 def adam(parameters: list[torch.nn.Parameter], config: TrainConfig) -> torch.optim.Adam:
-    """The paper's optimiser, fused where torch has the kernel (float CPU/CUDA parameters)."""
+    """The paper's optimiser (AdamW with ``config.decoupled_weight_decay``), fused where torch has
+    the kernel (float CPU/CUDA parameters)."""
     fused = all(p.is_floating_point() and p.device.type in ("cpu", "cuda") for p in parameters)
-    return torch.optim.Adam(parameters, lr=config.lr, weight_decay=config.weight_decay, fused=fused or None)
+    kind = torch.optim.AdamW if config.decoupled_weight_decay else torch.optim.Adam
+    return kind(parameters, lr=config.lr, weight_decay=config.weight_decay, fused=fused or None)

@@ -31,6 +31,8 @@ DATA_DIR = Path(scl_framework.__file__).parent / "data" / "eth_ucy"
 TRAIN_SCENES = ("biwi_hotel", "students001", "crowds_zara01", "crowds_zara02")
 TEST_SCENES = ("biwi_eth", "students003", "crowds_zara03")
 """The seed paper's split (data README): train on HOTEL, UNIV-001, ZARA1, ZARA2; test on ETH, UNIV-003, ZARA3."""
+VALIDATION_SCENES = ("uni_examples",)
+"""Model selection during pre-training: the one file in neither half of the paper's split."""
 
 
 def read_rows(path: str | Path) -> np.ndarray:

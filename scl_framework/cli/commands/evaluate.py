@@ -4,21 +4,38 @@ Every window of ``t_tbptt + t_pred`` steps (one every ``--stride`` steps of a
 track) is an example; the prediction made at its last observed step, after
 15 steps of history, is compared with the next 15 true steps (3 s). Mean and
 standard deviation are over these windows.
+
+``--protocol loo`` runs the leave-one-scene-out benchmark instead
+(:mod:`scl_framework.experiments.loo`): it pre-trains every learned predictor of
+``--predictors`` once per fold and writes ``loo.md`` / ``loo.json`` to ``--out``.
 """
 from __future__ import annotations
 
+from pathlib import Path
+
 from scl_framework.cli.commands._common import add_plugin_options, plugin_options, split_names, write_json
 from scl_framework.cli.commands.run import add_compute_args
+from scl_framework.sources.eth_ucy import DATA_DIR
 
 DEFAULT_STRIDE = 5
 
 
 def register(subparsers) -> None:
     parser = subparsers.add_parser("evaluate", help="ADE/FDE of a predictor on ETH/UCY-format scenes")
-    parser.add_argument("--predictor", required=True, help="predictor name (see `scl list`)")
+    parser.add_argument("--predictor", help="predictor name (see `scl list`)")
     parser.add_argument("--checkpoint", help="checkpoint file (default: the predictor's shipped one)")
-    parser.add_argument("--data", required=True, help="folder of <scene>.txt files")
-    parser.add_argument("--scenes", required=True, help="comma-separated scene names, e.g. biwi_eth,students003")
+    parser.add_argument("--data", default=str(DATA_DIR), help="folder of <scene>.txt files (default: the shipped "
+                        "ETH/UCY copy)")
+    parser.add_argument("--scenes", help="comma-separated scene names, e.g. biwi_eth,students003")
+    loo = parser.add_argument_group("leave-one-scene-out (--protocol loo)")
+    loo.add_argument("--protocol", choices=("scenes", "loo"), default="scenes",
+                     help="scenes (default): one predictor on --scenes; loo: train on four ETH/UCY scenes, test on "
+                     "the fifth, for each of the five")
+    loo.add_argument("--predictors", default="cv,lstm_grid", help="predictors compared (default %(default)s)")
+    loo.add_argument("--epochs", type=int, default=6, help="pre-training epochs per fold (default %(default)s)")
+    loo.add_argument("--out", default="loo", help="folder for the table, rows and per-fold checkpoints")
+    loo.add_argument("--resume", action="store_true", help="continue the per-fold state files in --out")
+    loo.add_argument("--folds", help="only these folds (default: ETH,HOTEL,UNIV,ZARA1,ZARA2)")
     parser.add_argument("--json", dest="json_out", help="write {ade, fde, ade_std, fde_std, n} here")
     parser.add_argument("--stride", type=int, default=DEFAULT_STRIDE,
                         help=f"steps between two evaluated windows of a pedestrian (default {DEFAULT_STRIDE})")
@@ -44,14 +61,16 @@ def _run(args) -> int:
     from scl_framework.drivers.pretraining import evaluate_scenes
     from scl_framework.core.types import TaskInfo
 
-    scenes = split_names(args.scenes)
-    if not scenes or args.stride < 1:
-        raise UserError("--scenes needs at least one name and --stride must be >= 1")
-    device, precision = numerics.prepare(args.device, args.precision)
     if args.threads:
         import torch
 
         torch.set_num_threads(args.threads)
+    if args.protocol == "loo":
+        return _run_loo(args)
+    scenes = split_names(args.scenes or "")
+    if not args.predictor or not scenes or args.stride < 1:
+        raise UserError("--predictor and --scenes (at least one name) are needed, and --stride must be >= 1")
+    device, precision = numerics.prepare(args.device, args.precision)
     options = {"checkpoint": args.checkpoint} if args.checkpoint else {}
     predictor = build.build_predictor(args.predictor, options).to(device)
     result, counts = evaluate_scenes(predictor, args.data, scenes, args.stride, precision)
@@ -70,4 +89,25 @@ def _run(args) -> int:
                                **{k: v for k, v in final.items() if k not in summary and k not in config}})
     print(f"{args.predictor} on {','.join(scenes)}: ADE {summary['ade']:.3f} m (std {summary['ade_std']:.3f}), "
           f"FDE {summary['fde']:.3f} m (std {summary['fde_std']:.3f}), n={summary['n']}")
+    return 0
+
+
+def _run_loo(args) -> int:
+    from scl_framework.core import registry
+    from scl_framework.core.errors import UserError
+    from scl_framework.experiments.loo import FOLDS, run_loo
+    from scl_framework.learning import factories as build
+
+    predictors = split_names(args.predictors)
+    unknown = [p for p in predictors if p not in registry.names("predictors")]
+    folds = split_names(args.folds) if args.folds else list(FOLDS)
+    bad = [f for f in folds if f not in FOLDS]
+    if unknown or bad or args.epochs < 1:
+        raise UserError(f"unknown predictor(s) {', '.join(unknown) or '-'} or fold(s) {', '.join(bad) or '-'} "
+                        f"(folds: {', '.join(FOLDS)}), or --epochs < 1")
+    plugins = build.build_plugins([name for name in registry.names("plugins") if name != "progress"])
+    rows = run_loo(predictors, args.data, args.out, args.epochs, eval_stride=args.stride, resume=args.resume,
+                   plugins=plugins, plugin_options=plugin_options(args), folds=folds)
+    write_json(args.json_out, rows)
+    print((Path(args.out) / "loo.md").read_text(), end="")
     return 0

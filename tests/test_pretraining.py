@@ -1,0 +1,164 @@
+"""Pre-training: a fresh model that can learn, a state file that resumes, no dead checkpoints, LOO."""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+import warnings
+from pathlib import Path
+
+import pytest
+import torch
+
+import scl_framework
+from scl_framework.cli.main import main
+from scl_framework.core import checkpoint_io, schema
+from scl_framework.core.errors import UserError
+from scl_framework.drivers.pretraining import PRETRAIN, fresh_predictor, save_pretrained, scene_examples
+from scl_framework.experiments.loo import FOLDS, VALIDATION, fold_scenes, loo_markdown
+from scl_framework.learning.metrics import prediction_loss
+from scl_framework.predictors.lstm_grid import LSTMGrid
+
+CHECKPOINTS = Path(scl_framework.__file__).parent / "data" / "checkpoints"
+
+
+def write_scene(path: Path, walkers) -> Path:
+    rows = []
+    for ped, (x0, y0, vx, vy, turn) in enumerate(walkers):
+        x, y = x0, y0
+        for k in range(40):  # 16 s, every 0.4 s; a slow turn so that there is something to learn
+            rows.append(f"{10 * k}\t{ped}\t{x:.3f}\t{y:.3f}")
+            vx, vy = vx - turn * vy * 0.4, vy + turn * vx * 0.4
+            x, y = x + 0.4 * vx, y + 0.4 * vy
+    path.write_text("\n".join(rows) + "\n")
+    return path
+
+
+def scenes(directory: Path) -> Path:
+    write_scene(directory / "a.txt", [(0, 0, 1.2, 0.0, 0.05), (10, -5, -0.3, 0.9, -0.05), (-8, 4, 0.7, -0.7, 0.0)])
+    write_scene(directory / "b.txt", [(0, 3, 1.0, 0.2, 0.04), (5, -5, -0.5, 0.8, 0.0)])
+    write_scene(directory / "c.txt", [(1, 1, 0.9, -0.2, -0.04), (4, 2, -0.6, -0.6, 0.02)])
+    return directory
+
+
+def pretrain_args(data: Path, out: Path, epochs: int, *extra: str) -> list[str]:
+    return ["pretrain", "--data", str(data), "--scenes", "a", "--val-scenes", "b", "--test-scenes", "c",
+            "--epochs", str(epochs), "--stride", "2", "--encoder-steps", "1", "--threads", "1", "--out", str(out),
+            "--tracking-uri", f"sqlite:///{out.parent / 'mlflow.db'}", *extra]
+
+
+def test_every_parameter_of_a_fresh_lstm_grid_gets_a_gradient(tmp_path):
+    """A zero last layer would pass no gradient to the layers before it (the old checkpoint died so)."""
+    model, _ = fresh_predictor("lstm_grid", seed=0, encoder_steps=1)
+    examples, _ = scene_examples(scenes(tmp_path), ["a"], model.feature_extractors(), stride=2)
+    prediction_loss(model, examples[:8]).mean().backward()
+    silent = [name for name, p in model.named_parameters() if p.grad is None or not p.grad.abs().sum() > 0]
+    assert not silent
+
+
+def test_a_fresh_residual_model_starts_at_constant_velocity(tmp_path):
+    model, _ = fresh_predictor("lstm_grid", seed=0, encoder_steps=1)
+    examples, _ = scene_examples(scenes(tmp_path), ["a"], model.feature_extractors(), stride=2)
+    with torch.no_grad():
+        pred = model(examples.exclude(schema.PRED)).get(schema.PRED_VEL)
+    cv = examples.get(schema.OBS_VEL).unsqueeze(-2).expand_as(pred)
+    assert 0 < float((pred - cv).abs().max()) < 0.05  # m/s: near CV, not exactly (the last layer is alive)
+
+
+def test_pretraining_config_decouples_weight_decay():
+    from scl_framework.learning.trainer import adam
+
+    parameters = [torch.nn.Parameter(torch.ones(3))]
+    assert isinstance(adam(parameters, PRETRAIN), torch.optim.AdamW)
+    assert type(adam(parameters, PRETRAIN.__class__())) is torch.optim.Adam  # the paper's online optimiser
+
+
+def test_a_dead_network_is_not_written_and_loading_one_warns(tmp_path):
+    model = LSTMGrid(checkpoint=None)
+    with torch.no_grad():
+        for parameter in model.parameters():
+            parameter.mul_(1e-40)  # subnormal, as the old shipped checkpoint
+    with pytest.raises(UserError, match="zero or subnormal"):
+        save_pretrained(model, tmp_path / "dead.pt")
+    assert not (tmp_path / "dead.pt").exists()
+    model.save(tmp_path / "dead.pt")  # written past the guard, as an old checkpoint was
+    with pytest.warns(UserWarning, match="dead network"):
+        LSTMGrid(checkpoint=tmp_path / "dead.pt")
+
+
+def test_dead_share_counts_zeros_and_subnormals_only():
+    state = {"a": torch.tensor([0.0, 1e-40, 1.0, -2.0]), "steps": torch.tensor([3, 0])}
+    assert checkpoint_io.dead_share(state) == 0.5
+
+
+@pytest.mark.parametrize("path", sorted(CHECKPOINTS.glob("*.pt")), ids=lambda p: p.name)
+def test_shipped_checkpoints_are_alive(path):
+    data = torch.load(path, weights_only=True)
+    assert checkpoint_io.dead_share(data["model"]) < 0.01
+
+
+def test_test_scenes_cannot_be_trained_or_validated_on(tmp_path, capsys):
+    data = scenes(tmp_path)
+    assert main(["pretrain", "--data", str(data), "--scenes", "a", "--val-scenes", "c", "--test-scenes", "c",
+                 "--epochs", "1", "--out", str(tmp_path / "m.pt")]) == 2
+    assert "c are test scenes" in capsys.readouterr().err and not (tmp_path / "m.pt").exists()
+
+
+@pytest.mark.slow
+def test_resumed_pretraining_ends_where_an_uninterrupted_run_ends(tmp_path, capsys):
+    (tmp_path / "data").mkdir()
+    data = scenes(tmp_path / "data")
+    whole, split = tmp_path / "whole" / "m.pt", tmp_path / "split" / "m.pt"
+    assert main(pretrain_args(data, whole, 3, "--json", str(tmp_path / "whole.json"))) == 0
+    assert main(pretrain_args(data, split, 1)) == 0
+    assert main(pretrain_args(data, split, 3, "--resume", "--json", str(tmp_path / "split.json"))) == 0
+    first, second = (json.loads((tmp_path / f"{n}.json").read_text()) for n in ("whole", "split"))
+    assert second["resumed_from_epoch"] == 1 and first["resumed_from_epoch"] == 0
+    assert [h["val_ade"] for h in first["history"]] == pytest.approx([h["val_ade"] for h in second["history"]])
+    a, b = (torch.load(p, weights_only=True)["model"] for p in (whole, split))
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    assert main(pretrain_args(data, split, 4, "--resume", "--lr", "1e-4")) == 2
+    assert "another pre-training configuration" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_pretraining_killed_mid_run_continues_from_its_last_epoch(tmp_path):
+    data = tmp_path / "data"
+    data.mkdir()
+    scenes(data)
+    out = tmp_path / "kill" / "m.pt"
+    state = out.with_suffix(".state.pt")
+    env = {**os.environ, "MLFLOW_DISABLE_TELEMETRY": "true"}
+    process = subprocess.Popen([sys.executable, "-m", "scl_framework.cli.main", *pretrain_args(data, out, 40)],
+                               env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 120
+    while not state.exists() and time.monotonic() < deadline and process.poll() is None:
+        time.sleep(0.05)
+    process.send_signal(signal.SIGKILL)
+    process.wait()
+    assert state.exists() and not out.exists()
+    done = len(checkpoint_io.load(state)["history"])
+    assert 1 <= done < 40
+    assert main(pretrain_args(data, out, done + 1, "--resume", "--json", str(tmp_path / "r.json"))) == 0
+    summary = json.loads((tmp_path / "r.json").read_text())
+    assert summary["resumed_from_epoch"] == done and len(summary["history"]) == done + 1
+
+
+def test_loo_folds_hold_out_each_scene_and_validate_on_zara3():
+    assert set(FOLDS) == {"ETH", "HOTEL", "UNIV", "ZARA1", "ZARA2"}
+    for fold, test in FOLDS.items():
+        train = fold_scenes(fold)
+        assert not set(train) & set(test) and not set(train) & set(VALIDATION)
+        assert set(train) | set(test) == {s for scenes in FOLDS.values() for s in scenes}
+    assert FOLDS["UNIV"] == ("students001", "students003", "uni_examples")
+
+
+def test_loo_markdown_has_a_mean_only_for_complete_columns():
+    rows = [{"fold": f, "predictor": "cv", "ade": 0.2, "fde": 0.5, "n": 10} for f in ("ETH", "HOTEL")]
+    rows.append({"fold": "ETH", "predictor": "lstm_grid", "ade": 0.1, "fde": 0.3, "n": 10})
+    table = loo_markdown(rows)
+    assert "| ETH | 10 | 0.200 / 0.500 | 0.100 / 0.300 |" in table
+    assert table.strip().endswith("| mean of scenes | | 0.200 / 0.500 | – |")
