@@ -8,8 +8,9 @@ plugin manager; tracking and progress bars are plugins too. See
 
 Defaults follow the paper and its authors' code: Adam, lr 2e-3, weight decay
 5e-4, gradient-norm clipping 0.5, batches of 20. A fresh optimiser is created
-for every task unless the caller owns one (pre-training: one AdamW over all epochs), torch's fused Adam: the same update in one kernel, several
-times faster than the for-loop Adam: docs/performance.md).
+for every task (torch's fused Adam: the same update in one kernel, several
+times faster than the for-loop Adam: docs/performance.md), unless the caller
+owns one (pre-training: one AdamW over all epochs, saved in its state file).
 
 Divergence guard: a step whose loss or gradient is not finite is skipped (the
 parameters and the optimiser stay as they were; ``skipped_steps``). A
