@@ -40,7 +40,7 @@ from scl_framework.features.extractor import FeatureExtractor
 from scl_framework.features.grid import GridPatches
 from scl_framework.features.grid_encoder import train_grid_encoder
 from scl_framework.learning.hookspecs import hookimpl
-from scl_framework.learning.metrics import displacement_errors, evaluate, model_device
+from scl_framework.learning.metrics import LOSSES, displacement_errors, evaluate, model_device
 from scl_framework.learning.trainer import Trainer, adam
 from scl_framework.pipeline.aggregation import TaskAggregator
 from scl_framework.sources.eth_ucy import load_scene, scene_path
@@ -127,8 +127,8 @@ class PretrainResult:
 def pretrain(model: torch.nn.Module, examples: TensorDict, epochs: int, hooks, seed: int,
              config: TrainConfig = PRETRAIN, precision: str = "fp32",
              validation: TensorDict | None = None, state_path: str | Path | None = None,
-             resume: bool = False, fingerprint: str = "", progress: "EpochProgress | None" = None
-             ) -> PretrainResult:
+             resume: bool = False, fingerprint: str = "", progress: "EpochProgress | None" = None,
+             loss: str = "mse") -> PretrainResult:
     """``epochs`` passes over ``examples`` (shuffled batches, seeded) with the framework's trainer
     and one optimiser, on the model's device; after each epoch an evaluation on ``validation``
     (logged through ``scl_evaluation`` as ``val``) and, with ``state_path``, the state file.
@@ -136,14 +136,16 @@ def pretrain(model: torch.nn.Module, examples: TensorDict, epochs: int, hooks, s
     ``resume``: continue the state file at ``state_path`` (it must carry ``fingerprint``, the
     configuration's). The model ends with the weights of the best validation epoch (the last
     epoch without ``validation``). ``progress``: the :class:`EpochProgress` registered in
-    ``hooks``, whose epoch losses go into the history (NaN without).
+    ``hooks``, whose epoch losses go into the history (NaN without); ``loss``: a name in
+    :data:`~scl_framework.learning.metrics.LOSSES`.
     """
     steps_per_epoch = math.ceil(len(examples) / config.batch_size)
     examples = examples.to(model_device(model))
     trainable = [p for p in model.parameters() if p.requires_grad]
     optimizer = adam(trainable, config)
     generator = torch.Generator().manual_seed(seed)
-    trainer = Trainer(model, hooks, config, generator=generator, precision=precision, optimizer=optimizer)
+    trainer = Trainer(model, hooks, config, loss_fn=LOSSES[loss], generator=generator, precision=precision,
+                      optimizer=optimizer)
     result = PretrainResult()
     if resume and state_path is not None and Path(state_path).is_file():
         _restore(state_path, fingerprint, model, optimizer, generator, trainer, result)
@@ -204,6 +206,8 @@ class PretrainSpec:
     mirror: bool = True
     val_stride: int = 5
     encoder_steps: int = 300
+    loss: str = "ade"
+    """``ade`` (:func:`~scl_framework.learning.metrics.displacement_loss`) or ``mse`` (the paper's)."""
     train: TrainConfig = PRETRAIN
 
     def flat(self) -> dict[str, Any]:
@@ -249,7 +253,7 @@ def run_pretraining(spec: PretrainSpec, hooks, device: torch.device | str = "cpu
           f"{len(validation) if validation is not None else 0} validation ({val_counts})", file=sys.stderr)
     outcome = pretrain(model, examples, spec.epochs, hooks, spec.seed, spec.train, precision,
                        validation=validation, state_path=state_path, resume=resume,
-                       fingerprint=spec.fingerprint(), progress=progress)
+                       fingerprint=spec.fingerprint(), progress=progress, loss=spec.loss)
     data = {"n_train": len(examples), "train_counts": counts, "val_counts": val_counts,
             "n_val": len(validation) if validation is not None else 0, "encoder_loss": encoder_loss,
             "val_cv_distance_m": distance_from_cv(model, validation) if validation is not None else None}

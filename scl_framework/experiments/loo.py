@@ -39,7 +39,7 @@ def fold_scenes(held_out: str) -> tuple[str, ...]:
 def run_loo(predictors: Sequence[str], data: str, out: str | Path, epochs: int, seed: int = 0,
             stride: int = 3, eval_stride: int = 5, resume: bool = False, plugins: Sequence = (),
             plugin_options: dict | None = None, folds: Sequence[str] = tuple(FOLDS),
-            encoder_steps: int = 300) -> list[dict]:
+            encoder_steps: int = 300, device: str = "cpu") -> list[dict]:
     """One row per (fold, predictor): ADE/FDE on the fold's test files; writes ``out/loo.json``
     (rows so far, after every fold: a partial table survives a kill) and per-fold checkpoints."""
     out = Path(out)
@@ -53,13 +53,14 @@ def run_loo(predictors: Sequence[str], data: str, out: str | Path, epochs: int, 
                                     encoder_steps=encoder_steps, train=PRETRAIN)
                 progress = EpochProgress(epochs)
                 hooks = plugin_hooks([*plugins, progress], plugin_options)
-                model, outcome, _ = run_pretraining(spec, hooks, state_path=state,
+                model, outcome, _ = run_pretraining(spec, hooks, device, state_path=state,
                                                     resume=resume and state.is_file(), progress=progress)
                 progress.close()
                 save_pretrained(model, out / f"{fold.lower()}-{name}.pt", fold=fold, best_epoch=outcome.best_epoch)
+                model.to(device)
                 best = outcome.best
             else:
-                model, best = registry.create("predictors", name), None
+                model, best = registry.create("predictors", name).to(device), None
             result, counts = evaluate_scenes(model, data, FOLDS[fold], eval_stride)
             rows.append({"fold": fold, "predictor": name, **result.summary(), "counts": counts,
                          "val_ade": best.val_ade if best else None, "best_epoch": best.epoch if best else None})

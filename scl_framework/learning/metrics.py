@@ -28,6 +28,19 @@ def prediction_loss(model: torch.nn.Module, batch: TensorDictBase) -> torch.Tens
     return (pred - target).pow(2).sum(-1).mean(dim=(-1, -2))
 
 
+def displacement_loss(model: torch.nn.Module, batch: TensorDictBase, dt: float = DT) -> torch.Tensor:
+    """Per-example mean Euclidean position error [B] (metres) over all T steps and H horizon steps:
+    ADE as a loss (pre-training). Its minimiser is the path's geometric median, not the mean that
+    :func:`prediction_loss` gives; 1 mm under the square root keeps the gradient finite at zero."""
+    pred = model(batch.exclude(schema.PRED)).get(schema.PRED_VEL)  # [B, T, H, 2]
+    error = torch.cumsum(pred - batch.get(schema.TARGET_VEL), dim=-2) * dt
+    return error.pow(2).sum(-1).add(1e-6).sqrt().mean(dim=(-1, -2))
+
+
+LOSSES = {"mse": prediction_loss, "ade": displacement_loss}
+"""Training losses by name: ``mse`` of velocities (the paper's L_pred, online adaptation) and ``ade``."""
+
+
 def displacement_errors(pred_vel: torch.Tensor, true_vel: torch.Tensor, dt: float = DT
                         ) -> tuple[torch.Tensor, torch.Tensor]:
     """[..., H, 2] velocities -> (ADE [...], FDE [...]) of the integrated positions (metres)."""

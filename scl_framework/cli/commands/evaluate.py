@@ -65,12 +65,12 @@ def _run(args) -> int:
         import torch
 
         torch.set_num_threads(args.threads)
+    device, precision = numerics.prepare(args.device, args.precision)
     if args.protocol == "loo":
-        return _run_loo(args)
+        return _run_loo(args, device)
     scenes = split_names(args.scenes or "")
     if not args.predictor or not scenes or args.stride < 1:
         raise UserError("--predictor and --scenes (at least one name) are needed, and --stride must be >= 1")
-    device, precision = numerics.prepare(args.device, args.precision)
     options = {"checkpoint": args.checkpoint} if args.checkpoint else {}
     predictor = build.build_predictor(args.predictor, options).to(device)
     result, counts = evaluate_scenes(predictor, args.data, scenes, args.stride, precision)
@@ -92,7 +92,7 @@ def _run(args) -> int:
     return 0
 
 
-def _run_loo(args) -> int:
+def _run_loo(args, device) -> int:
     from scl_framework.core import registry
     from scl_framework.core.errors import UserError
     from scl_framework.experiments.loo import FOLDS, run_loo
@@ -107,7 +107,7 @@ def _run_loo(args) -> int:
                         f"(folds: {', '.join(FOLDS)}), or --epochs < 1")
     plugins = build.build_plugins([name for name in registry.names("plugins") if name != "progress"])
     rows = run_loo(predictors, args.data, args.out, args.epochs, eval_stride=args.stride, resume=args.resume,
-                   plugins=plugins, plugin_options=plugin_options(args), folds=folds)
+                   plugins=plugins, plugin_options=plugin_options(args), folds=folds, device=device)
     write_json(args.json_out, rows)
     print((Path(args.out) / "loo.md").read_text(), end="")
     return 0
