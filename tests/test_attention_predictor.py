@@ -249,3 +249,17 @@ def test_it_is_listed_by_scl_list_json(capsys):
 
     assert main(["list", "--json"]) == 0
     assert "attention" in json.loads(capsys.readouterr().out)["predictors"]
+
+
+@pytest.mark.slow
+def test_a_tiny_reproduction_with_it(tmp_path, tracking_uri):
+    """``scl reproduce --predictor attention`` as an API call (the CLI has no predictor options: it
+    starts from the shipped checkpoint, so here a fresh model through ``run_options``)."""
+    from scl_framework.experiments.reproduce import reproduce
+    from tests._experiments_tiny import TINY as TINY_RUN, tiny_job
+
+    run_options = {**TINY_RUN, "predictor_options": {"checkpoint": "none", **SMALL}}
+    data = reproduce(tiny_job(tmp_path, tracking_uri, predictor="attention", methods=["cv", "ewc"],
+                              run_options=run_options))
+    assert {row["method"] for row in data["rows"]} == {"cv", "ewc"}
+    assert (tmp_path / "reproduction.json").is_file()
