@@ -199,7 +199,8 @@ class AttentionPredictor(Predictor):
             try:
                 self.net.load_state_dict(data["model"])
             except RuntimeError as exc:
-                raise UserError(f"{checkpoint}: does not fit the options {given} "
+                chosen = {k: v for k, v in given.items() if v is not None}
+                raise UserError(f"{checkpoint}: does not fit the options {chosen} "
                                 f"({str(exc).splitlines()[0]})") from None
             if o["grid"]:
                 frozen.load_state_dict(data["encoder"])
