@@ -152,9 +152,12 @@ def _read_checkpoint(checkpoint: str | Path) -> dict[str, Any]:
         data = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # a corrupt or foreign file: say which and why, in one line
         raise UserError(f"{path}: not an attention checkpoint ({str(exc).splitlines()[0]})") from None
-    if not isinstance(data, dict) or not {"options", "model"} <= set(data) or (
-            data["options"].get("grid") and "encoder" not in data):
+    if (not isinstance(data, dict) or not {"options", "model"} <= set(data) or not isinstance(data["options"], dict)
+            or (data["options"].get("grid", DEFAULTS["grid"]) and "encoder" not in data)):
         raise UserError(f"{path}: not an attention checkpoint (needs options, model and, with the grid, encoder)")
+    foreign = sorted(set(data["options"]) - set(DEFAULTS))
+    if foreign:  # e.g. an lstm_grid checkpoint, which has the same three parts
+        raise UserError(f"{path}: not an attention checkpoint (options {', '.join(foreign)} are not attention's)")
     return data
 
 
@@ -190,7 +193,8 @@ class AttentionPredictor(Predictor):
         if o["frame"] not in FRAMES:
             raise UserError(f"attention option frame must be one of {', '.join(FRAMES)}, got {o['frame']!r}")
         if min(int(o[k]) for k in ("history", "neighbours", "dim", "heads", "layers", "ff", "head", "horizon")) < 1:
-            raise UserError("attention options history, neighbours, dim, heads, layers, ff, head and horizon must be >= 1")
+            raise UserError("attention options history, neighbours, dim, heads, layers, ff, head and horizon "
+                            "must be >= 1")
         self.horizon = int(o["horizon"])
         self.in_keys = [schema.OBS_VEL, SOCIAL] + ([GRID] if o["grid"] else [])
         self.net = _Network(o)

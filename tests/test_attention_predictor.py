@@ -21,6 +21,7 @@ from scl_framework.pipeline.aggregation import aggregate
 from scl_framework.predictors import attention
 from scl_framework.predictors.attention import AttentionPredictor
 from scl_framework.predictors.cv import ConstantVelocity
+from scl_framework.predictors.lstm_grid import LSTMGrid
 from scl_framework.sources.environment import build_environment
 from tests.test_per_example import assert_same_statistic
 from tests.test_session import config as session_config
@@ -136,9 +137,11 @@ def test_checkpoint_round_trip_loads_with_weights_only(tmp_path):
 def test_bad_checkpoints_and_options_are_one_line_user_errors(tmp_path, monkeypatch):
     (tmp_path / "bad.pt").write_bytes(b"not a checkpoint")
     path = AttentionPredictor(None, **SMALL).save(tmp_path / "a.pt")
+    lstm_grid = LSTMGrid(None, ego=4, grid=8, social=8, joint=16, head=16).save(tmp_path / "lstm_grid.pt")
     monkeypatch.setattr(attention, "DEFAULT_CHECKPOINT", tmp_path / "missing" / "attention.pt")
     for make, match in [(lambda: AttentionPredictor(tmp_path / "bad.pt"), "not an attention checkpoint"),
                         (lambda: AttentionPredictor(tmp_path / "nope.pt"), "not found"),
+                        (lambda: AttentionPredictor(lstm_grid), "not attention's"),
                         (lambda: AttentionPredictor(), "no attention checkpoint is shipped yet"),
                         (lambda: AttentionPredictor(path, dim=32), "does not fit the options"),
                         (lambda: AttentionPredictor(None, dim=30, heads=4), "multiple of heads"),
