@@ -51,6 +51,7 @@ from torch import nn
 
 import scl_framework
 from scl_framework.core import schema
+from scl_framework.core.checkpoint_io import warn_if_dead
 from scl_framework.core.errors import UserError
 from scl_framework.features.ego_coordinates import heading_torch, rotate_torch
 from scl_framework.features.extractor import FeatureExtractor
@@ -158,6 +159,7 @@ def _read_checkpoint(checkpoint: str | Path) -> dict[str, Any]:
     foreign = sorted(set(data["options"]) - set(DEFAULTS))
     if foreign:  # e.g. an lstm_grid checkpoint, which has the same three parts
         raise UserError(f"{path}: not an attention checkpoint (options {', '.join(foreign)} are not attention's)")
+    warn_if_dead(path, data["model"])
     return data
 
 

@@ -37,7 +37,8 @@ def register(subparsers) -> None:
     parser.add_argument("--scenes", default=",".join(TRAIN_SCENES), help="training scenes (file names without .txt)")
     parser.add_argument("--val-scenes", default=",".join(VALIDATION_SCENES),
                         help="validation scenes: model selection per epoch (default %(default)s; never a test scene)")
-    parser.add_argument("--test-scenes", default=",".join(TEST_SCENES), help="scenes evaluated after training")
+    parser.add_argument("--test-scenes", default=",".join(TEST_SCENES),
+                        help="scenes evaluated after training ('' for none: recipe experiments see validation only)")
     parser.add_argument("--stride", type=int, default=DEFAULT_STRIDE,
                         help=f"steps between two training windows of a pedestrian (default {DEFAULT_STRIDE})")
     parser.add_argument("--no-mirror", dest="mirror", action="store_false",
@@ -109,8 +110,10 @@ def _run(args) -> int:
         model, outcome, data = run_pretraining(spec, hooks, device, precision, state, resuming, progress)
         progress.close()
         train_s = time.perf_counter() - started
-        result, test_counts = evaluate_scenes(model, args.data, test_scenes, EVAL_STRIDE, precision)
-        hooks.scl_evaluation(task=TaskInfo(0, "eth_ucy"), step=outcome.steps, results={"test": result})
+        result, test_counts = (evaluate_scenes(model, args.data, test_scenes, EVAL_STRIDE, precision)
+                               if test_scenes else (None, {}))
+        if result is not None:
+            hooks.scl_evaluation(task=TaskInfo(0, "eth_ucy"), step=outcome.steps, results={"test": result})
         # this sitting's epochs; the median, as the first also waits for the tracking store
         epoch_s = sorted(r.seconds for r in outcome.history[outcome.resumed_from:])
         median_epoch_s = epoch_s[len(epoch_s) // 2] if epoch_s else None
@@ -121,11 +124,12 @@ def _run(args) -> int:
                    "step_s": median_epoch_s and median_epoch_s / -(-data["n_train"] // train.batch_size),
                    "dead_share": checkpoint_io.dead_share(model.state_dict()),
                    "val": outcome.best and {"ade": outcome.best.val_ade, "fde": outcome.best.val_fde},
-                   "test": result.summary(), "test_counts": test_counts, "out": args.out, **run.info}
+                   "test": result and result.summary(), "test_counts": test_counts, "out": args.out, **run.info}
         save_pretrained(model, args.out, **{k: v for k, v in summary.items() if isinstance(v, (int, float, str))})
         summary = run.end({**summary, "wall_s": time.perf_counter() - started})
     write_json(args.json_out, summary)
+    test = (f"test ADE {result.summary()['ade']:.3f} m FDE {result.summary()['fde']:.3f} m on {result.n} windows"
+            if result is not None else "no test scenes")
     print(f"saved {args.out}: epoch {outcome.best_epoch} of {len(outcome.history)} (best validation ADE), "
-          f"{outcome.steps} steps; test ADE {result.summary()['ade']:.3f} m FDE {result.summary()['fde']:.3f} m "
-          f"on {result.n} windows; {summary['dead_share']:.1%} of the parameters zero or subnormal")
+          f"{outcome.steps} steps; {test}; {summary['dead_share']:.1%} of the parameters zero or subnormal")
     return 0
