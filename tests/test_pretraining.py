@@ -47,6 +47,7 @@ def scenes(directory: Path) -> Path:
 def pretrain_args(data: Path, out: Path, epochs: int, *extra: str) -> list[str]:
     return ["pretrain", "--data", str(data), "--scenes", "a", "--val-scenes", "b", "--test-scenes", "c",
             "--epochs", str(epochs), "--stride", "2", "--encoder-steps", "1", "--threads", "1", "--out", str(out),
+            "--schedule", "constant",
             "--tracking-uri", f"sqlite:///{out.parent / 'mlflow.db'}", *extra]
 
 
@@ -121,6 +122,11 @@ def test_resumed_pretraining_ends_where_an_uninterrupted_run_ends(tmp_path, caps
     a, b = (torch.load(p, weights_only=True)["model"] for p in (whole, split))
     assert all(torch.equal(a[k], b[k]) for k in a)
     assert main(pretrain_args(data, split, 4, "--resume", "--lr", "1e-4")) == 2
+    assert "another pre-training configuration" in capsys.readouterr().err
+    cosine = pretrain_args(data, tmp_path / "cosine" / "m.pt", 1)
+    cosine[cosine.index("constant")] = "cosine"
+    assert main(cosine) == 0  # a cosine schedule depends on the number of epochs: a longer run is another one
+    assert main([*cosine[:cosine.index("--epochs") + 1], "2", *cosine[cosine.index("--epochs") + 2:], "--resume"]) == 2
     assert "another pre-training configuration" in capsys.readouterr().err
 
 

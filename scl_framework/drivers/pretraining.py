@@ -45,10 +45,11 @@ from scl_framework.learning.trainer import Trainer, adam
 from scl_framework.pipeline.aggregation import TaskAggregator
 from scl_framework.sources.eth_ucy import load_scene, scene_path
 
-PRETRAIN = TrainConfig(steps=0, batch_size=20, lr=2e-3, weight_decay=5e-4, decoupled_weight_decay=True,
+PRETRAIN = TrainConfig(steps=0, batch_size=20, lr=1e-3, weight_decay=5e-4, decoupled_weight_decay=True,
                        grad_clip=0.5, eval_every=0)
-"""The authors' pre-training optimiser (lr 2e-3, weight decay 5e-4, clipping 0.5, batch 20) with
-the decay decoupled (AdamW): coupled, it collapsed the network (docs/pretraining.md)."""
+"""The authors' pre-training optimiser (weight decay 5e-4, clipping 0.5, batch 20) with the decay
+decoupled (AdamW: coupled, it collapsed the network) and lr 1e-3 falling to 0 over the epochs
+(docs/pretraining.md: both measured)."""
 
 STATE_FORMAT = "scl-pretrain"
 
@@ -128,7 +129,7 @@ def pretrain(model: torch.nn.Module, examples: TensorDict, epochs: int, hooks, s
              config: TrainConfig = PRETRAIN, precision: str = "fp32",
              validation: TensorDict | None = None, state_path: str | Path | None = None,
              resume: bool = False, fingerprint: str = "", progress: "EpochProgress | None" = None,
-             loss: str = "mse") -> PretrainResult:
+             loss: str = "mse", schedule: str = "constant") -> PretrainResult:
     """``epochs`` passes over ``examples`` (shuffled batches, seeded) with the framework's trainer
     and one optimiser, on the model's device; after each epoch an evaluation on ``validation``
     (logged through ``scl_evaluation`` as ``val``) and, with ``state_path``, the state file.
@@ -137,7 +138,7 @@ def pretrain(model: torch.nn.Module, examples: TensorDict, epochs: int, hooks, s
     configuration's). The model ends with the weights of the best validation epoch (the last
     epoch without ``validation``). ``progress``: the :class:`EpochProgress` registered in
     ``hooks``, whose epoch losses go into the history (NaN without); ``loss``: a name in
-    :data:`~scl_framework.learning.metrics.LOSSES`.
+    :data:`~scl_framework.learning.metrics.LOSSES`; ``schedule``: see :attr:`PretrainSpec.schedule`.
     """
     steps_per_epoch = math.ceil(len(examples) / config.batch_size)
     examples = examples.to(model_device(model))
@@ -151,6 +152,9 @@ def pretrain(model: torch.nn.Module, examples: TensorDict, epochs: int, hooks, s
         _restore(state_path, fingerprint, model, optimizer, generator, trainer, result)
     for epoch in range(len(result.history), epochs):
         started = time.perf_counter()
+        if schedule == "cosine":
+            for group in optimizer.param_groups:
+                group["lr"] = config.lr * 0.5 * (1 + math.cos(math.pi * epoch / epochs))
         info = TaskInfo(index=0, name="eth_ucy", n_tasks=1, steps=steps_per_epoch)
         results = trainer.adapt(info, examples, {"val": validation} if validation is not None else None)
         record = EpochRecord(epoch + 1, progress.last_loss if progress else math.nan, math.nan, math.nan,
@@ -208,6 +212,9 @@ class PretrainSpec:
     encoder_steps: int = 300
     loss: str = "ade"
     """``ade`` (:func:`~scl_framework.learning.metrics.displacement_loss`) or ``mse`` (the paper's)."""
+    schedule: str = "cosine"
+    """``cosine``: the learning rate falls from ``train.lr`` to 0 over ``epochs`` (one value per
+    epoch); ``constant``."""
     train: TrainConfig = PRETRAIN
 
     def flat(self) -> dict[str, Any]:
@@ -217,8 +224,9 @@ class PretrainSpec:
         return out
 
     def fingerprint(self) -> str:
-        """What a state file must match to be continued: everything but the number of epochs."""
-        content = {k: v for k, v in self.flat().items() if k != "epochs"}
+        """What a state file must match to be continued: everything but the number of epochs (which
+        a cosine schedule depends on: then that too)."""
+        content = {k: v for k, v in self.flat().items() if k != "epochs" or self.schedule != "constant"}
         return hashlib.sha256(json.dumps(content, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
@@ -253,7 +261,8 @@ def run_pretraining(spec: PretrainSpec, hooks, device: torch.device | str = "cpu
           f"{len(validation) if validation is not None else 0} validation ({val_counts})", file=sys.stderr)
     outcome = pretrain(model, examples, spec.epochs, hooks, spec.seed, spec.train, precision,
                        validation=validation, state_path=state_path, resume=resume,
-                       fingerprint=spec.fingerprint(), progress=progress, loss=spec.loss)
+                       fingerprint=spec.fingerprint(), progress=progress, loss=spec.loss,
+                       schedule=spec.schedule)
     data = {"n_train": len(examples), "train_counts": counts, "val_counts": val_counts,
             "n_val": len(validation) if validation is not None else 0, "encoder_loss": encoder_loss,
             "val_cv_distance_m": distance_from_cv(model, validation) if validation is not None else None}

@@ -50,6 +50,8 @@ def register(subparsers) -> None:
                         help="AdamW decoupled weight decay (default scl_framework.drivers.pretraining.PRETRAIN)")
     parser.add_argument("--loss", choices=("ade", "mse"), default="ade",
                         help="ade: mean displacement error (default); mse: squared velocity error (the paper's)")
+    parser.add_argument("--schedule", choices=("cosine", "constant"), default="cosine",
+                        help="learning rate per epoch: cosine from --lr to 0 over the epochs (default), or constant")
     parser.add_argument("--encoder-steps", type=int, default=300, help="grid autoencoder training steps")
     parser.add_argument("--resume", action="store_true",
                         help="continue the state file of an interrupted run of the same configuration")
@@ -85,7 +87,7 @@ def _run(args) -> int:
                                              if v is not None})
     spec = PretrainSpec(args.predictor, str(args.data), tuple(split_names(args.scenes)),
                         tuple(split_names(args.val_scenes)), args.epochs, args.seed, args.stride, args.mirror,
-                        DEFAULT_VAL_STRIDE, args.encoder_steps, args.loss, train)
+                        DEFAULT_VAL_STRIDE, args.encoder_steps, args.loss, args.schedule, train)
     overlap = sorted(set(test_scenes) & (set(spec.scenes) | set(spec.val_scenes)))
     if overlap:
         raise UserError(f"scene(s) {', '.join(overlap)} are test scenes: they cannot be trained or validated on")
