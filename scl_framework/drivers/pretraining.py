@@ -206,7 +206,7 @@ class PretrainSpec:
     val_scenes: tuple[str, ...]
     epochs: int
     seed: int = 0
-    stride: int = 3
+    stride: int = 5
     mirror: bool = True
     val_stride: int = 5
     encoder_steps: int = 300

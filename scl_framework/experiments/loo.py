@@ -37,7 +37,7 @@ def fold_scenes(held_out: str) -> tuple[str, ...]:
 
 
 def run_loo(predictors: Sequence[str], data: str, out: str | Path, epochs: int, seed: int = 0,
-            stride: int = 3, eval_stride: int = 5, resume: bool = False, plugins: Sequence = (),
+            stride: int = 5, eval_stride: int = 5, resume: bool = False, plugins: Sequence = (),
             plugin_options: dict | None = None, folds: Sequence[str] = tuple(FOLDS),
             encoder_steps: int = 300, device: str = "cpu") -> list[dict]:
     """One row per (fold, predictor): ADE/FDE on the fold's test files; writes ``out/loo.json``

@@ -31,8 +31,10 @@ DATA_DIR = Path(scl_framework.__file__).parent / "data" / "eth_ucy"
 TRAIN_SCENES = ("biwi_hotel", "students001", "crowds_zara01", "crowds_zara02")
 TEST_SCENES = ("biwi_eth", "students003", "crowds_zara03")
 """The seed paper's split (data README): train on HOTEL, UNIV-001, ZARA1, ZARA2; test on ETH, UNIV-003, ZARA3."""
-VALIDATION_SCENES = ("uni_examples",)
-"""Model selection during pre-training: the one file in neither half of the paper's split."""
+PRETRAIN_SCENES = ("biwi_hotel", "students001", "crowds_zara01")
+VALIDATION_SCENES = ("uni_examples", "crowds_zara02")
+"""``scl pretrain``'s split: the paper's training scenes less ZARA2, which with the one file in
+neither half of the paper's split validates every epoch (docs/pretraining.md)."""
 
 
 def read_rows(path: str | Path) -> np.ndarray:

@@ -20,9 +20,9 @@ from pathlib import Path
 from scl_framework.cli.commands._common import add_plugin_options, plugin_options, split_names, write_json
 from scl_framework.cli.commands.evaluate import DEFAULT_STRIDE as EVAL_STRIDE
 from scl_framework.cli.commands.run import add_compute_args
-from scl_framework.sources.eth_ucy import DATA_DIR, TEST_SCENES, TRAIN_SCENES, VALIDATION_SCENES
+from scl_framework.sources.eth_ucy import DATA_DIR, PRETRAIN_SCENES, TEST_SCENES, VALIDATION_SCENES
 
-DEFAULT_STRIDE = 3
+DEFAULT_STRIDE = 5
 DEFAULT_VAL_STRIDE = 5
 
 
@@ -34,7 +34,8 @@ def register(subparsers) -> None:
     parser.add_argument("--out", required=True, help="checkpoint file to write (.pt)")
     parser.add_argument("--json", dest="json_out", help="write a JSON summary here")
     parser.add_argument("--seed", type=int, default=0, help="seed of the encoder, initialisation and batches")
-    parser.add_argument("--scenes", default=",".join(TRAIN_SCENES), help="training scenes (file names without .txt)")
+    parser.add_argument("--scenes", default=",".join(PRETRAIN_SCENES),
+                        help="training scenes (file names without .txt; default %(default)s)")
     parser.add_argument("--val-scenes", default=",".join(VALIDATION_SCENES),
                         help="validation scenes: model selection per epoch (default %(default)s; never a test scene)")
     parser.add_argument("--test-scenes", default=",".join(TEST_SCENES),
