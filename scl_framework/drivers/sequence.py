@@ -22,7 +22,7 @@ from scl_framework.learning.metrics import sequence_summary
 from scl_framework.core.types import EvalResult, TaskInfo
 from scl_framework.drivers.session import Session, fingerprint
 from scl_framework.sources.tasks import TaskSpec, simulated_tasks, stream_seed, task_labels
-from scl_framework.pipeline.examples import aggregate_task, validation_set
+from scl_framework.pipeline.examples import aggregate_task, validation_set, validation_size
 
 
 @dataclass
@@ -111,10 +111,12 @@ def _run_sequence(config: RunConfig, tasks: Sequence[TaskSpec] | None, run_name:
 
         validation, data_stats = {}, {}
         for index, (label, task) in enumerate(zip(labels, tasks)):
-            validation[label], data_stats[f"{label}/val"] = examples(task, f"val|size={config.val_size}", index, (
+            split = f"val|size={config.val_size}" if task.val_stride is None else f"val|stride={task.val_stride}"
+            validation[label], data_stats[f"{label}/val"] = examples(task, split, index, (
                 lambda task=task, label=label, index=index: validation_set(
                     task.val_frames(), extractors, index, size=config.val_size,
-                    seed=stream_seed(label, config.seed, "val-draw"), **window)))
+                    seed=stream_seed(label, config.seed, "val-draw"), stride=task.val_stride, **window)))
+        sizes = [validation_size(validation[label]) for label in labels]
         validation = {k: v.to(session.device) for k, v in validation.items()}
         before_results = trainer.evaluate(validation)
         before = [before_results[label] for label in labels]
@@ -165,7 +167,9 @@ def _run_sequence(config: RunConfig, tasks: Sequence[TaskSpec] | None, run_name:
             "before_ade": [float(r.ade.mean()) for r in before],
             "before_fde": [float(r.fde.mean()) for r in before],
             "n_train": n_train,
-            "n_val": [len(validation[label]) for label in labels],
+            "n_val": [n for n, _, _ in sizes],
+            "n_val_tracks": [tracks for _, tracks, _ in sizes],
+            "small_validation": [small for _, _, small in sizes],
             "timing": {"adapt_s": adapt_s, "task_s": config.task_length, "eval_s": trainer.eval_s,
                        "train_s": train_s},
             "data_stats": data_stats,

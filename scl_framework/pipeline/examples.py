@@ -12,6 +12,7 @@ from typing import Iterable, Sequence
 import torch
 from tensordict import TensorDict
 
+from scl_framework.core import schema
 from scl_framework.core.frame import Frame
 from scl_framework.features.extractor import FeatureExtractor
 from scl_framework.pipeline.aggregation import TaskAggregator
@@ -27,12 +28,26 @@ def aggregate_task(frames: Iterable[Frame], extractors: Sequence[FeatureExtracto
 
 
 def validation_set(frames: Iterable[Frame], extractors: Sequence[FeatureExtractor], task_index: int,
-                   t_tbptt: int, t_pred: int, size: int, seed: int) -> tuple[TensorDict, dict[str, int]]:
-    """``size`` examples drawn at random (fixed by ``seed``) from non-overlapping windows."""
-    examples, stats = aggregate_task(frames, extractors, task_index, t_tbptt, t_pred, stride=t_tbptt + t_pred)
-    if len(examples) > size:
+                   t_tbptt: int, t_pred: int, size: int, seed: int, stride: int | None = None
+                   ) -> tuple[TensorDict, dict[str, int]]:
+    """``size`` examples drawn at random (fixed by ``seed``) from non-overlapping windows; with a
+    ``stride``, every window starting each ``stride`` steps of a track instead (none drawn)."""
+    examples, stats = aggregate_task(frames, extractors, task_index, t_tbptt, t_pred,
+                                     stride=t_tbptt + t_pred if stride is None else stride)
+    if stride is None and len(examples) > size:
         generator = torch.Generator().manual_seed(seed)
         examples = examples[torch.randperm(len(examples), generator=generator)[:size].sort().values]
     return examples, stats
+
+
+SMALL_TRACKS, SMALL_WINDOWS = 30, 100
+"""A validation set with fewer distinct tracks or windows than these is flagged ``small_validation``."""
+
+
+def validation_size(examples: TensorDict) -> tuple[int, int, bool]:
+    """(windows, distinct tracks, small) of a validation set: what its mean error can be trusted for."""
+    windows = len(examples)
+    tracks = int(torch.unique(examples.get(schema.META_AGENT)).numel()) if windows else 0
+    return windows, tracks, tracks < SMALL_TRACKS or windows < SMALL_WINDOWS
 
 

@@ -26,7 +26,10 @@ Tasks: each file is one task, or ``task_length`` cuts a file into
 ``round(span / task_length)`` consecutive tasks of that many seconds (the last
 one takes the rest, so no short remainder is left over). Within a task, the last ``val_fraction`` of its
 time span is held out as the validation stream (split by time: validation
-examples never overlap training windows).
+examples never overlap training windows). The held-out segment yields a window
+starting every ``val_stride`` seconds of each track (default 1 s), all of them
+kept: recorded data is finite, and non-overlapping windows alone left a 90 s
+recording with 5-9 validation windows per task.
 """
 from __future__ import annotations
 
@@ -245,14 +248,26 @@ def _label(path: Path) -> str:
     return re.sub(r"[^A-Za-z0-9_.-]", "_", stem) or "tracks"
 
 
+def val_stride_steps(val_stride: float | None) -> int | None:
+    """``val_stride`` seconds between validation window starts -> grid steps (None: non-overlapping)."""
+    if val_stride is None:
+        return None
+    if not (math.isfinite(val_stride) and val_stride > 0):
+        raise UserError(f"validation stride must be a positive number of seconds, got {val_stride}")
+    return max(1, round(val_stride / DT))
+
+
 def recorded_tasks(tracks: Sequence[str | Path], maps: Sequence[str | Path] | None = None,
                    columns: Mapping[str, str] | None = None, time_unit: str = "s",
-                   task_length: float | None = None, val_fraction: float = 0.2
+                   task_length: float | None = None, val_fraction: float = 0.2, val_stride: float | None = 1.0
                    ) -> tuple[list[TaskSpec], dict[str, dict[str, int]]]:
     """Tasks from tracker files (see module docstring); also returns each file's ingestion counts.
 
-    ``maps``: one ROS map per file, or one for all files, or none (an empty grid).
+    ``maps``: one ROS map per file, or one for all files, or none (an empty grid). ``val_stride``:
+    seconds between the starts of a track's validation windows (default 1 s; None: non-overlapping
+    windows, drawn down to ``RunConfig.val_size``).
     """
+    stride = val_stride_steps(val_stride)
     if not tracks:
         raise UserError("--tracks: at least one file is needed")
     maps = list(maps or [])
@@ -281,5 +296,6 @@ def recorded_tasks(tracks: Sequence[str | Path], maps: Sequence[str | Path] | No
                 name=name,
                 train_frames=lambda r=recording, a=start, b=cut: r.between(a, b),
                 val_frames=lambda r=recording, a=cut, b=stop: r.between(a, b),
+                val_stride=stride,
             ))
     return tasks, stats

@@ -26,6 +26,10 @@ class TaskSpec:
     key: str | None = None
     """What the frames depend on (environment, options, seed, occurrence, durations): the key of
     :class:`~scl_framework.pipeline.example_cache.ExampleCache`; None: not cacheable."""
+    val_stride: int | None = None
+    """Steps between validation window starts, every window kept (recorded data: a finite held-out
+    segment, where every window counts); None: non-overlapping windows drawn down to
+    ``RunConfig.val_size`` (simulated data: another simulation is always at hand)."""
 
 
 def stream_seed(*parts: Any) -> int:

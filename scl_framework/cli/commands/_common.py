@@ -81,7 +81,24 @@ def print_run_summary(result: dict[str, Any], report: list[str], extra: str = ""
     print(format_matrix(result["tasks"], result["ade"], "ADE (m)"))
     print(f"forgotten ADE {result['forgotten_ade']:+.3f} m   seq-end ADE {result['seq_end_ade']:.3f} m   "
           f"seq-end FDE {result['seq_end_fde']:.3f} m")
+    for line in validation_lines(result):
+        print(line)
     for line in report:
         print(line)
     if extra:
         print(extra)
+
+
+def validation_lines(result: dict[str, Any]) -> list[str]:
+    """The validation windows and tracks per task, and a one-line warning where a set is small
+    (``small_validation``: fewer than 30 tracks or 100 windows, so its mean error is noise)."""
+    if "n_val_tracks" not in result:
+        return []
+    sizes = [f"{label} {n} windows / {tracks} tracks"
+             for label, n, tracks in zip(result["tasks"], result["n_val"], result["n_val_tracks"])]
+    lines = [f"validation: {', '.join(sizes)}"]
+    small = [label for label, flag in zip(result["tasks"], result.get("small_validation", [])) if flag]
+    if small:
+        lines.append(f"warning: small validation set for {', '.join(small)} (fewer than 30 tracks or 100 windows):"
+                     " its errors are noisy; record longer or lower --val-stride")
+    return lines

@@ -18,6 +18,8 @@ def register(subparsers) -> None:
     parser.add_argument("--task-length", type=float, help="cut the files into tasks of this many seconds")
     parser.add_argument("--val-fraction", type=float, default=0.2,
                         help="last fraction of each task's time span held out for validation (default 0.2)")
+    parser.add_argument("--val-stride", type=float, default=1.0,
+                        help="seconds between the starts of a track's validation windows, all kept (default 1)")
     parser.add_argument("--predictor", help="predictor name (see `scl list`)")
     parser.add_argument("--strategy", help="strategy name or +-joined combination")
     parser.add_argument("--seed", type=int, help="seed of training (default 0)")
@@ -45,7 +47,7 @@ def run(args) -> int:
     numerics.prepare(args.device, args.precision)  # before anything computes; one-line errors
     tracks = split_names(args.tracks) or []
     tasks, ingest = recorded_tasks(tracks, split_names(args.maps), parse_columns(args.columns), args.time_unit,
-                                   args.task_length, args.val_fraction)
+                                   args.task_length, args.val_fraction, args.val_stride)
     labels = task_labels(tasks)
     spans = [sum(1 for _ in task.train_frames()) * DT / (1 - args.val_fraction) for task in tasks]
     config = RunConfig.resolve(
@@ -61,7 +63,8 @@ def run(args) -> int:
             raise UserError(f"task {label}: its validation part is {held_out:.1f} s, shorter than one "
                             f"{window_s:.0f} s example; use a longer --task-length or --val-fraction")
     # the checkpoint file is named by what the run is, so --resume finds the right one
-    identity = [[str(Path(t).resolve()) for t in tracks], args.maps, args.columns, args.time_unit, args.val_fraction]
+    identity = [[str(Path(t).resolve()) for t in tracks], args.maps, args.columns, args.time_unit, args.val_fraction,
+                args.val_stride]
     checkpoint = Path(args.checkpoint_dir) / f"stream-{fingerprint(config.flat(), identity)}.pt"
     outcome = run_sequence(config, tasks, checkpoint=checkpoint, resume=args.resume,
                            plugin_options=plugin_options(args))

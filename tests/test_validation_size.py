@@ -1,0 +1,47 @@
+"""Validation you can size: recorded streams yield a window every second of each held-out track,
+the run result counts windows and tracks per task, and `scl stream` warns on a small set."""
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from scl_framework.pipeline.examples import validation_set, validation_size
+from scl_framework.sources.recorded import parse_columns, recorded_tasks
+
+from test_recorded import COLUMNS, TINY, scl, write_20hz_ms
+
+
+def test_held_out_windows_start_every_second_of_each_track(tmp_path):
+    path = tmp_path / "robot.csv"
+    write_20hz_ms(path, seconds=90, agents=3)  # last 20 %: 18 s per track
+    tasks, _ = recorded_tasks([path], columns=parse_columns(COLUMNS), time_unit="ms")
+    assert tasks[0].val_stride == 5
+    examples, _ = validation_set(tasks[0].val_frames(), [], 0, t_tbptt=15, t_pred=15, size=10, seed=0,
+                                 stride=tasks[0].val_stride)
+    n, tracks, small = validation_size(examples)
+    # a 6 s window fits 18 s from its start at 0 ... 12 s after the cut: 13 per track (no draw down to `size`)
+    assert tracks == 3 and n == pytest.approx(3 * 13, abs=3) and small
+    old, _ = recorded_tasks([path], columns=parse_columns(COLUMNS), time_unit="ms", val_stride=None)
+    sparse, _ = validation_set(old[0].val_frames(), [], 0, t_tbptt=15, t_pred=15, size=100, seed=0,
+                               stride=old[0].val_stride)
+    assert len(sparse) <= 3 * 3 < n  # non-overlapping windows: what a 90 s recording gave before
+
+
+@pytest.mark.slow
+def test_scl_stream_on_a_90_s_recording_warns_and_reports_windows_and_tracks(tmp_path):
+    write_20hz_ms(tmp_path / "a.csv", seconds=90)
+    write_20hz_ms(tmp_path / "b.csv", seconds=90, agents=2)
+    (tmp_path / "tiny.toml").write_text(TINY)
+    out = scl("stream", "--tracks", "a.csv,b.csv", "--columns", COLUMNS, "--time-unit", "ms",
+              "--predictor", "lstm", "--strategy", "vanilla", "--config", "tiny.toml", "--json", "r.json",
+              "--tracking-uri", f"sqlite:///{tmp_path / 'mlflow.db'}", cwd=tmp_path)
+    assert out.returncode == 0, out.stderr
+    result = json.loads((tmp_path / "r.json").read_text())
+    assert result["n_val_tracks"] == [3, 2] and result["small_validation"] == [True, True]
+    assert min(result["n_val"]) > 20  # a window a second, not 5-9 non-overlapping ones
+    lines = out.stdout.splitlines()
+    sizes = next(line for line in lines if line.startswith("validation:"))
+    assert f"a {result['n_val'][0]} windows / 3 tracks" in sizes and f"b {result['n_val'][1]} windows / 2 tracks" in sizes
+    warning = [line for line in lines if line.startswith("warning: small validation set")]
+    assert len(warning) == 1 and "a, b" in warning[0]
