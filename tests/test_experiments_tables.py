@@ -44,7 +44,8 @@ def test_significance_on_known_samples():
     assert tests[("ewc", "square", "ade")] == pytest.approx(mannwhitneyu(low, same, alternative="two-sided").pvalue)
     assert tests[("ewc", "obstacle", "fde")] > 0.05
     md = tables.significance_markdown(summary.significance(cells))
-    assert "| Vanilla | **p = 0.00** |" in md and "### square → obstacle" in md
+    assert "| Vanilla | **p = 1e-14** |" in md and "### square → obstacle" in md
+    assert md.index("paired over tracks, Holm:") < md.index("Mann-Whitney U on windows:")
 
 
 def test_table_layout_matches_the_paper():
@@ -64,6 +65,10 @@ def test_table_layout_matches_the_paper():
     assert r"square $\shortrightarrow$ obstacle $\shortrightarrow$ hall" in tex
     assert r"+0.12$\pm$0.25/ & 0.12$\pm$0.25/" in tex
     assert tex.count(r"\\") >= 2 + 2 * 4
+    with_ci = [{**r, **{f"{k}_{x}_ci": [0.0625, 0.25] for k in ("forgotten", "seq_end") for x in ("ade", "fde")}}
+               for r in rows]
+    assert tables.markdown_table(with_ci, 6).splitlines()[4].split("|")[3] == " +0.12 [+0.06, +0.25] "
+    assert "0.12 [0.06, 0.25]/" in tables.latex_table(with_ci, 6)
 
 
 def test_grid_cells_and_their_configuration():

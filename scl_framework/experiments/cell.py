@@ -50,6 +50,9 @@ class CellSpec:
     qualitative_examples: int = 4
     reproduction: str = ""
     """The reproduction's name, a tag of every cell run (``scl compare`` filters by it)."""
+    environments: dict[str, Any] = field(default_factory=dict)
+    """A study's environments by name (:class:`~scl_framework.experiments.study.StudyEnvironment`);
+    empty: the orders name registered environments, simulated as ``scl run`` does."""
 
 
 @dataclass
@@ -64,6 +67,9 @@ class CellResult:
     wall_s: float
     trajectories: dict[str, np.ndarray] = field(default_factory=dict)
     """For qualitative cells: ``past`` [K, T, 2], ``truth``/``pred``/``start`` [K, H, 2] on the first task."""
+    val_tracks: list[np.ndarray] = field(default_factory=list)
+    """``val_tracks[j]``: the track id of each window of task j's validation set (the clusters of the
+    bootstrap and of the paired test); empty for cells stored before it was kept."""
 
 
 class _StepReporter:
@@ -118,7 +124,13 @@ def run_cell(cell: Cell, spec: CellSpec, index: int = 0, queue: Any = None) -> C
         plugins.append(_StepReporter(queue, index))
     tags = {"order": ",".join(cell.order), "method": cell.method, "agents": str(cell.agents or ""),
             "reproduction": spec.reproduction}
-    outcome = run_sequence(cell_config(cell, spec), run_name=cell.run_name, extra_plugins=plugins,
+    config = cell_config(cell, spec)
+    tasks = None
+    if spec.environments:
+        from scl_framework.experiments.study import study_tasks
+
+        tasks = study_tasks(spec.environments, cell.order, config)
+    outcome = run_sequence(config, tasks, run_name=cell.run_name, extra_plugins=plugins,
                            cache=ExampleCache(spec.cache_dir), plugin_options=spec.plugin_options, tags=tags,
                            parent=spec.study)
     trajectories = {}
@@ -131,6 +143,8 @@ def run_cell(cell: Cell, spec: CellSpec, index: int = 0, queue: Any = None) -> C
         cell=cell, result=result, wall_s=time.perf_counter() - started, trajectories=trajectories,
         after_ade=[[r.ade.numpy() for r in row] for row in outcome.after_task],
         after_fde=[[r.fde.numpy() for r in row] for row in outcome.after_task],
+        val_tracks=[outcome.validation[label].get(schema.META_AGENT).cpu().numpy().astype(np.int64)
+                    for label in outcome.result["tasks"]],
     )
 
 

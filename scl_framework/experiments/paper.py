@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from typing import Any, Sequence
 
-from scl_framework.experiments.tables import LABELS
+from scl_framework.experiments.tables import LABELS, figure, predictors_of
 
 ORDER_KEYS = ("square,obstacle,hall", "obstacle,square,hall", "hall,obstacle,square", "obstacle,hall,square")
 
@@ -34,17 +34,25 @@ PAPER_ROWS: dict[tuple[str, str], dict[str, float]] = {
 
 
 def comparison_markdown(rows: Sequence[dict[str, Any]], default_agents: int) -> str:
-    """Our row beside the paper's for every (order, method) both have, at the default density."""
+    """Our row beside the paper's for every (order, method) both have, at the default density
+    (ours with its 95 % interval, where the row has one)."""
     head = ["order", "method"] + [f"{key.replace('_', ' ')} (ours / paper / diff)" for key in KEYS]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    several = len(predictors_of(rows)) > 1
     for row in rows:
         paper = PAPER_ROWS.get((row["order"], row["method"]))
         if paper is None or row["agents"] != default_agents:
             continue
-        values = [f"{row[key]:+.2f} / {paper[key]:+.2f} / {row[key] - paper[key]:+.2f}" if key.startswith("forgotten")
-                  else f"{row[key]:.2f} / {paper[key]:.2f} / {row[key] - paper[key]:+.2f}" for key in KEYS]
-        lines.append("| " + " | ".join([row["order"].replace(",", " → "), LABELS.get(row["method"], row["method"]),
-                                        *values]) + " |")
+        values = []
+        for key in KEYS:
+            sign = key.startswith("forgotten")
+            ours = figure(row, key, sign) if f"{key}_ci" in row else (f"{row[key]:+.2f}" if sign else f"{row[key]:.2f}")
+            values.append(f"{ours} / {paper[key]:+.2f} / {row[key] - paper[key]:+.2f}" if sign
+                          else f"{ours} / {paper[key]:.2f} / {row[key] - paper[key]:+.2f}")
+        label = LABELS.get(row["method"], row["method"])
+        if several and row["method"] != "cv":
+            label += f" ({row['predictor']})"
+        lines.append("| " + " | ".join([row["order"].replace(",", " → "), label, *values]) + " |")
     if len(lines) == 2:
         return "No (order, method) of this reproduction is in the paper's table.\n"
     return "\n".join(lines) + "\n"

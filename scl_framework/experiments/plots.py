@@ -38,25 +38,33 @@ def square_curve(cells: Sequence[CellResult], path: str) -> None:
     chosen = [c for c in cells if c.cell.order == order and c.cell.agents is None] or \
         [c for c in cells if c.cell.order == order]
     env = chosen[0].result["tasks"][0]
-    methods = sorted({c.cell.method for c in chosen}, key=lambda m: METHODS.index(m) if m in METHODS else 99)
+    keys = sorted({(c.cell.method, c.cell.predictor) for c in chosen},
+                  key=lambda k: (METHODS.index(k[0]) if k[0] in METHODS else 99, str(k[1])))
+    predictors = list(dict.fromkeys(c.cell.predictor for c in chosen if c.cell.method != "cv"))
+    several = len(predictors) > 1  # a grid of several predictors (--predictors): one line per method and predictor
     learned = [c for c in chosen if c.cell.method not in ("cv", "offline")]
     reference = learned[0] if learned else chosen[0]
     steps = np.array(reference.result["curve"]["step"])
     tasks = np.array(reference.result["curve"]["task"])
     fig, axes = plt.subplots(2, 1, figsize=(8, 7), sharex=True)
     for ax, metric in zip(axes, ("ade", "fde")):
-        for method in methods:
-            curves = np.array([c.result["curve"][metric][env] for c in chosen if c.cell.method == method])
+        for method, predictor in keys:
+            curves = np.array([c.result["curve"][metric][env] for c in chosen
+                               if (c.cell.method, c.cell.predictor) == (method, predictor)])
             mean = curves.mean(0)
+            label = LABELS.get(method, method) + (f" ({predictor})" if several and method != "cv" else "")
             if method == "offline":
-                ax.axhline(mean[-1], color="black", linestyle="--", label="offline (joint, all tasks)")
+                ax.axhline(mean[-1], color="black", linestyle="--",
+                           label="offline (joint, all tasks)" + (f" ({predictor})" if several else ""))
             elif len(mean) == len(steps):
-                ax.plot(steps, mean, marker=".", label=LABELS.get(method, method))
+                ax.plot(steps, mean, marker=".", label=label)
             else:  # a predictor that does not learn: evaluated only after each task
-                ax.axhline(mean[-1], linestyle="-.", color="grey", label=LABELS.get(method, method))
-        if learned:
-            start = np.mean([c.result["curve"][metric][env][0] for c in learned])
-            ax.axhline(start, color="tab:gray", linestyle=":", label="pre-trained (start)")
+                ax.axhline(mean[-1], linestyle="-.", color="grey", label=label)
+        for predictor in (predictors if several else [None]):
+            starts = [c.result["curve"][metric][env][0] for c in learned if not several or c.cell.predictor == predictor]
+            if starts:
+                ax.axhline(np.mean(starts), color="tab:gray", linestyle=":",
+                           label="pre-trained (start)" + (f" ({predictor})" if several else ""))
         for t in range(len(order) - 1):
             ends = steps[tasks == t]
             if ends.size:

@@ -32,6 +32,7 @@ from scl_framework.experiments.grid import METHODS, ORDERS, build_cells
 from scl_framework.experiments.profiles import PROFILES
 from scl_framework.experiments.progress import GridProgress
 from scl_framework.experiments.store import CellStore
+from scl_framework.experiments.study import Study, check_orders
 from scl_framework.drivers.session import plugin_hooks
 from scl_framework.learning.factories import build_plugins, strategy_parts
 from scl_framework.sources.environment import build_environment
@@ -51,6 +52,11 @@ class Reproduction:
     methods: list[str] = field(default_factory=lambda: list(METHODS))
     orders: list[tuple[str, ...]] = field(default_factory=lambda: list(ORDERS))
     predictor: str = "lstm_grid"
+    predictors: list[str] | None = None
+    """Several learned predictors (``--predictors``): the predictor becomes an axis of the grid
+    (``predictor`` is then the first); None or one name: ``predictor`` alone."""
+    study: Study | None = None
+    """A study file's environments (``--tasks-file``); None: the orders name registered environments."""
     backend: str = "local"
     address: str | None = None
     workers: int | None = None
@@ -85,17 +91,44 @@ class Reproduction:
             raise UserError(f"--seeds must be at least 1, got {self.seeds}")
         if not self.methods or not self.orders:
             raise UserError("at least one method and one order are needed")
+        if self.predictors:
+            if len(set(self.predictors)) != len(self.predictors):
+                raise UserError(f"--predictors: a predictor named twice in {','.join(self.predictors)}")
+            self.predictor = self.predictors[0]
         if any(m != "cv" for m in self.methods):
-            registry.get("predictors", self.predictor)
+            for predictor in self.learned_predictors:
+                registry.get("predictors", predictor)
         for method in self.methods:
             if method != "cv":
                 strategy_parts(method)
+        if self.study is not None:
+            check_orders(self.study, self.orders)
+            return
         for env in {e for order in self.orders for e in order}:
             registry.get("environments", env)
+
+    @property
+    def learned_predictors(self) -> list[str]:
+        """The learned predictors of the grid (one, unless ``--predictors`` named several)."""
+        return list(self.predictors) if self.predictors and len(self.predictors) > 1 else [self.predictor]
 
 
 def default_agents(env: str) -> int:
     return int(getattr(build_environment(env, seed=0), "agents", 0)) or 0
+
+
+def job_agents(job: "Reproduction") -> int | None:
+    """The rows' pedestrian count where a cell sets none: ``--agents``, else that of the first
+    environment of the first order (a study's recorded environment has none: None)."""
+    if job.agents is not None:
+        return job.agents
+    first = job.orders[0][0]
+    if job.study is None:
+        return default_agents(first)
+    entry = job.study.environments[first]
+    if entry.recorded:
+        return None
+    return entry.options.get("agents") or default_agents(entry.env)
 
 
 def reproduce(job: Reproduction) -> dict[str, Any]:
@@ -107,7 +140,7 @@ def reproduce(job: Reproduction) -> dict[str, Any]:
     profile = dict(PROFILES[job.profile])
     run_options = {**profile, **job.run_options,
                    "train": {**profile.get("train", {}), **job.run_options.get("train", {})}}
-    cells = build_cells(job.orders, job.methods, job.seeds, job.agents)
+    cells = build_cells(job.orders, job.methods, job.seeds, job.agents, job.learned_predictors)
     if job.report_only and not (out / "cells" / "state.json").is_file():
         raise UserError(f"{out / 'cells'}: no reproduction here to report on; run it first without --report-only")
     store = CellStore(out / "cells", fingerprint(job, run_options), fresh=job.fresh)
@@ -127,7 +160,8 @@ def reproduce(job: Reproduction) -> dict[str, Any]:
     spec = CellSpec(predictor=job.predictor, run_options=run_options, plugin_options=job.plugin_options,
                     study=study, cache_dir=str(store.examples_dir), threads=job.threads,
                     device=job.device, precision=job.precision,
-                    qualitative_order=plots.figure_order(job.orders), reproduction=name)
+                    qualitative_order=plots.figure_order(job.orders), reproduction=name,
+                    environments=dict(job.study.environments) if job.study else {})
     steps = [0 if c.method == "cv" else run_options["train"].get("steps", 0) * len(c.order) for c in pending]
     progress = GridProgress(pending, steps, disable=None if job.progress is None else not job.progress)
 
@@ -163,8 +197,8 @@ def _write_outputs(job: Reproduction, out: Path, results: list, extra: dict[str,
                    table_note: str = "") -> dict[str, Any]:
     """Tables, significance tests, plots and the reproduction JSON of ``results`` in ``out``
     (``table_note``, if any, opens ``table.md``)."""
-    agents = job.agents or default_agents(job.orders[0][0])
-    rows = summary.rows(results, agents)
+    agents = job_agents(job)
+    rows = summary.rows(results, agents, job.predictor)
     tests = summary.significance(results)
     data = {"rows": rows, "significance": tests, "profile": job.profile, "seeds": job.seeds, **extra,
             "cells_wall_s_sum": sum(c.wall_s for c in results),
@@ -175,11 +209,12 @@ def _write_outputs(job: Reproduction, out: Path, results: list, extra: dict[str,
     (out / "significance.md").write_text(tables.significance_markdown(tests))
     (out / "paper_comparison.md").write_text(paper.comparison_markdown(rows, agents))
     order = plots.figure_order(job.orders)
-    told = story.first_task_story(results, order)
+    first = [c for c in results if c.cell.predictor in (None, job.learned_predictors[0])]  # the story's predictor
+    told = story.first_task_story(first, order)
     (out / "story.md").write_text(story.story_markdown(told, order) + "\n" + story.reading(told, order) + "\n")
     data["story"] = {"order": list(order), "rows": told, "reading": story.reading(told, order)}
     plots.square_curve(results, str(out / "square_curve.png"))
-    plots.trajectories(results, str(out / "trajectories.png"))
+    plots.trajectories(first, str(out / "trajectories.png"))
     write_json(out / "reproduction.json", data)
     return data
 
@@ -204,6 +239,10 @@ def fingerprint(job: Reproduction, run_options: dict[str, Any]) -> dict[str, Any
     from scl_framework import __version__
 
     extra = {"precision": job.precision} if job.precision != "fp32" else {}  # fp32 stores from before it resume
+    if len(job.learned_predictors) > 1:  # cells name their predictor; the keys of a one-predictor store stay
+        extra["predictors"] = job.learned_predictors
+    if job.study is not None:
+        extra["study"] = job.study.fingerprint()
     return {"profile": job.profile, "predictor": job.predictor, "threads": job.threads,
             "run_options": run_options, "version": __version__, **extra}
 
@@ -213,10 +252,13 @@ def _start_study(hooks, job: Reproduction, store: CellStore, run_options: dict[s
     """The study's name and info: those of the interrupted run of this grid, continued, else new ones
     (a grown grid, e.g. more seeds, is a new reproduction with the new parameters)."""
     grid = json.loads(json.dumps({"seeds": job.seeds, "agents": job.agents, "methods": job.methods,
-                                  "orders": job.orders}))
+                                  "orders": job.orders,
+                                  **({"predictors": job.learned_predictors} if job.predictors else {})}))
     same = store.state.get("study_grid") == grid and store.state.get("study_name")
     name = store.state["study_name"] if same else f"{job.profile} reproduction {time.strftime('%Y-%m-%d %H:%M:%S')}"
     params = {"profile": job.profile, "seeds": job.seeds, "agents": job.agents, "predictor": job.predictor,
+              **({"predictors": ",".join(job.learned_predictors)} if job.predictors else {}),
+              **({"tasks_file": job.study.path} if job.study else {}),
               "methods": ",".join(job.methods), "orders": ";".join(",".join(o) for o in job.orders),
               "backend": job.backend, "workers": workers, "threads": job.threads,
               "device": job.device, "precision": job.precision,
@@ -235,8 +277,11 @@ def headline_metrics(rows: list[dict[str, Any]], dense: bool) -> dict[str, float
     MLflow UI, and ``forgotten_ade/scl`` the mean over the orders (tracking names allow no ``,`` or ``+``)."""
     metrics: dict[str, float] = {}
     by_method: dict[str, dict[str, list[float]]] = {}
+    several = len(tables.predictors_of(rows)) > 1
     for row in rows:
         method = row["method"].replace("+", " and ") + (f" n{row['agents']}" if dense else "")
+        if several and row["method"] != "cv":
+            method += f" {row['predictor']}"
         for key, value in row.items():
             if key.startswith(("forgotten_", "seq_end_")) and not key.endswith(("_std", "_ci")):
                 metrics[f"{key}/{method}/{row['order'].replace(',', '-')}"] = float(value)

@@ -84,10 +84,11 @@ class CellStore:
                   for metric, matrix in (("ade", cell_result.after_ade), ("fde", cell_result.after_fde))
                   for i, row in enumerate(matrix) for j, values in enumerate(row)}
         arrays |= {f"trajectory_{key}": values for key, values in cell_result.trajectories.items()}
+        arrays |= {f"tracks_{j}": values for j, values in enumerate(cell_result.val_tracks)}
         _write_atomic(stem.with_suffix(".npz"), lambda p: _savez(p, arrays))
         cell = cell_result.cell
         record = {"cell": {"order": list(cell.order), "method": cell.method, "seed": cell.seed,
-                           "agents": cell.agents},
+                           "agents": cell.agents, **({} if cell.predictor is None else {"predictor": cell.predictor})},
                   "tasks": len(cell_result.after_ade), "wall_s": cell_result.wall_s,
                   "result": cell_result.result}
         _write_atomic(stem.with_suffix(".json"), lambda p: p.write_text(json.dumps(record)))
@@ -108,11 +109,12 @@ class CellStore:
                          for metric in ("ade", "fde")}
                 trajectories = {name[len("trajectory_"):]: arrays[name] for name in arrays.files
                                 if name.startswith("trajectory_")}
+                tracks = [arrays[f"tracks_{j}"] for j in range(tasks)] if "tracks_0" in arrays.files else []
         except (OSError, KeyError, ValueError) as exc:
             raise UserError(f"{json_path}: unreadable finished cell ({exc}); delete it to run the cell again"
                             ) from None
         return CellResult(cell=cell, result=record["result"], after_ade=after["ade"], after_fde=after["fde"],
-                          wall_s=float(record["wall_s"]), trajectories=trajectories)
+                          wall_s=float(record["wall_s"]), trajectories=trajectories, val_tracks=tracks)
 
     def begin_session(self, started: float, cells_loaded: int) -> None:
         """Record a session that began at ``started`` (``time.perf_counter()``); every ``save`` and

@@ -39,7 +39,7 @@ import re
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Iterator, Mapping, Sequence
+from typing import Iterable, Iterator, Mapping, Sequence
 
 import numpy as np
 
@@ -299,3 +299,63 @@ def recorded_tasks(tracks: Sequence[str | Path], maps: Sequence[str | Path] | No
                 val_stride=stride,
             ))
     return tasks, stats
+
+
+ID_OFFSET = 1 << 32
+"""Added to the track ids of the k-th file of a multi-file stream, k times: two files' pedestrian 3
+are two tracks."""
+
+
+def back_to_back(parts: Sequence[Iterable[Frame]]) -> Iterator[Frame]:
+    """Several recordings' frames as one stream: each part after the first shifted (by whole steps)
+    to begin at least two steps after the previous one ended, so every track restarts between them
+    (the aggregator's ``time_gap``), and its ids offset by ``ID_OFFSET`` per part."""
+    end: float | None = None
+    for index, frames in enumerate(parts):
+        shift = None
+        for frame in frames:
+            if shift is None:
+                shift = 0.0 if end is None or frame.time >= end + 2 * DT - _EPS else \
+                    round((end + 2 * DT - frame.time) / DT) * DT
+            if index or shift:
+                frame = Frame(frame.time + shift, frame.ids + index * ID_OFFSET, frame.positions, frame.velocities,
+                              frame.occupancy)
+            end = frame.time
+            yield frame
+
+
+def recording_task(name: str, tracks: Sequence[str | Path], map_path: str | Path | None = None,
+                   columns: Mapping[str, str] | None = None, time_unit: str = "s",
+                   validation: Sequence[str | Path] = (), val_fraction: float = 0.2,
+                   val_stride: float | None = 1.0, key: str | None = None) -> TaskSpec:
+    """One task made of one or more recordings of one place (a study's recorded environment):
+    training on every file (played back to back), validation on the ``validation`` files, or,
+    without them, on the last ``val_fraction`` of each file's span. Files are read when the
+    frames are asked for (a cached task is never read)."""
+    if not 0 < val_fraction < 1:
+        raise UserError(f"validation fraction must be in (0, 1), got {val_fraction}")
+    stride = val_stride_steps(val_stride)
+
+    def read(paths: Sequence[str | Path]) -> list[Recording]:
+        occupancy = load_ros_map(map_path) if map_path else None
+        recordings = [read_tracks(path, columns, time_unit, occupancy) for path in paths]
+        for recording in recordings:
+            if not recording.frames:
+                raise DataError(f"{recording.path}: no usable rows")
+        return recordings
+
+    def cut(recording: Recording) -> float:
+        return recording.start + (1 - val_fraction) * (recording.end + DT - recording.start)
+
+    def train() -> Iterator[Frame]:
+        recordings = read(tracks)
+        if validation:
+            return back_to_back([r.frames for r in recordings])
+        return back_to_back([r.between(r.start, cut(r)) for r in recordings])
+
+    def held_out() -> Iterator[Frame]:
+        if validation:
+            return back_to_back([r.frames for r in read(validation)])
+        return back_to_back([r.between(cut(r), r.end + DT) for r in read(tracks)])
+
+    return TaskSpec(name=name, train_frames=train, val_frames=held_out, key=key, val_stride=stride)

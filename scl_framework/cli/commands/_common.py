@@ -51,12 +51,21 @@ def announce(args: argparse.Namespace, config: Any = None) -> str:
         from scl_framework.experiments.grid import METHODS, ORDERS
 
         methods = split_names(getattr(args, "methods", None)) or list(METHODS)
-        orders = [o for o in args.orders.split(";") if o.strip()] if getattr(args, "orders", None) else ORDERS
+        study = getattr(args, "tasks_file", None)
+        orders = [o for o in args.orders.split(";") if o.strip()] if getattr(args, "orders", None) else \
+            (None if study else ORDERS)  # None: the study file's, counted once it is read
         seeds = args.seeds if getattr(args, "seeds", None) is not None else (2 if args.quick else 5)
-        agents = f", {args.agents} agents" if getattr(args, "agents", None) else ""
-        agents += f", {args.device}" if getattr(args, "device", None) else ""
-        what = (f"{'quick' if args.quick else 'paper'} reproduction, {len(methods)} methods x {len(orders)} orders"
-                f" x {seeds} seeds = {len(methods) * len(orders) * seeds} cells{agents}, {args.backend} backend, "
+        predictors = split_names(getattr(args, "predictors", None)) or []
+        learned = len(predictors) if len(predictors) > 1 else 1
+        extra = f", {args.agents} agents" if getattr(args, "agents", None) else ""
+        extra += f", {args.device}" if getattr(args, "device", None) else ""
+        grid = f"{len(methods)} methods" + (f" x {learned} predictors" if learned > 1 else "")
+        if orders is None:
+            grid += f" x the orders of {study} x {seeds} seeds"
+        else:
+            cells = sum(learned if m != "cv" else 1 for m in methods) * len(orders) * seeds
+            grid += f" x {len(orders)} orders x {seeds} seeds = {cells} cells" + (f", study {study}" if study else "")
+        what = (f"{'quick' if args.quick else 'paper'} reproduction, {grid}{extra}, {args.backend} backend, "
                 f"out {args.out}/")
     line = f"{command}: {what}"
     print(line, flush=True)

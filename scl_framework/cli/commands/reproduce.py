@@ -23,6 +23,11 @@ def add_reproduce_args(parser, out: str = "reproduction", command: str = "reprod
     parser.add_argument("--orders", help="semicolon-separated task orders, e.g. 'square,obstacle,hall;"
                                          "hall,obstacle,square' (default: the paper's four)")
     parser.add_argument("--predictor", default="lstm_grid", help="the learned predictor (default lstm_grid)")
+    parser.add_argument("--predictors", help="comma-separated learned predictors, e.g. lstm,lstm_grid: the "
+                                             "predictor becomes an axis of the grid (overrides --predictor)")
+    if command == "reproduce":
+        parser.add_argument("--tasks-file", help="a study file (TOML): simulated and recorded environments by "
+                                                 "name, and their orders (docs/reproduction.md)")
     parser.add_argument("--backend", choices=BACKENDS, default="local", help="local process pool or Ray tasks")
     parser.add_argument("--address", help="Ray cluster address (ray backend; default: a local Ray instance)")
     parser.add_argument("--workers", type=int, help="cells at once (default: one per CPU core)")
@@ -41,11 +46,19 @@ def job_from_args(args):
     from scl_framework.experiments.grid import METHODS, ORDERS
     from scl_framework.experiments.reproduce import Reproduction
 
-    orders = [tuple(split_names(o)) for o in args.orders.split(";") if o.strip()] if args.orders else list(ORDERS)
+    study = None
+    if getattr(args, "tasks_file", None):
+        from scl_framework.experiments.study import default_orders, load_study
+
+        study = load_study(args.tasks_file)
+    orders = [tuple(split_names(o)) for o in args.orders.split(";") if o.strip()] if args.orders else \
+        (default_orders(study) if study else list(ORDERS))
+    predictors = split_names(args.predictors)
     return Reproduction(
         out=Path(args.out), profile="quick" if args.quick else "paper",
         seeds=args.seeds if args.seeds is not None else (2 if args.quick else 5), agents=args.agents,
         methods=split_names(args.methods) or list(METHODS), orders=orders, predictor=args.predictor,
+        predictors=predictors or None, study=study,
         backend=args.backend, address=args.address, workers=args.workers, threads=args.threads,
         device=args.device or "cpu", precision=args.precision or "fp32",
         plugin_options=plugin_options(args), fresh=args.fresh,
