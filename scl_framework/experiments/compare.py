@@ -3,7 +3,8 @@
 Runs are the sequences that ``scl run``, ``scl stream`` and the cells of
 ``scl reproduce`` logged (the tracking plugin tags them with strategy,
 predictor, seed and tasks and logs the summary metrics); reproduction parent
-runs have no strategy and are left out.
+runs have no strategy and are left out. :func:`group_runs` summarises them by
+a column (``--group-by predictor``): runs per group and the mean of each metric.
 """
 from __future__ import annotations
 
@@ -65,4 +66,42 @@ def format_runs(runs: list[dict[str, Any]]) -> str:
 
     table = [list(COLUMNS)] + [[text(c, r.get(c)) for c in COLUMNS] for r in runs]
     widths = [max(len(row[i]) for row in table) for i in range(len(COLUMNS))]
+    return "\n".join("  ".join(cell.ljust(w) for cell, w in zip(row, widths)).rstrip() for row in table)
+
+
+GROUP_COLUMNS = ("predictor", "strategy", "tasks", "experiment")
+METRIC_COLUMNS = ("forgotten_ade", "forgotten_fde", "seq_end_ade", "seq_end_fde")
+
+
+def group_runs(runs: list[dict[str, Any]], by: str) -> list[dict[str, Any]]:
+    """One row per value of ``by`` (a column of :data:`GROUP_COLUMNS`): ``runs`` and each metric's mean
+    over the runs that have it (None where none has), groups in order of first appearance."""
+    if by not in GROUP_COLUMNS:
+        raise UserError(f"--group-by: unknown column '{by}'; known: {', '.join(GROUP_COLUMNS)}")
+    groups: dict[Any, list[dict[str, Any]]] = {}
+    for run in runs:
+        groups.setdefault(run.get(by), []).append(run)
+    out = []
+    for value, members in groups.items():
+        row: dict[str, Any] = {by: value, "runs": len(members)}
+        for metric in METRIC_COLUMNS:
+            values = [r[metric] for r in members if isinstance(r.get(metric), float)]
+            row[metric] = sum(values) / len(values) if values else None
+        out.append(row)
+    return out
+
+
+def format_groups(groups: list[dict[str, Any]], by: str) -> str:
+    """An aligned text table of :func:`group_runs` (means in metres, 3 decimals)."""
+    if not groups:
+        return "no runs found"
+    columns = (by, "runs", *METRIC_COLUMNS)
+
+    def text(column: str, value: Any) -> str:
+        if not isinstance(value, float):
+            return "-" if value is None else str(value)
+        return f"{value:+.3f}" if column.startswith("forgotten") else f"{value:.3f}"
+
+    table = [list(columns)] + [[text(c, g.get(c)) for c in columns] for g in groups]
+    widths = [max(len(row[i]) for row in table) for i in range(len(columns))]
     return "\n".join("  ".join(cell.ljust(w) for cell, w in zip(row, widths)).rstrip() for row in table)
