@@ -44,3 +44,19 @@ def test_the_reading_says_so_when_the_story_does_not_hold():
     text = reading(first_task_story(cells, ORDER), ORDER)
     assert "did not bring every method below" in text and "Vanilla stayed above" in text
     assert "SCL did not forget less than Vanilla" in text and "1 seed per method" in text
+
+
+def test_the_story_table_shows_intervals_where_the_cells_hold_per_example_errors():
+    import numpy as np
+
+    tracks = np.repeat(np.arange(5), 4)
+    errors = [np.linspace(0.2, 0.6, 20) + k for k in range(3)]
+    full = CellResult(cell=Cell(ORDER, "vanilla", 0), wall_s=1.0, after_fde=[],
+                      result={"before_ade": [0.6, 0.5, 0.4], "ade": [[0.4, 0, 0], [0, 0, 0], [0.5, 0, 0]],
+                              "forgotten_ade": 0.1, "seq_end_ade": 0.4},
+                      after_ade=[[e for e in errors]] * 3, before_ade=list(errors), val_tracks=[tracks] * 3)
+    (row,) = first_task_story([full], ORDER)
+    low, high = row["learned_ci"]
+    assert low < errors[0].mean() < high and row["forgotten_ade_ci"] == [0.0, 0.0]
+    table = story_markdown([row], ORDER)
+    assert "[95 % interval" in table and f"0.400 [{low:.3f}, {high:.3f}]" in table

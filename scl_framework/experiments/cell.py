@@ -67,6 +67,9 @@ class CellResult:
     wall_s: float
     trajectories: dict[str, np.ndarray] = field(default_factory=dict)
     """For qualitative cells: ``past`` [K, T, 2], ``truth``/``pred``/``start`` [K, H, 2] on the first task."""
+    before_ade: list[np.ndarray] = field(default_factory=list)
+    """``before_ade[j]``: per-example ADE of the starting model on task j's validation set (the story's
+    pre-trained figure); empty for cells stored before it was kept."""
     val_tracks: list[np.ndarray] = field(default_factory=list)
     """``val_tracks[j]``: the track id of each window of task j's validation set (the clusters of the
     bootstrap and of the paired test); empty for cells stored before it was kept."""
@@ -143,6 +146,7 @@ def run_cell(cell: Cell, spec: CellSpec, index: int = 0, queue: Any = None) -> C
         cell=cell, result=result, wall_s=time.perf_counter() - started, trajectories=trajectories,
         after_ade=[[r.ade.numpy() for r in row] for row in outcome.after_task],
         after_fde=[[r.fde.numpy() for r in row] for row in outcome.after_task],
+        before_ade=[r.ade.numpy() for r in outcome.before],
         val_tracks=[outcome.validation[label].get(schema.META_AGENT).cpu().numpy().astype(np.int64)
                     for label in outcome.result["tasks"]],
     )

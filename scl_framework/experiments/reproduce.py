@@ -253,11 +253,12 @@ def _start_study(hooks, job: Reproduction, store: CellStore, run_options: dict[s
     (a grown grid, e.g. more seeds, is a new reproduction with the new parameters)."""
     grid = json.loads(json.dumps({"seeds": job.seeds, "agents": job.agents, "methods": job.methods,
                                   "orders": job.orders,
-                                  **({"predictors": job.learned_predictors} if job.predictors else {})}))
+                                  **({"predictors": job.learned_predictors}
+                                     if len(job.learned_predictors) > 1 else {})}))
     same = store.state.get("study_grid") == grid and store.state.get("study_name")
     name = store.state["study_name"] if same else f"{job.profile} reproduction {time.strftime('%Y-%m-%d %H:%M:%S')}"
     params = {"profile": job.profile, "seeds": job.seeds, "agents": job.agents, "predictor": job.predictor,
-              **({"predictors": ",".join(job.learned_predictors)} if job.predictors else {}),
+              **({"predictors": ",".join(job.learned_predictors)} if len(job.learned_predictors) > 1 else {}),
               **({"tasks_file": job.study.path} if job.study else {}),
               "methods": ",".join(job.methods), "orders": ";".join(",".join(o) for o in job.orders),
               "backend": job.backend, "workers": workers, "threads": job.threads,

@@ -85,6 +85,7 @@ class CellStore:
                   for i, row in enumerate(matrix) for j, values in enumerate(row)}
         arrays |= {f"trajectory_{key}": values for key, values in cell_result.trajectories.items()}
         arrays |= {f"tracks_{j}": values for j, values in enumerate(cell_result.val_tracks)}
+        arrays |= {f"before_ade_{j}": values for j, values in enumerate(cell_result.before_ade)}
         _write_atomic(stem.with_suffix(".npz"), lambda p: _savez(p, arrays))
         cell = cell_result.cell
         record = {"cell": {"order": list(cell.order), "method": cell.method, "seed": cell.seed,
@@ -110,11 +111,13 @@ class CellStore:
                 trajectories = {name[len("trajectory_"):]: arrays[name] for name in arrays.files
                                 if name.startswith("trajectory_")}
                 tracks = [arrays[f"tracks_{j}"] for j in range(tasks)] if "tracks_0" in arrays.files else []
+                before = [arrays[f"before_ade_{j}"] for j in range(tasks)] if "before_ade_0" in arrays.files else []
         except (OSError, KeyError, ValueError) as exc:
             raise UserError(f"{json_path}: unreadable finished cell ({exc}); delete it to run the cell again"
                             ) from None
         return CellResult(cell=cell, result=record["result"], after_ade=after["ade"], after_fde=after["fde"],
-                          wall_s=float(record["wall_s"]), trajectories=trajectories, val_tracks=tracks)
+                          wall_s=float(record["wall_s"]), trajectories=trajectories, val_tracks=tracks,
+                          before_ade=before)
 
     def begin_session(self, started: float, cells_loaded: int) -> None:
         """Record a session that began at ``started`` (``time.perf_counter()``); every ``save`` and

@@ -6,7 +6,8 @@ velocity's), then rises again while the later environments are learned —
 much for Vanilla, little for SCL. :func:`first_task_story` extracts, for every
 method of one order, the first task's error before learning (the pre-trained
 model), right after learning it and after the last task, beside the
-method's forgotten and sequence-end errors; :func:`story_markdown` prints
+method's forgotten and sequence-end errors, each with its 95 % interval
+(bootstrap over tracks and seeds, as the tables'); :func:`story_markdown` prints
 them and :func:`reading` says in words what they show, and where they do not
 show it.
 """
@@ -16,6 +17,8 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from scl_framework.experiments import summary
+from scl_framework.experiments.bootstrap import cluster_bootstrap_ci
 from scl_framework.experiments.cell import CellResult
 from scl_framework.experiments.grid import METHODS
 from scl_framework.experiments.tables import LABELS
@@ -32,26 +35,53 @@ def first_task_story(cells: Sequence[CellResult], order: Sequence[str]) -> list[
     story = []
     for method in known:
         results = [c.result for c in by_method[method]]
-        story.append({
+        row = {
             "method": method, "seeds": len(results),
             "pretrained": float(np.mean([r["before_ade"][0] for r in results])),
             "learned": float(np.mean([r["ade"][0][0] for r in results])),
             "end": float(np.mean([r["ade"][-1][0] for r in results])),
             "forgotten_ade": float(np.mean([r["forgotten_ade"] for r in results])),
             "seq_end_ade": float(np.mean([r["seq_end_ade"] for r in results])),
-        })
+        }
+        story.append(row | intervals(by_method[method]))
     return story
+
+
+def intervals(cells: Sequence[CellResult]) -> dict[str, list[float]]:
+    """``KEY_ci`` of the story's figures (95 %, bootstrap over the tracks and seeds, as the tables'),
+    for those whose per-example errors the cells hold (none for cells stored before they were kept)."""
+    if not all(c.after_ade for c in cells):
+        return {}
+    first = [summary.task_tracks(c, 0) for c in cells]
+    picks = {"learned": lambda c: c.after_ade[0][0], "end": lambda c: c.after_ade[-1][0]}
+    if all(c.before_ade for c in cells):
+        picks["pretrained"] = lambda c: c.before_ade[0]
+    out = {f"{key}_ci": list(cluster_bootstrap_ci([(pick(c), t) for c, t in zip(cells, first)]))
+           for key, pick in picks.items()}
+    out["forgotten_ade_ci"] = list(cluster_bootstrap_ci([summary.forgotten_with_tracks(c, "ade") for c in cells]))
+    out["seq_end_ade_ci"] = list(cluster_bootstrap_ci([summary.seq_end_with_tracks(c, "ade") for c in cells]))
+    return out
+
+
+def _figure(row: dict[str, Any], key: str, sign: bool = False) -> str:
+    fmt = "{:+.3f}" if sign else "{:.3f}"
+    interval = row.get(f"{key}_ci")
+    text = fmt.format(row[key])
+    return text if interval is None else f"{text} [{fmt.format(interval[0])}, {fmt.format(interval[1])}]"
 
 
 def story_markdown(story: Sequence[dict[str, Any]], order: Sequence[str]) -> str:
     """The story as a Markdown table (ADE in metres)."""
     first = order[0]
-    lines = [f"ADE (m) on {first} along {' → '.join(order)}, mean over seeds:", "",
+    intervals_shown = any(key.endswith("_ci") for row in story for key in row)
+    lines = [f"ADE (m) on {first} along {' → '.join(order)}, mean over seeds"
+             + (" [95 % interval, bootstrap over tracks and seeds]" if intervals_shown else "") + ":", "",
              f"| method | {first}: pre-trained | {first}: after learning it | {first}: after {order[-1]} "
              "| forgotten ADE | seq-end ADE |", "|---|---|---|---|---|---|"]
     for row in story:
-        lines.append(f"| {LABELS.get(row['method'], row['method'])} | {row['pretrained']:.3f} | {row['learned']:.3f} "
-                     f"| {row['end']:.3f} | {row['forgotten_ade']:+.3f} | {row['seq_end_ade']:.3f} |")
+        lines.append(f"| {LABELS.get(row['method'], row['method'])} | {_figure(row, 'pretrained')} | "
+                     f"{_figure(row, 'learned')} | {_figure(row, 'end')} | {_figure(row, 'forgotten_ade', True)} | "
+                     f"{_figure(row, 'seq_end_ade')} |")
     return "\n".join(lines) + "\n"
 
 

@@ -109,5 +109,5 @@ def validation_lines(result: dict[str, Any]) -> list[str]:
     small = [label for label, flag in zip(result["tasks"], result.get("small_validation", [])) if flag]
     if small:
         lines.append(f"warning: small validation set for {', '.join(small)} (fewer than 30 tracks or 100 windows):"
-                     " its errors are noisy; record longer or lower --val-stride")
+                     " its mean errors are noisy (more pedestrians or a longer held-out stream would help)")
     return lines
