@@ -96,7 +96,7 @@ def bad(tmp_path: Path, text: str) -> str:
 
 
 def test_bad_study_files_name_the_file_and_the_key(tmp_path):
-    (tmp_path / "a.csv").write_text("time,id,x,y\n0,1,0,0\n0.2,1,0.2,0\n")
+    (tmp_path / "a.csv").write_text("time,id,x,y\n" + "".join(f"{k * 0.2:.1f},1,{k * 0.2:.2f},0\n" for k in range(200)))
     assert "not valid TOML" in bad(tmp_path, "[environments.a\n")
     assert "environments:" in bad(tmp_path, "[study]\norders = []\n")
     assert "environments.a: give either env" in bad(tmp_path, '[environments.a]\nagents = 3\n')
@@ -117,3 +117,10 @@ def _write(path: Path, text: str) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(text)
     return path
+
+
+def test_a_recording_too_short_to_validate_on_is_refused(tmp_path):
+    rows = "".join(f"{k * 0.2:.1f},1,{k * 0.2:.2f},0\n" for k in range(100))  # 20 s: 4 s held out
+    (tmp_path / "short.csv").write_text("time,id,x,y\n" + rows)
+    assert "shorter than one 6 s example" in bad(tmp_path, '[environments.a]\ntracks = "short.csv"\n')
+    assert load_study(_write(tmp_path / "ok.toml", '[environments.a]\ntracks = "short.csv"\nval_fraction = 0.5\n'))

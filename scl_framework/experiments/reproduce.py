@@ -198,6 +198,11 @@ def _write_outputs(job: Reproduction, out: Path, results: list, extra: dict[str,
     """Tables, significance tests, plots and the reproduction JSON of ``results`` in ``out``
     (``table_note``, if any, opens ``table.md``)."""
     agents = job_agents(job)
+    untracked = sum(1 for c in results if not c.val_tracks)
+    if untracked:
+        print(f"note: {untracked} of {len(results)} cells were stored before track ids were kept: their windows "
+              "count as separate tracks (intervals too narrow, paired test per window); --fresh recomputes them",
+              file=sys.stderr)
     rows = summary.rows(results, agents, job.predictor)
     tests = summary.significance(results)
     data = {"rows": rows, "significance": tests, "profile": job.profile, "seeds": job.seeds, **extra,

@@ -24,6 +24,7 @@ from typing import Any, Sequence
 from scl_framework.core import registry
 from scl_framework.core.config import RunConfig
 from scl_framework.core.errors import UserError
+from scl_framework.core.frame import DT
 from scl_framework.sources.environment import build_environment
 from scl_framework.sources.recorded import TIME_UNITS, parse_columns, read_tracks, recording_task, val_stride_steps
 from scl_framework.sources.tasks import TaskSpec, simulated_tasks
@@ -122,9 +123,15 @@ def _recorded(path: Path, name: str, table: dict[str, Any]) -> StudyEnvironment:
         if map_path:
             from scl_framework.core.maps import load_ros_map
             occupancy = load_ros_map(map_path)
+        window = (RunConfig.t_tbptt + RunConfig.t_pred) * DT
         for file in (*tracks, *validation):
-            if not read_tracks(file, columns, time_unit, occupancy).frames:
+            recording = read_tracks(file, columns, time_unit, occupancy)
+            if not recording.frames:
                 raise UserError(f"{file}: no usable rows")
+            held_out = (recording.end + DT - recording.start) * (1 if validation else fraction)
+            if (file in validation or not validation) and held_out < window:
+                raise UserError(f"{file}: its validation part is {held_out:.1f} s, shorter than one {window:.0f} s "
+                                "example; give a longer recording, a larger val_fraction or validation files")
     except UserError as exc:
         raise _fail(path, where, str(exc)) from None
     except (OSError, ValueError) as exc:
