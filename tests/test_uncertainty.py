@@ -96,3 +96,29 @@ def test_several_predictors_are_an_axis_of_the_grid_and_a_column_of_the_tables()
     pairs = {(t["baseline"], t["predictor"]) for t in tests}
     assert pairs == {("vanilla", "lstm"), ("vanilla", "lstm_grid"), ("cv", "lstm"), ("cv", "lstm_grid")}
     assert "| Vanilla | lstm_grid |" in tables.significance_markdown(tests)
+
+
+def test_recorded_tracks_shared_by_the_seeds_are_not_new_evidence_in_every_seed():
+    rng = np.random.default_rng(3)
+    tracks = np.repeat(np.arange(8), 3)
+    errors = np.repeat(rng.uniform(0.2, 0.8, 8), 3)
+
+    def seeds(shared: bool) -> list[CellResult]:
+        out = []
+        for seed in (0, 1):
+            result = cell("vanilla", errors, tracks, seed=seed)
+            result.shared_tasks = [shared, shared]
+            out.append(result)
+        return out
+
+    (alone,) = summary.rows([cell("vanilla", errors, tracks)], 6)
+    (shared,) = summary.rows(seeds(True), 6)
+    (nested,) = summary.rows(seeds(False), 6)
+    assert shared["seq_end_ade_ci"] == pytest.approx(alone["seq_end_ade_ci"])  # the same 8 pedestrians
+    width = lambda row: row["seq_end_ade_ci"][1] - row["seq_end_ade_ci"][0]  # noqa: E731
+    assert width(nested) < width(shared)  # 16 pedestrians, if the seeds had their own
+    scl = [cell("scl", errors - 0.01 * np.arange(24) % 3, tracks, seed=s) for s in (0, 1)]
+    for c in scl:
+        c.shared_tasks = [True, True]
+    tests = summary.significance(scl + seeds(True))
+    assert {t["n_tracks"] for t in tests} == {8}

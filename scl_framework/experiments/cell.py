@@ -70,6 +70,9 @@ class CellResult:
     before_ade: list[np.ndarray] = field(default_factory=list)
     """``before_ade[j]``: per-example ADE of the starting model on task j's validation set (the story's
     pre-trained figure); empty for cells stored before it was kept."""
+    shared_tasks: list[bool] = field(default_factory=list)
+    """``shared_tasks[j]``: task j's data is the same for every seed (a study's recorded environment),
+    so its tracks are the same pedestrians in every seed's cell; empty: none is."""
     val_tracks: list[np.ndarray] = field(default_factory=list)
     """``val_tracks[j]``: the track id of each window of task j's validation set (the clusters of the
     bootstrap and of the paired test); empty for cells stored before it was kept."""
@@ -147,6 +150,7 @@ def run_cell(cell: Cell, spec: CellSpec, index: int = 0, queue: Any = None) -> C
         after_ade=[[r.ade.numpy() for r in row] for row in outcome.after_task],
         after_fde=[[r.fde.numpy() for r in row] for row in outcome.after_task],
         before_ade=[r.ade.numpy() for r in outcome.before],
+        shared_tasks=[spec.environments[name].recorded for name in cell.order] if spec.environments else [],
         val_tracks=[outcome.validation[label].get(schema.META_AGENT).cpu().numpy().astype(np.int64)
                     for label in outcome.result["tasks"]],
     )

@@ -6,7 +6,8 @@
   p-values are too small (duplicating every window makes them smaller still).
 - ``p_paired`` (the default reading): every method is evaluated on the same
   validation windows, so the comparison is paired. Per track (a pedestrian on
-  one seed's validation set) the mean error of each method; a two-sided
+  one seed's validation set; on every seed's, for recorded data the seeds
+  share) the mean error of each method; a two-sided
   Wilcoxon signed-rank test on the per-track differences; Holm's correction
   over the tests of each order (``p_paired_raw``: uncorrected). Tracks, not
   windows, are the samples: duplicating windows leaves it unchanged.

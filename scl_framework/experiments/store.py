@@ -91,6 +91,7 @@ class CellStore:
         record = {"cell": {"order": list(cell.order), "method": cell.method, "seed": cell.seed,
                            "agents": cell.agents, **({} if cell.predictor is None else {"predictor": cell.predictor})},
                   "tasks": len(cell_result.after_ade), "wall_s": cell_result.wall_s,
+                  **({"shared_tasks": cell_result.shared_tasks} if cell_result.shared_tasks else {}),
                   "result": cell_result.result}
         _write_atomic(stem.with_suffix(".json"), lambda p: p.write_text(json.dumps(record)))
         if self._started is not None:
@@ -117,7 +118,7 @@ class CellStore:
                             ) from None
         return CellResult(cell=cell, result=record["result"], after_ade=after["ade"], after_fde=after["fde"],
                           wall_s=float(record["wall_s"]), trajectories=trajectories, val_tracks=tracks,
-                          before_ade=before)
+                          before_ade=before, shared_tasks=list(record.get("shared_tasks", [])))
 
     def begin_session(self, started: float, cells_loaded: int) -> None:
         """Record a session that began at ``started`` (``time.perf_counter()``); every ``save`` and

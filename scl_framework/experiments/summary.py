@@ -6,7 +6,8 @@ has its own validation sets). Forgotten error: per example of each earlier
 task, its error after the last task minus its error right after that task.
 Every figure also gets a 95 % confidence interval (``_ci``) from a bootstrap
 over whole tracks and seeds (:mod:`scl_framework.experiments.bootstrap`): a
-track is one pedestrian on one task's validation set of one seed. The
+track is one pedestrian on one task's validation set of one seed (of every
+seed, for a recorded environment, whose data the seeds share). The
 significance tests compare, per order and environment, the errors after the
 last task of the reference method (``scl``) against each baseline of the same
 predictor: Mann-Whitney U on windows (the paper's) and a paired Wilcoxon test
@@ -36,12 +37,15 @@ def _errors(cell: CellResult, metric: str) -> list[list[np.ndarray]]:
 
 
 def task_tracks(cell: CellResult, task: int) -> np.ndarray:
-    """[n, 2] cluster keys (task, track id) of task ``task``'s validation windows; without stored track
-    ids (cells from before they were kept) every window is its own cluster."""
+    """[n, 3] track keys (seed, task, track id) of task ``task``'s validation windows: the seed is -1 where
+    the task's data is the same for every seed (recorded), so one pedestrian is one track across seeds;
+    without stored track ids (cells from before they were kept) every window is its own track."""
     n = len(cell.after_ade[-1][task]) if cell.after_ade else 0
     ids = cell.val_tracks[task] if len(cell.val_tracks) > task and len(cell.val_tracks[task]) == n else \
         -1 - np.arange(n)
-    return np.stack([np.full(n, task, np.int64), np.asarray(ids, np.int64)], 1)
+    shared = len(cell.shared_tasks) > task and cell.shared_tasks[task]
+    return np.stack([np.full(n, -1 if shared else cell.cell.seed, np.int64), np.full(n, task, np.int64),
+                     np.asarray(ids, np.int64)], 1)
 
 
 def forgotten_examples(cell: CellResult, metric: str) -> np.ndarray:
@@ -50,12 +54,12 @@ def forgotten_examples(cell: CellResult, metric: str) -> np.ndarray:
 
 
 def forgotten_with_tracks(cell: CellResult, metric: str) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`forgotten_examples` and each example's (task, track) key."""
+    """:func:`forgotten_examples` and each example's track key (:func:`task_tracks`)."""
     after = _errors(cell, metric)
     last = len(after) - 1
     parts = [after[last][j] - after[j][j] for j in range(last)]
     if not parts:
-        return np.zeros(0), np.zeros((0, 2), np.int64)
+        return np.zeros(0), np.zeros((0, 3), np.int64)
     return np.concatenate(parts), np.concatenate([task_tracks(cell, j) for j in range(last)])
 
 
@@ -65,7 +69,7 @@ def seq_end_examples(cell: CellResult, metric: str) -> np.ndarray:
 
 
 def seq_end_with_tracks(cell: CellResult, metric: str) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`seq_end_examples` and each example's (task, track) key."""
+    """:func:`seq_end_examples` and each example's track key (:func:`task_tracks`)."""
     last = _errors(cell, metric)[-1]
     return np.concatenate(last), np.concatenate([task_tracks(cell, j) for j in range(len(last))])
 
@@ -108,11 +112,9 @@ def rows(cells: Sequence[CellResult], default_agents: int | None, predictor: str
 
 
 def _last_task(cells: Sequence[CellResult], task: int, metric: str) -> tuple[np.ndarray, np.ndarray]:
-    """Errors on task ``task`` after the last task, pooled over seeds, and their (seed, track) keys."""
+    """Errors on task ``task`` after the last task, pooled over seeds, and their track keys."""
     values = [_errors(c, metric)[-1][task] for c in cells]
-    keys = [np.stack([np.full(len(v), c.cell.seed, np.int64), task_tracks(c, task)[:, 1]], 1)
-            for c, v in zip(cells, values)]
-    return np.concatenate(values), np.concatenate(keys)
+    return np.concatenate(values), np.concatenate([task_tracks(c, task) for c in cells])
 
 
 def significance(cells: Sequence[CellResult], reference: str = REFERENCE_METHOD) -> list[dict[str, Any]]:
