@@ -9,6 +9,9 @@ in ``OUT/cells/`` and a re-run with the same ``--out`` resumes (see
 :mod:`scl_framework.experiments.store`); the aggregated examples are cached
 there until the reproduction is complete, so each (environment, seed) is
 simulated and aggregated once per predictor, not once per method and order.
+The orders name registered environments, or those of a study file
+(``--tasks-file``, :mod:`scl_framework.experiments.study`: simulated and
+recorded); with ``--predictors`` the learned predictor is an axis of the grid.
 """
 from __future__ import annotations
 
