@@ -26,7 +26,10 @@ Tasks: each file is one task, or ``task_length`` cuts a file into
 ``round(span / task_length)`` consecutive tasks of that many seconds (the last
 one takes the rest, so no short remainder is left over). Within a task, the last ``val_fraction`` of its
 time span is held out as the validation stream (split by time: validation
-examples never overlap training windows).
+examples never overlap training windows). The held-out segment yields a window
+starting every ``val_stride`` seconds of each track (default 1 s), all of them
+kept: recorded data is finite, and non-overlapping windows alone left a 90 s
+recording with 5-9 validation windows per task.
 """
 from __future__ import annotations
 
@@ -36,7 +39,7 @@ import re
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Iterator, Mapping, Sequence
+from typing import Iterable, Iterator, Mapping, Sequence
 
 import numpy as np
 
@@ -245,14 +248,26 @@ def _label(path: Path) -> str:
     return re.sub(r"[^A-Za-z0-9_.-]", "_", stem) or "tracks"
 
 
+def val_stride_steps(val_stride: float | None) -> int | None:
+    """``val_stride`` seconds between validation window starts -> grid steps (None: non-overlapping)."""
+    if val_stride is None:
+        return None
+    if not (math.isfinite(val_stride) and val_stride > 0):
+        raise UserError(f"validation stride must be a positive number of seconds, got {val_stride}")
+    return max(1, round(val_stride / DT))
+
+
 def recorded_tasks(tracks: Sequence[str | Path], maps: Sequence[str | Path] | None = None,
                    columns: Mapping[str, str] | None = None, time_unit: str = "s",
-                   task_length: float | None = None, val_fraction: float = 0.2
+                   task_length: float | None = None, val_fraction: float = 0.2, val_stride: float | None = 1.0
                    ) -> tuple[list[TaskSpec], dict[str, dict[str, int]]]:
     """Tasks from tracker files (see module docstring); also returns each file's ingestion counts.
 
-    ``maps``: one ROS map per file, or one for all files, or none (an empty grid).
+    ``maps``: one ROS map per file, or one for all files, or none (an empty grid). ``val_stride``:
+    seconds between the starts of a track's validation windows (default 1 s; None: non-overlapping
+    windows, drawn down to ``RunConfig.val_size``).
     """
+    stride = val_stride_steps(val_stride)
     if not tracks:
         raise UserError("--tracks: at least one file is needed")
     maps = list(maps or [])
@@ -281,5 +296,66 @@ def recorded_tasks(tracks: Sequence[str | Path], maps: Sequence[str | Path] | No
                 name=name,
                 train_frames=lambda r=recording, a=start, b=cut: r.between(a, b),
                 val_frames=lambda r=recording, a=cut, b=stop: r.between(a, b),
+                val_stride=stride,
             ))
     return tasks, stats
+
+
+ID_OFFSET = 1 << 32
+"""Added to the track ids of the k-th file of a multi-file stream, k times: two files' pedestrian 3
+are two tracks."""
+
+
+def back_to_back(parts: Sequence[Iterable[Frame]]) -> Iterator[Frame]:
+    """Several recordings' frames as one stream: each part after the first shifted (by whole steps)
+    to begin at least two steps after the previous one ended, so every track restarts between them
+    (the aggregator's ``time_gap``), and its ids offset by ``ID_OFFSET`` per part."""
+    end: float | None = None
+    for index, frames in enumerate(parts):
+        shift = None
+        for frame in frames:
+            if shift is None:
+                shift = 0.0 if end is None or frame.time >= end + 2 * DT - _EPS else \
+                    round((end + 2 * DT - frame.time) / DT) * DT
+            if index or shift:
+                frame = Frame(frame.time + shift, frame.ids + index * ID_OFFSET, frame.positions, frame.velocities,
+                              frame.occupancy)
+            end = frame.time
+            yield frame
+
+
+def recording_task(name: str, tracks: Sequence[str | Path], map_path: str | Path | None = None,
+                   columns: Mapping[str, str] | None = None, time_unit: str = "s",
+                   validation: Sequence[str | Path] = (), val_fraction: float = 0.2,
+                   val_stride: float | None = 1.0, key: str | None = None) -> TaskSpec:
+    """One task made of one or more recordings of one place (a study's recorded environment):
+    training on every file (played back to back), validation on the ``validation`` files, or,
+    without them, on the last ``val_fraction`` of each file's span. Files are read when the
+    frames are asked for (a cached task is never read)."""
+    if not 0 < val_fraction < 1:
+        raise UserError(f"validation fraction must be in (0, 1), got {val_fraction}")
+    stride = val_stride_steps(val_stride)
+
+    def read(paths: Sequence[str | Path]) -> list[Recording]:
+        occupancy = load_ros_map(map_path) if map_path else None
+        recordings = [read_tracks(path, columns, time_unit, occupancy) for path in paths]
+        for recording in recordings:
+            if not recording.frames:
+                raise DataError(f"{recording.path}: no usable rows")
+        return recordings
+
+    def cut(recording: Recording) -> float:
+        return recording.start + (1 - val_fraction) * (recording.end + DT - recording.start)
+
+    def train() -> Iterator[Frame]:
+        recordings = read(tracks)
+        if validation:
+            return back_to_back([r.frames for r in recordings])
+        return back_to_back([r.between(r.start, cut(r)) for r in recordings])
+
+    def held_out() -> Iterator[Frame]:
+        if validation:
+            return back_to_back([r.frames for r in read(validation)])
+        return back_to_back([r.between(cut(r), r.end + DT) for r in read(tracks)])
+
+    return TaskSpec(name=name, train_frames=train, val_frames=held_out, key=key, val_stride=stride)
