@@ -28,13 +28,14 @@ def perturbed(model):
     return model
 
 
-def test_output_shape_and_fresh_model_is_constant_velocity():
+def test_output_shape_and_fresh_model_is_about_constant_velocity():
     torch.manual_seed(0)
     model = LSTMGrid(None, **SMALL)
     td = batch()
     pred = model(td.clone()).get(("pred", "vel"))
     assert pred.shape == (3, 5, 15, 2)
-    assert torch.allclose(pred, ConstantVelocity()(td.clone()).get(("pred", "vel")), atol=1e-6)
+    offset = (pred - ConstantVelocity()(td.clone()).get(("pred", "vel"))).abs().max()
+    assert 0 < offset < 0.01  # m/s: a small live last layer, not a zero one (docs/pretraining.md)
     assert model.trainable and all(not p.requires_grad for p in model.encoder.parameters())
     assert not any(name.startswith("encoder") for name in model.state_dict())
 
