@@ -14,7 +14,7 @@ from scl_framework.experiments.reproduce import reproduce
 
 from _experiments_tiny import TINY
 
-ARGS = ["reproduce", "--quick", "--predictors", "lstm,lstm_grid", "--methods", "cv,vanilla,scl",
+ARGS = ["reproduce", "--quick", "--predictors", "lstm_grid,attention", "--methods", "cv,vanilla,scl",
         "--orders", "synthetic,synthetic", "--seeds", "1"]
 
 
@@ -28,20 +28,20 @@ def test_one_table_with_both_predictors_resumes_and_groups_in_compare(tmp_path, 
     out = tmp_path / "repro"
     data = reproduce(job(out, tracking_uri))
     assert sorted((r["method"], r["predictor"]) for r in data["rows"]) == [
-        ("cv", "cv"), ("scl", "lstm"), ("scl", "lstm_grid"), ("vanilla", "lstm"), ("vanilla", "lstm_grid")]
+        ("cv", "cv"), ("scl", "attention"), ("scl", "lstm_grid"), ("vanilla", "attention"), ("vanilla", "lstm_grid")]
     table = (out / "table.md").read_text()
-    assert table.startswith("| Method | Predictor |") and "| lstm_grid |" in table and "| lstm |" in table
-    assert {t.get("predictor") for t in data["significance"]} == {"lstm", "lstm_grid"}
+    assert table.startswith("| Method | Predictor |") and "| lstm_grid |" in table and "| attention |" in table
+    assert {t.get("predictor") for t in data["significance"]} == {"attention", "lstm_grid"}
     assert "| Predictor |" in (out / "significance.md").read_text()
     assert all(len(r["seq_end_ade_ci"]) == 2 for r in data["rows"])
     again = reproduce(job(out, tracking_uri))  # every cell finished: resumed, none run again
     assert json.loads(json.dumps(again["rows"])) == json.loads(json.dumps(data["rows"]))
     assert "resuming: 5 of 5 cells" in capsys.readouterr().err
     runs = list_runs(tracking_uri)
-    assert sorted(r["predictor"] for r in runs) == ["cv", "lstm", "lstm", "lstm_grid", "lstm_grid"]
+    assert sorted(r["predictor"] for r in runs) == ["attention", "attention", "cv", "lstm_grid", "lstm_grid"]
     assert len({r["parent_run_id"] for r in runs}) == 1 and runs[0]["parent_run_id"]
     groups = {g["predictor"]: g for g in group_runs(runs, "predictor")}
-    assert groups["lstm"]["runs"] == 2 and groups["cv"]["runs"] == 1
+    assert groups["attention"]["runs"] == 2 and groups["cv"]["runs"] == 1
     assert main(["compare", "--tracking-uri", tracking_uri, "--group-by", "predictor"]) == 0
     printed = capsys.readouterr().out.splitlines()
     assert printed[0].split()[:2] == ["predictor", "runs"] and len(printed) == 4
@@ -51,4 +51,4 @@ def test_predictors_named_twice_is_a_one_line_error(tmp_path):
     from scl_framework.core.errors import UserError
 
     with pytest.raises(UserError, match="named twice"):
-        reproduce(dataclasses.replace(job(tmp_path, "sqlite:///x.db"), predictors=["lstm", "lstm"]))
+        reproduce(dataclasses.replace(job(tmp_path, "sqlite:///x.db"), predictors=["attention", "attention"]))
