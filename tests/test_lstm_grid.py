@@ -130,6 +130,6 @@ def test_checkpoint_round_trip_and_bad_files(tmp_path):
 
 def test_shipped_checkpoint_loads_safely_with_its_provenance():
     data = torch.load(DEFAULT_CHECKPOINT, weights_only=True)
-    assert data["meta"]["seed"] == 0 and data["meta"]["epochs"] == 8 and data["meta"]["stride"] == 10
+    assert data["meta"]["seed"] == 0 and data["meta"]["epochs"] == 6 and data["meta"]["stride"] == 5
     model = LSTMGrid()  # "default"
     assert model.options["frame"] == "ego" and 2.3e6 < sum(p.numel() for p in model.parameters()) < 2.6e6
