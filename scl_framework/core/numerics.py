@@ -1,7 +1,8 @@
 """How a process computes: subnormal floats flushed to zero, the device, the precision.
 
-Subnormal floats: the shipped ``lstm_grid`` checkpoint is mostly subnormal
-floats (weights decayed towards zero in pre-training); on x86 an operation with
+Subnormal floats: the previously shipped ``lstm_grid`` checkpoint was mostly
+subnormal floats (weights decayed towards zero in pre-training), and weights that
+decay in training can become subnormal again; on x86 an operation with
 a subnormal operand or result takes a microcode slow path, which made the first
 task's steps and evaluations many times slower than the later ones (figures in
 docs/performance.md). Flushed to zero (FTZ) and read as zero (DAZ), a subnormal

@@ -35,7 +35,7 @@ every set. All the sets of one evaluation are joined into big batches and run
 under ``torch.inference_mode``; :attr:`Trainer.eval_s` counts the seconds.
 
 Adaptation and evaluation flush subnormal floats to zero in the thread they run
-in, and put the thread's flag back afterwards (the shipped checkpoint is mostly
+in, and put the thread's flag back afterwards (the previous shipped checkpoint was mostly
 subnormals, which x86 computes on a slow path; docs/performance.md).
 
 Precision: with ``precision="bf16"`` the forward passes (the loss function in

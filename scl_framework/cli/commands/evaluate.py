@@ -49,7 +49,7 @@ def register(subparsers) -> None:
 def run(args) -> int:
     from scl_framework.core.numerics import subnormals_flushed
 
-    with subnormals_flushed():  # the shipped weights are mostly subnormal floats
+    with subnormals_flushed():  # a weight that decayed to a subnormal float is a slow path on x86
         return _run(args)
 
 
