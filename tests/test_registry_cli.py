@@ -20,9 +20,10 @@ SCL = [sys.executable, "-m", "scl_framework.cli.main"]
 def test_list_json_shows_the_built_ins(capsys):
     assert main(["list", "--json"]) == 0
     found = json.loads(capsys.readouterr().out)
-    assert set(found) == {"strategies", "predictors", "environments", "plugins"}
+    assert set(found) == {"strategies", "predictors", "environments", "plugins", "detectors"}
     assert "vanilla" in found["strategies"] and "cv" in found["predictors"]
     assert "synthetic" in found["environments"] and {"mlflow", "progress"} <= set(found["plugins"])
+    assert {"fixed", "error-drift", "map-change"} <= set(found["detectors"])
 
 
 def test_unknown_names_list_the_known_ones():

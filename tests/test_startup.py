@@ -47,7 +47,7 @@ def test_scl_list_reads_names_without_importing_what_they_name():
     found = imported_after("from scl_framework.cli.main import main\nmain(['list', '--json'])")
     assert found["heavy"] == [] and found["built_ins"] == []
     listed = json.loads(found["out"])
-    assert list(listed) == ["strategies", "predictors", "environments", "plugins"]
+    assert list(listed) == ["strategies", "predictors", "environments", "plugins", "detectors"]
     # the same names, in the same order, as loading every entry point gives
     assert listed == {kind: sorted(registry._discover(kind)) for kind in registry.GROUPS}
 

@@ -25,9 +25,11 @@ GROUPS = {
     "predictors": "scl_framework.predictors",
     "environments": "scl_framework.environments",
     "plugins": "scl_framework.plugins",
+    "detectors": "scl_framework.detectors",
 }
 _SINGULAR = {"strategies": "strategy", "predictors": "predictor",
-             "environments": "environment", "plugins": "plugin"}
+             "environments": "environment", "plugins": "plugin",
+            "detectors": "boundary detector"}
 
 
 @lru_cache(maxsize=None)

@@ -1,0 +1,88 @@
+"""``error-drift``: a boundary when the live prediction error of the current model drifts upwards.
+
+The error of each prediction is known t_pred (3 s) after it was made, in
+hindsight, exactly like the training targets; the driver hands the detector the
+mean of the errors that became known in each window (0.2 s). A new environment
+shows as a *rise* of that error: the model was adapted to the old one. A fall
+(the model just adapted, or an easier stretch) is never a boundary.
+
+The change detector is river's (``river==0.26.1``): ``ADWIN`` (default) or
+``PageHinkley`` with ``mode="up"``, fed with block means of ``block_s`` seconds
+(consecutive windows share pedestrians and overlap in time, so single windows
+are far from independent, as both tests assume). An ADWIN change counts as a
+boundary only when the recent mean is at least ``min_rise`` (relative) above
+the mean before the change. River is imported when the detector is built, not
+when the plugin is discovered (``import river.drift`` takes ~1.5 s: it pulls
+scikit-learn). The defaults were chosen by measurement (docs/boundaries.md).
+"""
+from __future__ import annotations
+
+import math
+import pickle
+from typing import Any
+
+from scl_framework.learning.boundary import Observation
+
+METHODS = ("adwin", "page-hinkley")
+
+
+class ErrorDrift:
+    """Upward drift of the live prediction error (see module docstring)."""
+
+    def __init__(self, method: str = "adwin", delta: float = 0.002, block_s: float = 1.0,
+                 min_rise: float = 0.2, threshold: float = 5.0, grace_blocks: int = 5) -> None:
+        """``delta``: ADWIN's confidence (smaller: fewer false alarms, later detections), or
+        PageHinkley's tolerated drift per block (metres); ``threshold``: PageHinkley's alarm level
+        (metres, summed over blocks); ``min_rise``: how much higher (relative) the recent mean
+        must be for an ADWIN change to count; ``grace_blocks``: blocks of a task before any alarm."""
+        if method not in METHODS:
+            raise ValueError(f"method must be one of {', '.join(METHODS)}, got '{method}'")
+        if not block_s > 0:
+            raise ValueError(f"block_s must be positive, got {block_s}")
+        self.method, self.delta, self.block_s = method, float(delta), float(block_s)
+        self.min_rise, self.threshold, self.grace_blocks = float(min_rise), float(threshold), int(grace_blocks)
+        self._sum, self._count, self._block_start = 0.0, 0, None
+        self._blocks = 0
+        self._detector = self._new()
+
+    def _new(self) -> Any:
+        from river import drift  # lazily: see module docstring
+
+        if self.method == "adwin":
+            return drift.ADWIN(delta=self.delta, grace_period=self.grace_blocks, min_window_length=2, clock=1)
+        return drift.PageHinkley(min_instances=self.grace_blocks, delta=self.delta, threshold=self.threshold,
+                                 mode="up")
+
+    def observe(self, observation: Observation) -> bool:
+        if self._block_start is None:
+            self._block_start = observation.time
+        if observation.n_errors and math.isfinite(observation.error):
+            self._sum += observation.error * observation.n_errors
+            self._count += observation.n_errors
+        if observation.time - self._block_start < self.block_s - 1e-9:
+            return False
+        mean = self._sum / self._count if self._count else math.nan
+        self._sum, self._count, self._block_start = 0.0, 0, observation.time + 1e-9
+        if not math.isfinite(mean):
+            return False
+        before = self._detector.estimation if self.method == "adwin" else None
+        self._detector.update(mean)
+        self._blocks += 1
+        if not self._detector.drift_detected or self._blocks <= self.grace_blocks:
+            return False
+        if self.method == "adwin":
+            return self._detector.estimation >= (1 + self.min_rise) * before
+        return True
+
+    def reset(self) -> None:
+        self._sum, self._count, self._block_start, self._blocks = 0.0, 0, None, 0
+        self._detector = self._new()
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"detector": pickle.dumps(self._detector), "sum": self._sum, "count": self._count,
+                "block_start": self._block_start, "blocks": self._blocks}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self._detector = pickle.loads(state["detector"])
+        self._sum, self._count = state["sum"], state["count"]
+        self._block_start, self._blocks = state["block_start"], state["blocks"]
