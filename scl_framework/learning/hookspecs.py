@@ -35,6 +35,21 @@ Order of calls in one run::
         scl_log_metrics                        (any time: metrics for trackers)
     scl_run_end                                (-> fields for the run result), or scl_run_failed
 
+Task-free (``scl stream --boundaries DETECTOR``, the live learner): the stream is
+played window by window; each window's signal goes to the boundary detector and
+then to ``scl_boundary_signal``. Within a task the learner may adapt on the
+task's examples so far without consolidating (``adapt_every``): such an
+adaptation runs the training loop above (``scl_train_data`` ... ``scl_after_epoch``)
+and ends with ``scl_interim_adaptation`` instead of ``scl_after_task``,
+``scl_evaluation`` and ``scl_task_end``; ``scl_before_task`` comes once, before
+the task's first adaptation. Only a boundary (the detector's, or the stream's
+end) consolidates::
+
+    for each window:
+        scl_boundary_signal                    (the detector's signal and decision)
+        every adapt_every s inside a task:     scl_before_task (the task's first), training, scl_interim_adaptation
+        at a boundary:                         [scl_before_task], training, scl_after_task, scl_task_end
+
 A reproduction groups its runs into a study: ``scl_study_start`` (-> study
 info, handed to every run of the study as ``parent``), then the runs, then
 ``scl_study_end`` or ``scl_study_failed``. ``scl_report_lines`` gives the
@@ -156,6 +171,21 @@ def scl_after_task(task: "TaskInfo", model: torch.nn.Module, task_data: TensorDi
                    loss_fn: LossFn) -> None:
     """Adaptation to ``task`` ended: the task boundary, where strategies consolidate
     (EWC importances and anchors, SI importances, coreset and episodic-memory updates)."""
+
+
+@hookspec
+def scl_interim_adaptation(task: "TaskInfo", model: torch.nn.Module, task_data: TensorDictBase) -> None:
+    """An adaptation inside ``task`` ended on its examples so far (``task_data``), and the task
+    goes on: adapt without consolidating. Strategies keep their anchors, importances and memories
+    as they were; they consolidate in :func:`scl_after_task`, at the boundary, once per task."""
+
+
+@hookspec
+def scl_boundary_signal(time: float, signal: Mapping[str, float], boundary: bool) -> None:
+    """One window of a task-free stream: ``signal`` is what the boundary detector saw at stream
+    second ``time`` (``error``: the live prediction error known then, NaN where none;
+    ``map_change``; ``task_time``), ``boundary`` whether the current task ends here. Trackers log
+    it as step metrics (step = the window's index, ``round(time / 0.2)``)."""
 
 
 @hookspec

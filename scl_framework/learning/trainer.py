@@ -97,20 +97,29 @@ class Trainer:
         return torch.cat([task_data] + [d.select(*keys) for d in extra], 0)
 
     def adapt(self, task: TaskInfo, task_data: TensorDictBase,
-              validation: Mapping[str, TensorDictBase] | None = None) -> dict[str, EvalResult]:
+              validation: Mapping[str, TensorDictBase] | None = None, *,
+              starts_task: bool = True, consolidate: bool = True) -> dict[str, EvalResult]:
         """Learn one task for ``task.steps`` optimiser steps over its training set.
 
         Returns the errors on every validation set after the task (empty without validation).
         Subnormal floats are flushed to zero meanwhile, in the calling thread
         (:func:`scl_framework.core.numerics.subnormals_flushed`).
+
+        A task-free driver may adapt several times within one task, on the task's examples so
+        far: ``starts_task=False`` for every adaptation but the task's first (no
+        ``scl_before_task``), and ``consolidate=False`` for every one but the one at the task's
+        boundary, which then ends with ``scl_interim_adaptation`` instead of ``scl_after_task``,
+        the evaluation and ``scl_task_end`` (nothing is consolidated, the task goes on).
         """
         with numerics.subnormals_flushed():
-            return self._adapt(task, task_data, validation)
+            return self._adapt(task, task_data, validation, starts_task, consolidate)
 
     def _adapt(self, task: TaskInfo, task_data: TensorDictBase,
-               validation: Mapping[str, TensorDictBase] | None) -> dict[str, EvalResult]:
+               validation: Mapping[str, TensorDictBase] | None, starts_task: bool = True,
+               consolidate: bool = True) -> dict[str, EvalResult]:
         hooks, model, cfg = self.hooks, self.model, self.config
-        hooks.scl_before_task(task=task, model=model, task_data=task_data)
+        if starts_task:
+            hooks.scl_before_task(task=task, model=model, task_data=task_data)
         trainable = [p for p in model.parameters() if p.requires_grad]
         data = self.training_set(task, task_data)
         self._replaces_gradients = bool(hooks.scl_before_step.get_hookimpls())
@@ -133,6 +142,9 @@ class Trainer:
                 hooks.scl_after_epoch(task=task, epoch=epoch)
                 self._keep_good(trainable, optimizer, task)
                 epoch += 1
+        if not consolidate:
+            hooks.scl_interim_adaptation(task=task, model=model, task_data=task_data)
+            return {}
         hooks.scl_after_task(task=task, model=model, task_data=task_data, loss_fn=self.loss_fn)
         results = self._evaluate(task, validation) if validation else {}
         hooks.scl_task_end(task=task, results=results)
