@@ -19,6 +19,7 @@ from scl_framework.core.config import RunConfig
 from scl_framework.pipeline.example_cache import ExampleCache
 from scl_framework.learning.hookspecs import hookimpl
 from scl_framework.learning.metrics import sequence_summary
+from scl_framework.learning.transfer import transfer
 from scl_framework.core.types import EvalResult, TaskInfo
 from scl_framework.drivers.session import Session, fingerprint
 from scl_framework.sources.tasks import TaskSpec, simulated_tasks, stream_seed, task_labels
@@ -164,6 +165,8 @@ def _run_sequence(config: RunConfig, tasks: Sequence[TaskSpec] | None, run_name:
             **sequence_summary(after_task),
             "before_ade": [float(r.ade.mean()) for r in before],
             "before_fde": [float(r.fde.mean()) for r in before],
+            **transfer([[float(r.ade.mean()) for r in row] for row in after_task],
+                       [float(r.ade.mean()) for r in before]),
             "n_train": n_train,
             "n_val": [len(validation[label]) for label in labels],
             "timing": {"adapt_s": adapt_s, "task_s": config.task_length, "eval_s": trainer.eval_s,
