@@ -6,12 +6,18 @@ mean of the errors that became known in each window (0.2 s). A new environment
 shows as a *rise* of that error: the model was adapted to the old one. A fall
 (the model just adapted, or an easier stretch) is never a boundary.
 
-The change detector is river's (``river==0.26.1``): ``ADWIN`` (default) or
-``PageHinkley`` with ``mode="up"``, fed with block means of ``block_s`` seconds
-(consecutive windows share pedestrians and overlap in time, so single windows
-are far from independent, as both tests assume). An ADWIN change counts as a
-boundary only when the recent mean is at least ``min_rise`` (relative) above
-the mean before the change. River is imported when the detector is built, not
+The change detector is river's (``river==0.26.1``): ``PageHinkley`` with
+``mode="up"`` (default) or ``ADWIN``, fed with block means of ``block_s``
+seconds (consecutive windows share pedestrians and overlap in time, so single
+windows are far from independent, as both tests assume). Page-Hinkley sums
+each block's excess over the task's running mean less ``delta`` (metres) and
+raises an alarm when the sum exceeds ``threshold`` (metres): a sustained rise
+of r metres is found after about ``threshold / (r - delta)`` blocks. An ADWIN
+change counts as a boundary only when the mean of the window it keeps is at
+least ``min_rise`` (relative) above the mean of the part it drops. ADWIN's
+bound assumes values in [0, 1] and is conservative: on the measured error
+signals it found boundaries tens of seconds late or not at all, hence the
+default (docs/boundaries.md). River is imported when the detector is built, not
 when the plugin is discovered (``import river.drift`` takes ~1.5 s: it pulls
 scikit-learn). The defaults were chosen by measurement (docs/boundaries.md).
 """
@@ -29,11 +35,11 @@ METHODS = ("adwin", "page-hinkley")
 class ErrorDrift:
     """Upward drift of the live prediction error (see module docstring)."""
 
-    def __init__(self, method: str = "adwin", delta: float = 0.002, block_s: float = 1.0,
-                 min_rise: float = 0.2, threshold: float = 5.0, grace_blocks: int = 5) -> None:
-        """``delta``: ADWIN's confidence (smaller: fewer false alarms, later detections), or
-        PageHinkley's tolerated drift per block (metres); ``threshold``: PageHinkley's alarm level
-        (metres, summed over blocks); ``min_rise``: how much higher (relative) the recent mean
+    def __init__(self, method: str = "page-hinkley", delta: float = 0.1, block_s: float = 1.0,
+                 min_rise: float = 0.2, threshold: float = 2.0, grace_blocks: int = 5) -> None:
+        """``delta``: PageHinkley's tolerated rise per block (metres), or ADWIN's confidence
+        (smaller: fewer false alarms, later detections; ADWIN's default is 0.002); ``threshold``:
+        PageHinkley's alarm level (metres, summed over blocks); ``min_rise``: how much higher (relative) the recent mean
         must be for an ADWIN change to count; ``grace_blocks``: blocks of a task before any alarm."""
         if method not in METHODS:
             raise ValueError(f"method must be one of {', '.join(METHODS)}, got '{method}'")
@@ -65,13 +71,17 @@ class ErrorDrift:
         self._sum, self._count, self._block_start = 0.0, 0, observation.time + 1e-9
         if not math.isfinite(mean):
             return False
-        before = self._detector.estimation if self.method == "adwin" else None
+        adwin = self.method == "adwin"
+        before = (self._detector.estimation, self._detector.width) if adwin else None
         self._detector.update(mean)
         self._blocks += 1
         if not self._detector.drift_detected or self._blocks <= self.grace_blocks:
             return False
-        if self.method == "adwin":
-            return self._detector.estimation >= (1 + self.min_rise) * before
+        if adwin:  # the mean of the part ADWIN dropped, from the window's sums before and after
+            (mean_before, width_before), mean_after = before, self._detector.estimation
+            dropped = width_before + 1 - self._detector.width
+            old = (mean_before * width_before + mean - mean_after * self._detector.width) / max(dropped, 1)
+            return mean_after >= (1 + self.min_rise) * old
         return True
 
     def reset(self) -> None:

@@ -15,7 +15,19 @@ def register(subparsers) -> None:
     parser.add_argument("--maps", help="comma-separated ROS map YAML files: one per tracks file, or one for all")
     parser.add_argument("--columns", help="column mapping time=COL,id=COL,x=COL,y=COL[,vx=COL,vy=COL]")
     parser.add_argument("--time-unit", default="s", choices=["s", "ms"], help="unit of the time column")
-    parser.add_argument("--task-length", type=float, help="cut the files into tasks of this many seconds")
+    parser.add_argument("--task-length", type=float, help="cut the files into tasks of this many seconds "
+                        "(with --boundaries fixed: cut the one stream)")
+    parser.add_argument("--boundaries", default="files",
+                        help="who ends a task: files (default: each file is a task), fixed (every --task-length s), "
+                             "error-drift, map-change, any NAME|NAME, or another installed detector; with anything "
+                             "but files the files play back to back as one stream (docs/boundaries.md)")
+    parser.add_argument("--min-task-length", type=float, help="seconds a detected task lasts at least (default 20)")
+    parser.add_argument("--max-task-length", type=float, help="seconds after which a task ends whatever the "
+                        "detector says (default 600)")
+    parser.add_argument("--adapt-every", type=float,
+                        help="with a detector: adapt without consolidating every this many seconds inside a task "
+                             "(default 30; 0: only at boundaries)")
+    parser.add_argument("--plot", help="with a detector: draw its signal, detections and true boundaries to this PNG")
     parser.add_argument("--val-fraction", type=float, default=0.2,
                         help="last fraction of each task's time span held out for validation (default 0.2)")
     parser.add_argument("--predictor", help="predictor name (see `scl list`)")
@@ -43,6 +55,14 @@ def run(args) -> int:
     from scl_framework.sources.tasks import task_labels
 
     numerics.prepare(args.device, args.precision)  # before anything computes; one-line errors
+    if args.boundaries != "files":
+        from scl_framework.cli.commands._stream_task_free import run_task_free_stream
+
+        return run_task_free_stream(args)
+    given = [flag for flag, value in (("--min-task-length", args.min_task_length), ("--max-task-length",
+             args.max_task_length), ("--adapt-every", args.adapt_every), ("--plot", args.plot)) if value is not None]
+    if given:
+        raise UserError(f"{given[0]} needs a boundary detector (--boundaries fixed, error-drift, ...), not files")
     tracks = split_names(args.tracks) or []
     tasks, ingest = recorded_tasks(tracks, split_names(args.maps), parse_columns(args.columns), args.time_unit,
                                    args.task_length, args.val_fraction)

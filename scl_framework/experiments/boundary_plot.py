@@ -1,0 +1,57 @@
+"""The task-free figure: the live error signal, the detector's boundaries and the true ones, on one time axis."""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Sequence
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+
+def _smoothed(values: np.ndarray, width: int) -> np.ndarray:
+    """Running mean over ``width`` windows, ignoring NaN (windows where no prediction completed)."""
+    finite = np.isfinite(values)
+    kernel = np.ones(width)
+    total = np.convolve(np.where(finite, values, 0.0), kernel, mode="same")
+    count = np.convolve(finite.astype(float), kernel, mode="same")
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(count > 0, total / count, np.nan)
+
+
+def plot_boundaries(signal: Any, true_boundaries: Sequence[float], path: str | Path, title: str = "",
+                    labels: Sequence[str] = (), smooth_s: float = 2.0) -> Path:
+    """Draw ``signal`` (a :class:`~scl_framework.drivers.task_free.Signal`): the live error per window
+    (light) and its ``smooth_s`` running mean, adaptations without consolidation (ticks), detected
+    boundaries (red) and true ones (black, dashed; ``labels``: the environments' names)."""
+    time = np.asarray(signal.time, float)
+    error = np.asarray(signal.error, float)
+    fig, ax = plt.subplots(figsize=(9, 3.6))
+    ax.plot(time, error, color="tab:blue", alpha=0.25, linewidth=0.6, label="live ADE per window")
+    width = max(1, round(smooth_s / 0.2))
+    ax.plot(time, _smoothed(error, width), color="tab:blue", linewidth=1.4, label=f"{smooth_s:g} s running mean")
+    top = np.nanmax(error) if np.isfinite(error).any() else 1.0
+    for i, t in enumerate(true_boundaries):
+        ax.axvline(t, color="black", linestyle="--", linewidth=1.2, label="true boundary" if i == 0 else None)
+    detected = time[np.asarray(signal.boundary, bool)] if len(time) else []
+    for i, t in enumerate(detected):
+        ax.axvline(t, color="tab:red", linewidth=1.6, label="detected boundary" if i == 0 else None)
+    if len(signal.adaptations):
+        ax.plot(signal.adaptations, [top * 0.97] * len(signal.adaptations), "v", color="tab:green", markersize=4,
+                label="adapted, not consolidated")
+    starts = [0.0, *true_boundaries]
+    for name, start in zip(labels, starts):
+        ax.text(start + 1.0, top * 0.9, name, fontsize=9)
+    ax.set_xlabel("stream time (s)")
+    ax.set_ylabel("ADE (m)")
+    ax.set_ylim(0, top * 1.02)
+    ax.set_title(title, fontsize=10)
+    ax.legend(loc="upper right", fontsize=7, ncol=2)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path

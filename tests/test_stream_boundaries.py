@@ -1,0 +1,115 @@
+"""`scl stream --boundaries ...`: one stream of back-to-back files, tasks ended by a detector."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from scl_framework.cli.main import main
+from scl_framework.core.maps import OccupancyMap, save_ros_map
+from tests._boundary_streams import write_stream
+
+COMPARED = ("tasks", "ade", "fde", "ade_std", "before_ade", "before_fde", "forgotten_ade", "forgotten_fde",
+            "seq_end_ade", "seq_end_fde", "n_train", "n_val", "bwt", "fwt")
+
+
+def stream(tmp_path, *flags, out="r.json"):
+    code = main(["stream", *flags, "--json", out, "--tracking-uri", f"sqlite:///{tmp_path / 'mlflow.db'}"])
+    assert code == 0
+    return json.loads((tmp_path / out).read_text())
+
+
+@pytest.mark.slow
+def test_fixed_boundaries_at_the_files_ends_give_exactly_the_files_result(tmp_path, tiny_config, one_thread):
+    write_stream(tmp_path / "a.csv", "straight", 40.0)
+    write_stream(tmp_path / "b.csv", "circles", 40.0)
+    common = ["--tracks", "a.csv,b.csv", "--predictor", "lstm", "--strategy", "ewc+coreset", "--config", str(tiny_config)]
+    files = stream(tmp_path, *common, out="files.json")
+    fixed = stream(tmp_path, *common, "--boundaries", "fixed", "--task-length", "32", "--min-task-length", "0",
+                   "--adapt-every", "0", out="fixed.json")
+    for key in COMPARED:
+        assert fixed[key] == files[key], key
+    assert fixed["boundaries"] == [32.0] and fixed["true_boundaries"] == [32.0]
+    assert fixed["boundary_scores"]["delays_s"] == [0.0] and fixed["boundary_scores"]["false_alarms"] == 0
+    assert "boundaries" not in files  # --boundaries files (the default) writes what it wrote before
+
+
+@pytest.mark.slow
+def test_error_drift_finds_the_boundary_where_the_error_rises_and_logs_its_signal(tmp_path):
+    write_stream(tmp_path / "easy.csv", "straight", 40.0)
+    write_stream(tmp_path / "hard.csv", "circles", 40.0)
+    result = stream(tmp_path, "--tracks", "easy.csv,hard.csv", "--boundaries", "error-drift", "--predictor", "cv",
+                    "--strategy", "vanilla", "--plot", "signal.png")
+    assert result["true_boundaries"] == [32.0]
+    assert len(result["boundaries"]) == 1 and 32.0 <= result["boundaries"][0] <= 32.0 + 10.0
+    assert result["boundary_scores"]["missed"] == 0 and result["boundary_scores"]["false_alarms"] == 0
+    assert result["tasks"] == ["easy", "hard"] and len(result["ade"]) == 2
+    assert (tmp_path / "signal.png").stat().st_size > 0
+    from mlflow.tracking import MlflowClient
+
+    client = MlflowClient(f"sqlite:///{tmp_path / 'mlflow.db'}")
+    detected = client.get_metric_history(result["mlflow_run_id"], "boundary/detected")
+    errors = client.get_metric_history(result["mlflow_run_id"], "boundary/error")
+    assert len(detected) == round(result["stream_s"] / 0.2) and sum(m.value for m in detected) == 1
+    assert errors and max(m.value for m in errors) > 0.5
+
+
+@pytest.mark.slow
+def test_map_change_ends_the_task_exactly_where_the_map_changes(tmp_path):
+    first = np.zeros((100, 100), bool)
+    first[10:20, 10:20] = True
+    second = np.zeros((100, 100), bool)
+    second[60:90, 40:50] = True
+    save_ros_map(OccupancyMap(first, 0.2, (-5.0, -5.0)), tmp_path / "a.yaml")
+    save_ros_map(OccupancyMap(second, 0.2, (-5.0, -5.0)), tmp_path / "b.yaml")
+    write_stream(tmp_path / "a.csv", "straight", 30.0)
+    write_stream(tmp_path / "b.csv", "straight", 30.0)
+    result = stream(tmp_path, "--tracks", "a.csv,b.csv", "--maps", "a.yaml,b.yaml", "--boundaries",
+                    "map-change|error-drift", "--predictor", "cv", "--strategy", "vanilla")
+    assert result["boundaries"] == [24.0] == result["true_boundaries"]
+
+
+def test_online_learner_ends_tasks_where_its_detector_says_and_scores_predictions_in_hindsight():
+    from scl_framework.core.config import RunConfig
+    from scl_framework.drivers.online_learner import OnlineLearner
+    from tests.conftest import straight_walk
+
+    class At:
+        def __init__(self):
+            self.seen = []
+
+        def observe(self, observation):
+            self.seen.append(observation)
+            return abs(observation.time - 7.0) < 1e-6
+
+        def reset(self):
+            pass
+
+        def state_dict(self):
+            return {}
+
+        def load_state_dict(self, state):
+            pass
+
+    detector = At()
+    with OnlineLearner(RunConfig(predictor="cv", strategy="vanilla", task_length=1000.0, plugins=[]),
+                       boundaries=detector) as learner:
+        for frame in straight_walk(60):
+            learner.observe(frame)
+        assert list(learner.boundaries) == [pytest.approx(7.0)]
+        assert learner.wait(60) and learner.tasks_learned == 1
+    errors = [error for _, error in learner.live_errors]
+    assert errors and max(errors) < 1e-6  # constant velocity predicts a straight walk exactly
+    assert detector.seen[-1].n_errors == 1 and detector.seen[0].task_time == pytest.approx(0.2)
+
+
+def test_online_learner_default_fixed_detector_keeps_the_task_length():
+    from scl_framework.core.config import RunConfig
+    from scl_framework.drivers.online_learner import OnlineLearner
+    from tests.conftest import straight_walk
+
+    with OnlineLearner(RunConfig(predictor="cv", strategy="vanilla", task_length=4.0, plugins=[])) as learner:
+        for frame in straight_walk(60):  # 11.8 s: tasks end at 4.0 and 8.0
+            learner.observe(frame)
+        assert list(learner.boundaries) == [pytest.approx(4.0), pytest.approx(8.0)]
