@@ -156,13 +156,20 @@ class MlflowTracking:
                               for m in ("ade", "fde")}, step)
 
     @hookimpl
+    def scl_boundary_signal(self, time: float, signal, boundary: bool) -> None:
+        """A task-free stream's window: the detector's inputs and decision as ``boundary/*`` step
+        metrics, step = the window's index (stream time / 0.2 s); NaN (no error known) left out."""
+        values = {f"boundary/{k}": float(v) for k, v in signal.items() if v == v}
+        self.scl_log_metrics({**values, "boundary/detected": float(boundary)}, round(time / 0.2))
+
+    @hookimpl
     def scl_task_end(self) -> None:
         """Send the task's metrics before the driver writes its checkpoint."""
         self.flush()
 
     @hookimpl
     def scl_run_end(self, result: dict[str, Any]) -> dict[str, Any]:
-        summary = {k: result[k] for k in ("forgotten_ade", "forgotten_fde", "seq_end_ade", "seq_end_fde")
+        summary = {k: result[k] for k in ("forgotten_ade", "forgotten_fde", "seq_end_ade", "seq_end_fde", "bwt", "fwt")
                    if isinstance(result.get(k), (int, float))}
         self.scl_log_metrics(summary, step=0)
         self._finish([("dict", (dict(result), "result.json"))])

@@ -5,6 +5,18 @@ aggregated into the current task's examples, and every ``task_length``
 seconds of stream time (or when :meth:`OnlineLearner.end_task` is called) the
 task's examples are learned in a background worker thread.
 
+Who ends a task is a boundary detector (``boundaries``, default ``fixed``: every
+``task_length`` seconds, exactly the behaviour before detectors): any name
+``--boundaries`` takes (``error-drift``, ``map-change``, ``a|b``, an installed
+third-party detector) or a detector object. Each frame gives it the live
+prediction error (each pedestrian's prediction scored in hindsight, t_pred
+later, against where it walked; :attr:`OnlineLearner.live_errors`), the change of
+the map since the task began, and the task's age. Task-length bounds
+(``min_task_length``, ``max_task_length``) are off by default here. The
+signals of a task are handed to ``scl_boundary_signal`` from the worker thread,
+just before the task is learned, so that plugins are only ever called from one
+thread.
+
 Serving and learning never share a model. The worker trains its own
 *learning* model (with the strategies' hooks, as :class:`~scl_framework.learning.trainer.Trainer`
 does in ``scl run``); when an adaptation ends and every parameter is finite,
@@ -59,6 +71,9 @@ from scl_framework.core.types import TaskInfo
 from scl_framework.core.config import RunConfig
 from scl_framework.drivers.session import Session
 from scl_framework.drivers.serving import StreamingPredictor
+from scl_framework.core.map_change import map_change
+from scl_framework.learning.boundary import BoundaryDetector, Observation
+from scl_framework.learning.boundary_factory import build_detector
 from scl_framework.learning.trainer import all_finite
 
 log = logging.getLogger(__name__)
@@ -70,18 +85,37 @@ class OnlineLearner:
     def __init__(self, config: RunConfig | None = None, *, predictor: torch.nn.Module | None = None,
                  plugins: Sequence[Any] = (), plugin_options: Mapping[str, Any] | None = None,
                  occupancy: OccupancyMap | None = None, checkpoint: str | Path | None = None,
-                 serving_threads: int = 1, training_threads: int = 1, training_nice: int = 19) -> None:
+                 serving_threads: int = 1, training_threads: int = 1, training_nice: int = 19,
+                 boundaries: str | BoundaryDetector = "fixed", min_task_length: float = 0.0,
+                 max_task_length: float | None = None) -> None:
         """``config``: what learns and how (predictor, strategy, task length, training budget, windows,
         seed; default: :class:`RunConfig`'s). ``predictor``: a model to serve and adapt instead of
         building ``config.predictor``. ``plugins``: objects registered after the configured plugins
         (``config.plugins``; None = every installed one), with ``plugin_options``. ``checkpoint``: a
         file the state is saved to after every task, and continued from if it exists (also a
-        ``scl stream`` checkpoint of the same predictor and strategy)."""
+        ``scl stream`` checkpoint of the same predictor and strategy). ``boundaries``: the detector that
+        ends tasks (a name as ``scl stream --boundaries`` takes, or an object with the
+        :class:`~scl_framework.learning.boundary.BoundaryDetector` methods), kept between
+        ``min_task_length`` and ``max_task_length`` seconds (None: unbounded)."""
         config = config if config is not None else RunConfig()
         self.config = config
         self.session = Session(config, plugin_options, plugins, predictor)
         model = self.session.predictor
         self.task_length = float(config.task_length)
+        if isinstance(boundaries, str):
+            self.detector = build_detector(boundaries, {"task_length": self.task_length}, None,
+                                           min_task_length, max_task_length)
+        else:
+            from scl_framework.learning.boundary_factory import Bounded
+
+            self.detector = Bounded(boundaries, min_task_length, max_task_length)
+        self.boundaries: deque[float] = deque(maxlen=10000)
+        """Stream times at which the detector ended a task (bounded: the learner runs forever)."""
+        self.live_errors: deque[tuple[float, float]] = deque(maxlen=10000)
+        """(time, mean ADE) of the predictions whose horizon ended at that frame (the detector's signal)."""
+        self._signals: list[tuple[float, dict[str, float], bool]] = []
+        self._recent: deque[tuple[float, dict[int, np.ndarray], dict[int, np.ndarray]]] = deque(maxlen=config.t_pred + 1)
+        self._task_map: OccupancyMap | None = None
         self.stats: Counter = Counter()
         self.adapt_s: deque[float] = deque(maxlen=1000)
         """Wall seconds of the latest adaptations (bounded: the learner runs forever)."""
@@ -138,12 +172,45 @@ class OnlineLearner:
             self.stats["skipped_frames"] += 1
             return
         self._last_time = frame.time
-        if self._task_start is not None and frame.time - self._task_start >= self.task_length - 1e-6:
-            self.end_task()  # a task is [start, start + task_length): this frame opens the next one
+        cleaned = clean_frame(frame, Counter())
+        if self._task_start is not None and self._boundary(frame, cleaned):
+            self.end_task()  # the detector's boundary (fixed: start + task_length): this frame opens the next task
         if self._task_start is None:
             self._task_start = frame.time
+            self._task_map = frame.occupancy
         self._aggregator.observe(frame)
-        self._serve(clean_frame(frame, Counter()))
+        self._serve(cleaned)
+        self._recent.append((frame.time, dict(zip(cleaned.ids.tolist(), cleaned.positions)), self._predictions))
+
+    def _boundary(self, frame: Frame, cleaned: Frame) -> bool:
+        """Ask the detector about this frame: live error (scored in hindsight), map change, task age."""
+        error, n = self._hindsight_error(frame.time, dict(zip(cleaned.ids.tolist(), cleaned.positions)))
+        if n:
+            self.live_errors.append((frame.time, error))
+        change = map_change(self._task_map, frame.occupancy)
+        task_time = frame.time - self._task_start
+        boundary = bool(self.detector.observe(Observation(time=frame.time, task_time=task_time, error=error,
+                                                          map_change=change, n_errors=n)))
+        self._signals.append((frame.time, {"error": error, "map_change": change, "task_time": task_time}, boundary))
+        if boundary:
+            self.boundaries.append(frame.time)
+        return boundary
+
+    def _hindsight_error(self, now: float, positions: Mapping[int, np.ndarray]) -> tuple[float, int]:
+        """Mean ADE of the predictions made t_pred ago, against the positions seen since (and now)."""
+        horizon = self._recent.maxlen - 1
+        if len(self._recent) < horizon:
+            return float("nan"), 0
+        made_at, _, predicted = self._recent[-horizon] if horizon else (now, {}, {})
+        seen = [entry[1] for entry in list(self._recent)[-horizon + 1:]] + [positions] if horizon > 1 else [positions]
+        if abs(now - made_at - horizon * DT) > 0.5 * DT:  # a gap: the horizon does not line up with frames
+            return float("nan"), 0
+        errors = []
+        for agent, future in predicted.items():
+            path = [step.get(agent) for step in seen]
+            if all(p is not None for p in path):
+                errors.append(float(np.linalg.norm(np.asarray(future[:len(path)]) - np.stack(path), axis=-1).mean()))
+        return (float(np.mean(errors)), len(errors)) if errors else (float("nan"), 0)
 
     def predict(self) -> dict[int, np.ndarray]:
         """Predicted future positions [H, 2] (at t + dt, ..., t + H dt) of each pedestrian of the last frame."""
@@ -166,6 +233,8 @@ class OnlineLearner:
         examples = self._aggregator.examples()
         self.stats.update(self._aggregator.stats)
         self._task_start = None
+        self.detector.reset()
+        signals, self._signals = self._signals, []
         if len(examples) == 0:
             self._aggregator = self._new_aggregator()
             return None
@@ -177,7 +246,7 @@ class OnlineLearner:
             index, self._tasks_closed = self._tasks_closed, self._tasks_closed + 1
         self._pending = [f for f in self._pending if not f.done()]
         self._aggregator = self._new_aggregator()
-        future = self._worker.submit(self._adapt, index, examples)
+        future = self._worker.submit(self._adapt, index, examples, signals)
         self._pending.append(future)
         self._queued = (future, index, examples)
         return future
@@ -282,9 +351,12 @@ class OnlineLearner:
             except OSError as exc:
                 log.warning("could not lower the adaptation thread's priority: %s", exc)
 
-    def _adapt(self, index: int, examples) -> bool:
-        """Learn one task on the learning model; publish it if it is sound. Runs in the worker."""
+    def _adapt(self, index: int, examples, signals: Sequence[tuple[float, dict[str, float], bool]] = ()) -> bool:
+        """Learn one task on the learning model; publish it if it is sound. Runs in the worker,
+        which first hands the task's detector signals to the plugins (``scl_boundary_signal``)."""
         torch.set_num_threads(self._training_threads)
+        for when, values, boundary in signals:
+            self.session.hooks.scl_boundary_signal(time=when, signal=values, boundary=boundary)
         model = self._trainer.model
         info = TaskInfo(index=index, name=f"task-{index}", n_tasks=0,
                         steps=self._trainer.config.steps if model.trainable else 0)
