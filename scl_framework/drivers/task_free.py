@@ -185,7 +185,7 @@ def _run(config: RunConfig, segments: Sequence[TaskSpec], detector: BoundaryDete
             change = map_change(task_map, stream.maps[segment])
             task_time = round((k - state["start"]) * DT, 6)
             observation = Observation(time=t, task_time=task_time, error=error, map_change=change, n_errors=int(hi - lo))
-            boundary = bool(detector.observe(observation)) and hi > state["first"]
+            boundary = bool(detector.observe(observation)) and bool(hi > state["first"])
             hooks.scl_boundary_signal(time=t, signal={"error": error, "map_change": change, "task_time": task_time},
                                       boundary=boundary)
             signal.time.append(t), signal.error.append(error), signal.map_change.append(change)

@@ -17,8 +17,10 @@ fwt compare across modes. Detection delay (s), missed boundaries and false
 alarms per hour are scored for the ``detected`` mode. Each file's examples are
 aggregated once and reused by every run (an in-memory cache).
 
-Writes ``OUT/boundary_study.json`` (every run's summary), ``OUT/boundary_table.md``
-and ``OUT/boundary_signal.png`` (the first ``detected`` run of the strategy ``scl``).
+Writes ``OUT/boundary_study.json`` (every run's summary), ``OUT/boundary_table.md``,
+``OUT/boundary_signal.png`` (the first ``detected`` run of the last strategy) and
+``OUT/signals/*.json`` (every run's window-by-window signal, to replay other detector
+settings open loop).
 Run ``python -m scl_framework.experiments.boundary_study --help``; docs/boundaries.md.
 """
 from __future__ import annotations
@@ -126,6 +128,9 @@ def run_study(out: Path, seeds: Sequence[int], orders: Sequence[Sequence[str]], 
                                  **result["boundary_scores"],
                                  **{k: result[k] for k in ("forgotten_ade", "seq_end_ade", "bwt", "fwt", "stream_s")},
                                  "wall_s": round(time.perf_counter() - started, 1)})
+                    signal = out / "signals" / f"s{seed}-{'-'.join(order)}-{strategy}-{mode}.json"
+                    signal.parent.mkdir(parents=True, exist_ok=True)
+                    signal.write_text(json.dumps(dataclasses.asdict(outcome.signal)))  # to replay detector settings
                     print(json.dumps({k: rows[-1][k] for k in ("seed", "order", "strategy", "mode", "boundaries",
                                                                  "forgotten_ade", "seq_end_ade", "wall_s")}),
                           flush=True)
