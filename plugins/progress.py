@@ -85,7 +85,7 @@ class ProgressBars:
         if task.steps and self._use_bars():
             from tqdm.auto import tqdm
 
-            self._bar = tqdm(total=task.steps, desc=f"task {task.index + 1}/{task.n_tasks} {task.name}",
+            self._bar = tqdm(total=task.steps, desc=f"task {task.index + 1}/{task.n_tasks or '?'} {task.name}",
                              unit="step", leave=False, file=self._stream(), dynamic_ncols=True)
 
     @hookimpl
@@ -117,7 +117,7 @@ class ProgressBars:
         self._done += work
         total = self._done + work * max(0, task.n_tasks - task.index - 1)
         done_text = f"{self._steps} steps in {took_text}" if task.steps else f"no training, {took_text}"
-        line = f"task {task.index + 1}/{task.n_tasks} {task.name} done: {done_text}"
+        line = f"task {task.index + 1}/{task.n_tasks or '?'} {task.name} done: {done_text}"  # 0: not known (task-free)
         own = results.get(task.name) if results else None
         if own is not None:
             line += f", ADE on it {float(own.ade.mean()):.2f} m"

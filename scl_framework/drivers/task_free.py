@@ -20,8 +20,10 @@ window (0.2 s):
 
 The stream's end closes the last task. Only the learner is blind: the
 evaluation knows where each environment ended. The run result's ``ade[i][j]``
-is the error on environment j's validation set when the stream left
-environment i (the model serving then; the last row after the last task), so
+is the error on environment j's validation set when the stream has left
+environment i (the model serving after the decision at environment i+1's first
+window, so a boundary detected right there counts; the last row after the last
+task), so
 ``forgotten_*``, ``seq_end_*``, ``bwt`` and ``fwt`` mean what they mean for
 ``--boundaries files`` and compare across detectors. ``boundaries`` are the
 detected boundary times and ``true_boundaries`` the times each environment
