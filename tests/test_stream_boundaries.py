@@ -113,3 +113,27 @@ def test_online_learner_default_fixed_detector_keeps_the_task_length():
         for frame in straight_walk(60):  # 11.8 s: tasks end at 4.0 and 8.0
             learner.observe(frame)
         assert list(learner.boundaries) == [pytest.approx(4.0), pytest.approx(8.0)]
+
+
+def test_online_learner_uses_error_drift_by_name_on_its_live_errors():
+    from scl_framework.core.config import RunConfig
+    from scl_framework.core.frame import DT, Frame
+    from scl_framework.drivers.online_learner import OnlineLearner
+
+    def frame(k: int) -> Frame:
+        t = k * DT
+        if t < 40.0:  # straight walks: constant velocity is exact
+            pos = np.array([[1.2 * t, 3.0 * a] for a in range(3)])
+            vel = np.tile([1.2, 0.0], (3, 1))
+        else:  # circles: constant velocity is metres off
+            phase = 0.6 * t + np.arange(3)
+            pos = np.stack([8.0 * np.arange(3) + 2 * np.cos(phase), 2 * np.sin(phase)], 1)
+            vel = np.stack([-1.2 * np.sin(phase), 1.2 * np.cos(phase)], 1)
+        return Frame(t, np.arange(3), pos, vel)
+
+    with OnlineLearner(RunConfig(predictor="cv", strategy="vanilla", plugins=[]), boundaries="error-drift",
+                       min_task_length=20.0) as learner:
+        for k in range(round(80.0 / DT)):
+            learner.observe(frame(k))
+        found = list(learner.boundaries)
+    assert len(found) == 1 and 40.0 <= found[0] <= 50.0
