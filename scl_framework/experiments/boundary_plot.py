@@ -28,7 +28,7 @@ def plot_boundaries(signal: Any, true_boundaries: Sequence[float], path: str | P
     boundaries (red) and true ones (black, dashed; ``labels``: the environments' names)."""
     time = np.asarray(signal.time, float)
     error = np.asarray(signal.error, float)
-    fig, ax = plt.subplots(figsize=(9, 3.6))
+    fig, ax = plt.subplots(figsize=(9, 4.0))
     ax.plot(time, error, color="tab:blue", alpha=0.25, linewidth=0.6, label="live ADE per window")
     width = max(1, round(smooth_s / 0.2))
     ax.plot(time, _smoothed(error, width), color="tab:blue", linewidth=1.4, label=f"{smooth_s:g} s running mean")
@@ -48,7 +48,7 @@ def plot_boundaries(signal: Any, true_boundaries: Sequence[float], path: str | P
     ax.set_ylabel("ADE (m)")
     ax.set_ylim(0, top * 1.02)
     ax.set_title(title, fontsize=10)
-    ax.legend(loc="upper right", fontsize=7, ncol=2)
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.2), fontsize=7, ncol=5, frameon=False)
     fig.tight_layout()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
