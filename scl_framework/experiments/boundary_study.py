@@ -22,6 +22,8 @@ Writes ``OUT/boundary_study.json`` (every run's summary), ``OUT/boundary_table.m
 ``OUT/signals/*.json`` (every run's window-by-window signal, to replay other detector
 settings open loop).
 Run ``python -m scl_framework.experiments.boundary_study --help``; docs/boundaries.md.
+Studies run side by side (one process per core, each with some orders) are joined
+with ``--merge A/boundary_study.json,B/boundary_study.json``.
 """
 from __future__ import annotations
 
@@ -198,7 +200,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--min-task-length", type=float, default=DEFAULT_MIN_TASK_S)
     parser.add_argument("--budget", default="quick")
     parser.add_argument("--threads", type=int, default=1, help="torch intra-op threads (default 1)")
+    parser.add_argument("--merge", help="comma-separated boundary_study.json files of studies run side by side "
+                        "(e.g. one per process): write their joint table to --out and run nothing")
     args = parser.parse_args(argv)
+    if args.merge:
+        rows = [row for path in args.merge.split(",") for row in json.loads(Path(path).read_text())]
+        args.out.mkdir(parents=True, exist_ok=True)
+        (args.out / "boundary_study.json").write_text(json.dumps(rows, indent=1))
+        (args.out / "boundary_table.md").write_text(table(rows))
+        print(table(rows))
+        return 0
     torch.set_num_threads(args.threads)
     orders = [tuple(o.split(",")) for o in args.orders.split(";")] if args.orders else list(ORDERS)
     started = time.perf_counter()
