@@ -145,6 +145,24 @@ def run_study(out: Path, seeds: Sequence[int], orders: Sequence[Sequence[str]], 
     return rows
 
 
+def replay(signal: dict[str, Any], spec: str, options: dict[str, dict[str, Any]] | None = None,
+           min_task_s: float = DEFAULT_MIN_TASK_S) -> list[float]:
+    """Open loop: the boundaries ``spec`` would report on a saved signal (``signals/*.json``).
+
+    Open loop means the signal stays the one recorded: a real run would consolidate at each
+    detection and see another error afterwards; for a first detection the two agree."""
+    detector = build_detector(spec, {}, options, min_task_s, DEFAULT_MAX_TASK_S)
+    start, found = 0.0, []
+    for t, error, change in zip(signal["time"], signal["error"], signal["map_change"]):
+        finite = error is not None and error == error
+        if detector.observe(Observation(t, round(t - start, 6), error if finite else float("nan"), change,
+                                        3 if finite else 0)):
+            found.append(t)
+            start = t
+            detector.reset()
+    return found
+
+
 def _train_span(task) -> float:
     frames = list(task.train_frames())
     return round(frames[-1].time - frames[0].time + 0.2, 6)
@@ -202,7 +220,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--threads", type=int, default=1, help="torch intra-op threads (default 1)")
     parser.add_argument("--merge", help="comma-separated boundary_study.json files of studies run side by side "
                         "(e.g. one per process): write their joint table to --out and run nothing")
+    parser.add_argument("--replay", help="a saved signal (OUT/signals/*.json): print the boundaries --detector would "
+                        "report on it open loop, for each option set of --detector-options (a JSON object or a list)")
     args = parser.parse_args(argv)
+    if args.replay:
+        signal = json.loads(Path(args.replay).read_text())
+        option_sets = json.loads(args.detector_options)
+        for options in option_sets if isinstance(option_sets, list) else [option_sets]:
+            print(json.dumps(options), replay(signal, args.detector, options, args.min_task_length))
+        return 0
     if args.merge:
         rows = [row for path in args.merge.split(",") for row in json.loads(Path(path).read_text())]
         args.out.mkdir(parents=True, exist_ok=True)
