@@ -197,8 +197,8 @@ def test_scl_stream_uses_the_throwaway_detector_by_name(tmp_path):
     from tests._boundary_streams import write_stream
 
     env = install_throwaway_detector(tmp_path)
-    write_stream(tmp_path / "a.csv", "straight", 20.0)
-    write_stream(tmp_path / "b.csv", "circles", 20.0)
+    write_stream(tmp_path / "a.csv", "straight", 40.0)
+    write_stream(tmp_path / "b.csv", "circles", 40.0)
     out = subprocess.run([sys.executable, "-m", "scl_framework.cli.main", "stream", "--tracks", "a.csv,b.csv",
                           "--boundaries", "every-five", "--min-task-length", "0", "--predictor", "cv",
                           "--strategy", "vanilla", "--json", "r.json", "--tracking-uri",
@@ -207,5 +207,8 @@ def test_scl_stream_uses_the_throwaway_detector_by_name(tmp_path):
     assert out.returncode == 0, out.stderr
     result = json.loads((tmp_path / "r.json").read_text())
     assert result["boundary_detector"] == "every-five"
-    assert result["boundaries"] and all(math.isclose(b % 5.0, 0.0, abs_tol=1e-6) for b in result["boundaries"][:2])
-    assert result["true_boundaries"] == [16.0]
+    # the first task cannot end before its first example is known (5.8 s: a 2.8 s window and 3 s of
+    # hindsight); after that, every 5 s as the detector says
+    found = result["boundaries"]
+    assert found[0] == pytest.approx(5.8) and all(math.isclose(b - a, 5.0, abs_tol=1e-6) for a, b in zip(found, found[1:]))
+    assert result["true_boundaries"] == [32.0]
