@@ -73,6 +73,13 @@ class Signal:
 
 
 @dataclass
+class TaskFreeOutcome(RunOutcome):
+    """A task-free run's outcome: :class:`RunOutcome` and what the detector saw."""
+
+    signal: Signal = field(default_factory=Signal)
+
+
+@dataclass
 class _Stream:
     """The environments' training examples in the order their labels become known."""
 
@@ -90,12 +97,12 @@ def run_task_free(config: RunConfig, segments: Sequence[TaskSpec], detector: Bou
                   detector_name: str = "", adapt_every: float | None = 30.0, run_name: str | None = None,
                   extra_plugins: Sequence[Any] = (), cache: ExampleCache | None = None,
                   plugin_options: Mapping[str, Any] | None = None, tags: Mapping[str, str] | None = None,
-                  tolerance_s: float = 30.0) -> RunOutcome:
+                  tolerance_s: float = 30.0) -> TaskFreeOutcome:
     """Learn the environments ``segments`` (one :class:`TaskSpec` each) as one stream whose tasks
     ``detector`` ends (see module docstring). ``adapt_every``: seconds between adaptations without
     consolidation inside a task (None or 0: adapt only at boundaries). ``tolerance_s``: how late a
-    detection may come and still count as finding a true boundary. The outcome's ``signal`` attribute
-    holds what the detector saw."""
+    detection may come and still count as finding a true boundary. The outcome's ``signal`` holds
+    what the detector saw."""
     if adapt_every is not None and adapt_every < 0:
         raise UserError(f"--adapt-every must be >= 0 seconds, got {adapt_every}")
     with numerics.subnormals_flushed():
@@ -105,7 +112,8 @@ def run_task_free(config: RunConfig, segments: Sequence[TaskSpec], detector: Bou
 
 def _run(config: RunConfig, segments: Sequence[TaskSpec], detector: BoundaryDetector, detector_name: str,
          adapt_every: float, run_name: str | None, extra_plugins: Sequence[Any], cache: ExampleCache | None,
-         plugin_options: Mapping[str, Any] | None, tags: Mapping[str, str] | None, tolerance_s: float) -> RunOutcome:
+         plugin_options: Mapping[str, Any] | None, tags: Mapping[str, str] | None, tolerance_s: float
+         ) -> TaskFreeOutcome:
     labels = task_labels(segments)
     recorder = _CurveRecorder(labels)
     session = Session(config, plugin_options, [*extra_plugins, recorder])
@@ -238,9 +246,8 @@ def _run(config: RunConfig, segments: Sequence[TaskSpec], detector: BoundaryDete
             "curve": recorder.curve,
         }
         result = session.run.end(result)
-    outcome = RunOutcome(result, rows, before, recorder.curve, predictor, validation, session.run.report_lines(result))
-    outcome.signal = signal  # type: ignore[attr-defined]
-    return outcome
+    return TaskFreeOutcome(result, rows, before, recorder.curve, predictor, validation,
+                           session.run.report_lines(result), signal)
 
 
 def _play_back_to_back(segments: Sequence[TaskSpec], labels: Sequence[str], examples, extractors,
