@@ -41,7 +41,7 @@ def command_lines(tmp_path) -> dict[str, list[str]]:
         "reproduce": ["reproduce", "--quick", "--out", str(tmp_path / "r")],
         "demo": ["demo", "--out", str(tmp_path / "d")],
         "pretrain": ["pretrain", "--epochs", "0", "--out", str(tmp_path / "m.pt"), "--data", str(scene(tmp_path)),
-                     "--scenes", "line", "--test-scenes", "line"],
+                     "--scenes", "line", "--val-scenes", "", "--test-scenes", ""],
         "evaluate": ["evaluate", "--predictor", "cv", "--data", str(scene(tmp_path)), "--scenes", "line"],
     }
 

@@ -92,14 +92,15 @@ def test_evaluate_command_writes_the_contract_keys(tmp_path, tracking):
 @pytest.mark.slow
 def test_pretrain_writes_a_checkpoint_that_evaluate_loads(tmp_path, tracking):
     data, ckpt = straight_scene(tmp_path), tmp_path / "m.pt"
-    assert main(["pretrain", "--data", str(data), "--scenes", "line", "--test-scenes", "line", "--epochs", "1",
-                 "--encoder-steps", "1", "--threads", "1", "--out", str(ckpt), "--json", str(tmp_path / "p.json"),
-                 *tracking]) == 0
+    (data / "held_out.txt").write_text((data / "line.txt").read_text())  # a test scene is never trained on
+    assert main(["pretrain", "--data", str(data), "--scenes", "line", "--val-scenes", "", "--test-scenes", "held_out",
+                 "--epochs", "1", "--stride", "10", "--no-mirror", "--encoder-steps", "1", "--threads", "1",
+                 "--out", str(ckpt), "--json", str(tmp_path / "p.json"), *tracking]) == 0
     summary = json.loads((tmp_path / "p.json").read_text())
     assert summary["steps"] == 1 and summary["n_train"] > 0 and summary["mlflow_run_id"]
     out = tmp_path / "e.json"
     assert main(["evaluate", "--predictor", "lstm_grid", "--checkpoint", str(ckpt), "--data", str(data),
-                 "--scenes", "line", "--json", str(out), *tracking]) == 0
+                 "--scenes", "held_out", "--json", str(out), *tracking]) == 0
     assert json.loads(out.read_text())["ade"] == pytest.approx(summary["test"]["ade"], abs=1e-4)
 
 
