@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any, Mapping, Sequence
 
 import torch
+from tensordict import TensorDict
 
 from scl_framework.core import numerics
 from scl_framework.core.config import RunConfig
@@ -64,6 +65,21 @@ class _CurveRecorder:
         self.record(step, task.index, results)
 
 
+def validation_sets(config: RunConfig, tasks: Sequence[TaskSpec], labels: Sequence[str], extractors, examples,
+                    window: dict) -> tuple[dict[str, TensorDict], dict[str, dict]]:
+    """Every task's held-out validation examples and their data statistics, through the drivers'
+    example cache ``examples(task, split, index, make)``: ``config.val_size`` windows drawn from a
+    simulated task, every ``task.val_stride``-th window of a recorded one (both drivers use it)."""
+    validation, data_stats = {}, {}
+    for index, (label, task) in enumerate(zip(labels, tasks)):
+        split = f"val|size={config.val_size}" if task.val_stride is None else f"val|stride={task.val_stride}"
+        validation[label], data_stats[f"{label}/val"] = examples(task, split, index, (
+            lambda task=task, label=label, index=index: validation_set(
+                task.val_frames(), extractors, index, size=config.val_size,
+                seed=stream_seed(label, config.seed, "val-draw"), stride=task.val_stride, **window)))
+    return validation, data_stats
+
+
 def run_sequence(config: RunConfig, tasks: Sequence[TaskSpec] | None = None, run_name: str | None = None,
                  extra_plugins: Sequence[Any] = (), cache: ExampleCache | None = None,
                  checkpoint: str | Path | None = None, resume: bool = False,
@@ -110,13 +126,7 @@ def _run_sequence(config: RunConfig, tasks: Sequence[TaskSpec] | None, run_name:
                 return make()
             return cache.get(f"{task.key}|{split}|{features}", index, make)
 
-        validation, data_stats = {}, {}
-        for index, (label, task) in enumerate(zip(labels, tasks)):
-            split = f"val|size={config.val_size}" if task.val_stride is None else f"val|stride={task.val_stride}"
-            validation[label], data_stats[f"{label}/val"] = examples(task, split, index, (
-                lambda task=task, label=label, index=index: validation_set(
-                    task.val_frames(), extractors, index, size=config.val_size,
-                    seed=stream_seed(label, config.seed, "val-draw"), stride=task.val_stride, **window)))
+        validation, data_stats = validation_sets(config, tasks, labels, extractors, examples, window)
         sizes = [validation_size(validation[label]) for label in labels]
         validation = {k: v.to(session.device) for k, v in validation.items()}
         before_results = trainer.evaluate(validation)

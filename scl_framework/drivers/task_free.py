@@ -46,15 +46,15 @@ from scl_framework.core.errors import UserError
 from scl_framework.core.frame import DT
 from scl_framework.core.map_change import map_change
 from scl_framework.core.types import EvalResult, TaskInfo
-from scl_framework.drivers.sequence import RunOutcome, _CurveRecorder
+from scl_framework.drivers.sequence import RunOutcome, _CurveRecorder, validation_sets
 from scl_framework.drivers.session import Session
 from scl_framework.learning.boundary import BoundaryDetector, Observation
 from scl_framework.learning.boundary_scores import boundary_scores
 from scl_framework.learning.metrics import evaluate, sequence_summary
 from scl_framework.learning.transfer import transfer
 from scl_framework.pipeline.example_cache import ExampleCache
-from scl_framework.pipeline.examples import aggregate_task, validation_set
-from scl_framework.sources.tasks import TaskSpec, stream_seed, task_labels
+from scl_framework.pipeline.examples import aggregate_task, validation_size
+from scl_framework.sources.tasks import TaskSpec, task_labels
 
 SCORE_CHUNK_S = 10.0
 """Stream seconds of examples scored at once with the serving model (rescored after it changes)."""
@@ -131,12 +131,8 @@ def _run(config: RunConfig, segments: Sequence[TaskSpec], detector: BoundaryDete
                 return make()
             return cache.get(f"{task.key}|{split}|{features}", index, make)
 
-        validation, data_stats = {}, {}
-        for index, (label, task) in enumerate(zip(labels, segments)):
-            validation[label], data_stats[f"{label}/val"] = examples(task, f"val|size={config.val_size}", index, (
-                lambda task=task, label=label, index=index: validation_set(
-                    task.val_frames(), extractors, index, size=config.val_size,
-                    seed=stream_seed(label, config.seed, "val-draw"), **window)))
+        validation, data_stats = validation_sets(config, segments, labels, extractors, examples, window)
+        sizes = [validation_size(validation[label]) for label in labels]
         validation = {k: v.to(session.device) for k, v in validation.items()}
         stream = _play_back_to_back(segments, labels, examples, extractors, config, data_stats)
         stream.examples = stream.examples.to(session.device)
@@ -232,7 +228,9 @@ def _run(config: RunConfig, segments: Sequence[TaskSpec], detector: BoundaryDete
             "before_fde": [float(r.fde.mean()) for r in before],
             **transfer(ade, [float(r.ade.mean()) for r in before]),
             "n_train": stream.n_train,
-            "n_val": [len(validation[label]) for label in labels],
+            "n_val": [n for n, _, _ in sizes],
+            "n_val_tracks": [tracks for _, tracks, _ in sizes],
+            "small_validation": [small for _, _, small in sizes],
             "boundaries": boundaries,
             "true_boundaries": true_boundaries,
             "boundary_detector": detector_name,

@@ -26,7 +26,7 @@ def run_task_free_stream(args) -> int:
                               seed=args.seed, budget=args.budget, task_length=config_task_length)
     detector = build_detector(args.boundaries, {"task_length": probe.task_length}, None, min_task, max_task)
     segments, ingest = recorded_tasks(tracks, split_names(args.maps), parse_columns(args.columns), args.time_unit,
-                                      None, args.val_fraction)
+                                      None, args.val_fraction, args.val_stride)
     labels = task_labels(segments)
     config = RunConfig.resolve(
         args.config, predictor=args.predictor, strategy=args.strategy, tasks=labels, seed=args.seed,
