@@ -65,6 +65,21 @@ class _CurveRecorder:
         self.record(step, task.index, results)
 
 
+def example_source(config: RunConfig, cache: ExampleCache | None):
+    """``(examples, window)``: ``examples(task, split, index, make)`` returns ``make()``'s examples
+    through ``cache`` (keyed by task, split, predictor and window; uncached tasks and no cache: made
+    anew), and the window sizes ``make`` takes. Both drivers build their examples through it."""
+    window = dict(t_tbptt=config.t_tbptt, t_pred=config.t_pred)
+    features = f"{config.predictor}|{sorted(config.predictor_options.items())}|{sorted(window.items())}"
+
+    def examples(task: TaskSpec, split: str, index: int, make):
+        if cache is None or task.key is None:
+            return make()
+        return cache.get(f"{task.key}|{split}|{features}", index, make)
+
+    return examples, window
+
+
 def validation_sets(config: RunConfig, tasks: Sequence[TaskSpec], labels: Sequence[str], extractors, examples,
                     window: dict) -> tuple[dict[str, TensorDict], dict[str, dict]]:
     """Every task's held-out validation examples and their data statistics, through the drivers'
@@ -118,14 +133,7 @@ def _run_sequence(config: RunConfig, tasks: Sequence[TaskSpec] | None, run_name:
                       resumed=saved["run_info"] if saved else None)
     with session.run.failing():
         extractors = predictor.feature_extractors()
-        window = dict(t_tbptt=config.t_tbptt, t_pred=config.t_pred)
-        features = f"{config.predictor}|{sorted(config.predictor_options.items())}|{sorted(window.items())}"
-
-        def examples(task: TaskSpec, split: str, index: int, make):
-            if cache is None or task.key is None:
-                return make()
-            return cache.get(f"{task.key}|{split}|{features}", index, make)
-
+        examples, window = example_source(config, cache)
         validation, data_stats = validation_sets(config, tasks, labels, extractors, examples, window)
         sizes = [validation_size(validation[label]) for label in labels]
         validation = {k: v.to(session.device) for k, v in validation.items()}

@@ -46,7 +46,7 @@ from scl_framework.core.errors import UserError
 from scl_framework.core.frame import DT
 from scl_framework.core.map_change import map_change
 from scl_framework.core.types import EvalResult, TaskInfo
-from scl_framework.drivers.sequence import RunOutcome, _CurveRecorder, validation_sets
+from scl_framework.drivers.sequence import RunOutcome, _CurveRecorder, example_source, validation_sets
 from scl_framework.drivers.session import Session
 from scl_framework.learning.boundary import BoundaryDetector, Observation
 from scl_framework.learning.boundary_scores import boundary_scores
@@ -123,14 +123,7 @@ def _run(config: RunConfig, segments: Sequence[TaskSpec], detector: BoundaryDete
                       session.run_tags({**dict(tags or {}), "boundaries": detector_name}))
     with session.run.failing():
         extractors = predictor.feature_extractors()
-        window = dict(t_tbptt=config.t_tbptt, t_pred=config.t_pred)
-        features = f"{config.predictor}|{sorted(config.predictor_options.items())}|{sorted(window.items())}"
-
-        def examples(task: TaskSpec, split: str, index: int, make):
-            if cache is None or task.key is None:
-                return make()
-            return cache.get(f"{task.key}|{split}|{features}", index, make)
-
+        examples, window = example_source(config, cache)
         validation, data_stats = validation_sets(config, segments, labels, extractors, examples, window)
         sizes = [validation_size(validation[label]) for label in labels]
         validation = {k: v.to(session.device) for k, v in validation.items()}
