@@ -102,6 +102,8 @@ def distance_from_cv(model: torch.nn.Module, examples: TensorDict) -> float:
 
 @dataclass
 class EpochRecord:
+    """One finished epoch: its mean training loss, validation ADE/FDE (m; NaN without) and wall seconds."""
+
     epoch: int
     loss: float
     val_ade: float
