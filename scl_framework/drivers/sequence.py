@@ -65,6 +65,26 @@ class _CurveRecorder:
         self.record(step, task.index, results)
 
 
+def matrix_result(config: RunConfig, labels: Sequence[str], rows: Sequence[Sequence[EvalResult]],
+                  before: Sequence[EvalResult], n_train: Sequence[int], sizes: Sequence[tuple]) -> dict[str, Any]:
+    """The run-result keys both drivers share (docs/run-result.md): the run, the error matrix
+    ``rows`` [after task i][on task j] and its summaries, transfer, and the data sizes."""
+    return {
+        "predictor": config.predictor,
+        "strategy": config.strategy,
+        "tasks": list(labels),
+        "seed": config.seed,
+        **sequence_summary(rows),
+        "before_ade": [float(r.ade.mean()) for r in before],
+        "before_fde": [float(r.fde.mean()) for r in before],
+        **transfer([[float(r.ade.mean()) for r in row] for row in rows], [float(r.ade.mean()) for r in before]),
+        "n_train": n_train,
+        "n_val": [n for n, _, _ in sizes],
+        "n_val_tracks": [tracks for _, tracks, _ in sizes],
+        "small_validation": [small for _, _, small in sizes],
+    }
+
+
 def example_source(config: RunConfig, cache: ExampleCache | None):
     """``(examples, window)``: ``examples(task, split, index, make)`` returns ``make()``'s examples
     through ``cache`` (keyed by task, split, predictor and window; uncached tasks and no cache: made
@@ -178,19 +198,7 @@ def _run_sequence(config: RunConfig, tasks: Sequence[TaskSpec] | None, run_name:
                     "data_stats": {k: v for k, v in data_stats.items() if k.endswith("/train")}})
 
         result: dict[str, Any] = {
-            "predictor": config.predictor,
-            "strategy": config.strategy,
-            "tasks": labels,
-            "seed": config.seed,
-            **sequence_summary(after_task),
-            "before_ade": [float(r.ade.mean()) for r in before],
-            "before_fde": [float(r.fde.mean()) for r in before],
-            **transfer([[float(r.ade.mean()) for r in row] for row in after_task],
-                       [float(r.ade.mean()) for r in before]),
-            "n_train": n_train,
-            "n_val": [n for n, _, _ in sizes],
-            "n_val_tracks": [tracks for _, tracks, _ in sizes],
-            "small_validation": [small for _, _, small in sizes],
+            **matrix_result(config, labels, after_task, before, n_train, sizes),
             "timing": {"adapt_s": adapt_s, "task_s": config.task_length, "eval_s": trainer.eval_s,
                        "train_s": train_s},
             "data_stats": data_stats,

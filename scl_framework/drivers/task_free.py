@@ -46,12 +46,12 @@ from scl_framework.core.errors import UserError
 from scl_framework.core.frame import DT
 from scl_framework.core.map_change import map_change
 from scl_framework.core.types import EvalResult, TaskInfo
-from scl_framework.drivers.sequence import RunOutcome, _CurveRecorder, example_source, validation_sets
+from scl_framework.drivers.sequence import (RunOutcome, _CurveRecorder, example_source, matrix_result,
+                                            validation_sets)
 from scl_framework.drivers.session import Session
 from scl_framework.learning.boundary import BoundaryDetector, Observation
 from scl_framework.learning.boundary_scores import boundary_scores
-from scl_framework.learning.metrics import evaluate, sequence_summary
-from scl_framework.learning.transfer import transfer
+from scl_framework.learning.metrics import evaluate
 from scl_framework.pipeline.example_cache import ExampleCache
 from scl_framework.pipeline.examples import aggregate_task, validation_size
 from scl_framework.sources.tasks import TaskSpec, task_labels
@@ -210,20 +210,8 @@ def _run(config: RunConfig, segments: Sequence[TaskSpec], detector: BoundaryDete
 
         true_boundaries = [round(s * DT, 6) for s in stream.starts[1:]]
         stream_s = round(stream.n_windows * DT, 6)
-        ade = [[float(r.ade.mean()) for r in row] for row in rows]
         result: dict[str, Any] = {
-            "predictor": config.predictor,
-            "strategy": config.strategy,
-            "tasks": labels,
-            "seed": config.seed,
-            **sequence_summary(rows),
-            "before_ade": [float(r.ade.mean()) for r in before],
-            "before_fde": [float(r.fde.mean()) for r in before],
-            **transfer(ade, [float(r.ade.mean()) for r in before]),
-            "n_train": stream.n_train,
-            "n_val": [n for n, _, _ in sizes],
-            "n_val_tracks": [tracks for _, tracks, _ in sizes],
-            "small_validation": [small for _, _, small in sizes],
+            **matrix_result(config, labels, rows, before, stream.n_train, sizes),
             "boundaries": boundaries,
             "true_boundaries": true_boundaries,
             "boundary_detector": detector_name,
