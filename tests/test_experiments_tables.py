@@ -104,10 +104,14 @@ def test_comparison_with_the_paper_puts_our_row_beside_its_row():
 
     ours = {"order": "obstacle,hall,square", "method": "scl", "agents": 6, "forgotten_ade": 0.10,
             "seq_end_ade": 0.30, "forgotten_fde": 0.20, "seq_end_fde": 0.50}
-    assert PAPER_ROWS[("obstacle,hall,square", "scl")] == {"forgotten_ade": 0.04, "seq_end_ade": 0.17,
-                                                           "forgotten_fde": 0.08, "seq_end_fde": 0.36}
-    text = comparison_markdown([ours, {**ours, "agents": 10}, {**ours, "method": "si"}], default_agents=6)
+    assert PAPER_ROWS[("obstacle,hall,square", "scl", None)] == {"forgotten_ade": 0.04, "seq_end_ade": 0.17,
+                                                                 "forgotten_fde": 0.08, "seq_end_fde": 0.36}
+    text = comparison_markdown([ours, {**ours, "agents": 10}, {**ours, "method": "si"}], agents=6)
     (line,) = [l for l in text.splitlines() if "SCL" in l]
     assert line.startswith("| obstacle → hall → square | SCL | +0.10 / +0.04 / +0.06 | 0.30 / 0.17 / +0.13 |")
     assert len(text.splitlines()) == 3  # head, rule, one row: the dense and the SI rows are not in the paper
+    dense = [{**ours, "agents": 20}, {**ours, "agents": 20, "method": "vanilla"}]
+    (line,) = [l for l in comparison_markdown(dense, agents=20, dense=20).splitlines() if "SCL" in l]
+    assert line.startswith("| obstacle → hall → square | SCL-20 | +0.10 / +0.03 / +0.07 | 0.30 / 0.22 / +0.08 |")
+    assert "Vanilla" not in comparison_markdown(dense, agents=20, dense=20)  # the paper has no dense Vanilla
     assert "No (order, method)" in comparison_markdown([{**ours, "order": "synthetic,synthetic"}], 6)

@@ -24,24 +24,33 @@ _TABLE: dict[str, tuple[tuple[float, float, float, float], ...]] = {
                 (0.04, 0.19, 0.12, 0.40)),
     "scl": ((0.02, 0.16, 0.07, 0.36), (0.01, 0.15, 0.04, 0.34), (0.03, 0.17, 0.07, 0.37), (0.04, 0.17, 0.08, 0.36)),
 }
+# the dense rows, SCL only: SCL-10 and SCL-20 (pedestrians per environment)
+_DENSE: dict[int, tuple[tuple[float, float, float, float], ...]] = {
+    10: ((0.00, 0.20, 0.00, 0.45), (0.01, 0.20, 0.03, 0.44), (0.00, 0.20, 0.01, 0.45), (0.01, 0.20, 0.01, 0.44)),
+    20: ((0.04, 0.22, 0.10, 0.49), (0.02, 0.20, 0.05, 0.46), (0.04, 0.21, 0.08, 0.47), (0.03, 0.22, 0.06, 0.50)),
+}
 KEYS = ("forgotten_ade", "seq_end_ade", "forgotten_fde", "seq_end_fde")
 
-PAPER_ROWS: dict[tuple[str, str], dict[str, float]] = {
-    (order, method): dict(zip(KEYS, values))
-    for method, per_order in _TABLE.items() for order, values in zip(ORDER_KEYS, per_order)
+PAPER_ROWS: dict[tuple[str, str, int | None], dict[str, float]] = {
+    **{(order, method, None): dict(zip(KEYS, values))
+       for method, per_order in _TABLE.items() for order, values in zip(ORDER_KEYS, per_order)},
+    **{(order, "scl", agents): dict(zip(KEYS, values))
+       for agents, per_order in _DENSE.items() for order, values in zip(ORDER_KEYS, per_order)},
 }
-"""``PAPER_ROWS[(order, method)]["forgotten_ade"]`` etc., for the paper's default density (6)."""
+"""``PAPER_ROWS[(order, method, None)]["forgotten_ade"]`` etc. at the paper's default density, and
+``PAPER_ROWS[(order, "scl", 10)]`` for its dense rows (SCL-10, SCL-20)."""
 
 
-def comparison_markdown(rows: Sequence[dict[str, Any]], default_agents: int) -> str:
-    """Our row beside the paper's for every (order, method) both have, at the default density
-    (ours with its 95 % interval, where the row has one)."""
+def comparison_markdown(rows: Sequence[dict[str, Any]], agents: int, dense: int | None = None) -> str:
+    """Our row beside the paper's for every (order, method) both have (ours with its 95 % interval,
+    where the row has one): rows of ``agents`` pedestrians, the paper's default-density rows, or with
+    ``dense`` (a reproduction run with ``--agents 10`` or ``20``) its SCL-10 / SCL-20 rows."""
     head = ["order", "method"] + [f"{key.replace('_', ' ')} (ours / paper / diff)" for key in KEYS]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     several = len(predictors_of(rows)) > 1
     for row in rows:
-        paper = PAPER_ROWS.get((row["order"], row["method"]))
-        if paper is None or row["agents"] != default_agents:
+        paper = PAPER_ROWS.get((row["order"], row["method"], dense))
+        if paper is None or row["agents"] != agents:
             continue
         values = []
         for key in KEYS:
@@ -49,7 +58,7 @@ def comparison_markdown(rows: Sequence[dict[str, Any]], default_agents: int) -> 
             ours = figure(row, key, sign) if f"{key}_ci" in row else (f"{row[key]:+.2f}" if sign else f"{row[key]:.2f}")
             values.append(f"{ours} / {paper[key]:+.2f} / {row[key] - paper[key]:+.2f}" if sign
                           else f"{ours} / {paper[key]:.2f} / {row[key] - paper[key]:+.2f}")
-        label = LABELS.get(row["method"], row["method"])
+        label = LABELS.get(row["method"], row["method"]) + (f"-{dense}" if dense else "")
         if several and row["method"] != "cv":
             label += f" ({row['predictor']})"
         lines.append("| " + " | ".join([row["order"].replace(",", " → "), label, *values]) + " |")

@@ -215,7 +215,7 @@ def _write_outputs(job: Reproduction, out: Path, results: list, extra: dict[str,
     (out / "table.md").write_text(table_note + tables.markdown_table(rows, agents))
     (out / "table.tex").write_text(tables.latex_table(rows, agents))
     (out / "significance.md").write_text(tables.significance_markdown(tests))
-    (out / "paper_comparison.md").write_text(paper.comparison_markdown(rows, agents))
+    (out / "paper_comparison.md").write_text(paper.comparison_markdown(rows, agents, job.agents))
     order = plots.figure_order(job.orders)
     first = [c for c in results if c.cell.predictor in (None, job.learned_predictors[0])]  # the story's predictor
     told = story.first_task_story(first, order)
