@@ -32,10 +32,38 @@ def cluster_bootstrap_ci(groups: Sequence[tuple[np.ndarray, np.ndarray]], confid
                          resamples: int = RESAMPLES, seed: int = 0) -> tuple[float, float]:
     """Percentile interval of the pooled mean of ``groups``: one ``(values [n], cluster keys [n] or
     [n, k])`` per seed. Keys equal across seeds are one cluster, shared by those seeds (module docstring)."""
+    return _percentiles(cluster_bootstrap_means(groups, resamples, seed), confidence)
+
+
+def difference_ci(groups_a: Sequence[tuple[np.ndarray, np.ndarray]], groups_b: Sequence[tuple[np.ndarray, np.ndarray]],
+                  confidence: float = CONFIDENCE, resamples: int = RESAMPLES, seed: int = 0) -> tuple[float, float]:
+    """Percentile interval of (pooled mean of ``groups_a``) - (that of ``groups_b``) for two
+    *independent* samples (separate simulations: no track or seed in common), each resampled as in
+    :func:`cluster_bootstrap_ci`."""
+    a = cluster_bootstrap_means(groups_a, resamples, seed)
+    b = cluster_bootstrap_means(groups_b, resamples, seed + 1)
+    if a.size == 0 or b.size == 0:
+        return 0.0, 0.0
+    n = min(a.size, b.size)
+    return _percentiles(a[:n] - b[:n], confidence)
+
+
+def _percentiles(means: np.ndarray, confidence: float) -> tuple[float, float]:
+    if means.size == 0:
+        return 0.0, 0.0
+    tail = (1 - confidence) / 2
+    low, high = np.quantile(means, [tail, 1 - tail])
+    return float(low), float(high)
+
+
+def cluster_bootstrap_means(groups: Sequence[tuple[np.ndarray, np.ndarray]], resamples: int = RESAMPLES,
+                            seed: int = 0) -> np.ndarray:
+    """The ``resamples`` bootstrap replicates of the pooled mean behind :func:`cluster_bootstrap_ci`
+    (empty without values)."""
     parts = [(np.asarray(v, np.float64), np.asarray(c).reshape(len(v), -1), s)
              for s, (v, c) in enumerate(groups) if len(v)]
     if not parts:
-        return 0.0, 0.0
+        return np.zeros(0)
     values = np.concatenate([v for v, _, _ in parts])
     keys = np.concatenate([c for _, c, _ in parts]).astype(np.int64)
     seeds = np.concatenate([np.full(len(v), s) for v, _, s in parts])
@@ -64,9 +92,4 @@ def cluster_bootstrap_ci(groups: Sequence[tuple[np.ndarray, np.ndarray]], confid
         rng.multinomial(n_seeds, np.full(n_seeds, 1 / n_seeds), resamples).astype(np.float64)
     weight = seed_weight[:, cell_seed] * cluster_weight[:, cell_cluster]  # [resamples, cells]
     total = weight @ counts
-    means = (weight @ sums)[total > 0] / total[total > 0]
-    if means.size == 0:
-        return 0.0, 0.0
-    tail = (1 - confidence) / 2
-    low, high = np.quantile(means, [tail, 1 - tail])
-    return float(low), float(high)
+    return (weight @ sums)[total > 0] / total[total > 0]

@@ -120,6 +120,35 @@ class CellStore:
                           wall_s=float(record["wall_s"]), trajectories=trajectories, val_tracks=tracks,
                           before_ade=before, shared_tasks=list(record.get("shared_tasks", [])))
 
+    @classmethod
+    def open(cls, directory: str | Path) -> "CellStore":
+        """The store of a finished or unfinished reproduction (``OUT/cells``), to read its cells."""
+        state_path = Path(directory) / "state.json"
+        if not state_path.is_file():
+            raise UserError(f"{directory}: no reproduction's cells here (no state.json)")
+        try:
+            fingerprint = json.loads(state_path.read_text())["fingerprint"]
+        except (json.JSONDecodeError, KeyError) as exc:
+            raise UserError(f"{state_path}: not a reproduction's state ({exc})") from None
+        return cls(directory, fingerprint)
+
+    def finished(self) -> list[CellResult]:
+        """Every finished cell in the store, in file-name order."""
+        out = []
+        for path in sorted(self.directory.glob("*.json")):
+            if path.name == self.state_path.name:
+                continue
+            try:
+                spec = json.loads(path.read_text())["cell"]
+            except (json.JSONDecodeError, KeyError) as exc:
+                raise UserError(f"{path}: unreadable finished cell ({exc}); delete it to run the cell again") from None
+            cell = Cell(order=tuple(spec["order"]), method=spec["method"], seed=int(spec["seed"]),
+                        agents=spec.get("agents"), predictor=spec.get("predictor"))
+            result = self.load(cell)
+            if result is not None:
+                out.append(result)
+        return out
+
     def begin_session(self, started: float, cells_loaded: int) -> None:
         """Record a session that began at ``started`` (``time.perf_counter()``); every ``save`` and
         ``end_session`` bring its wall time and cell count up to date."""
