@@ -23,6 +23,7 @@ from scl_framework.sources.eth_ucy import DATA_DIR, load_scene, scene_path
 from scl_framework.learning.metrics import evaluate, prediction_loss
 from scl_framework.predictors.lstm_grid import LSTMGrid
 from scl_framework.core import schema
+from scl_framework.drivers.pretraining import backwards, mirrored, scaled
 
 p = argparse.ArgumentParser()
 p.add_argument("--name", required=True)
@@ -44,6 +45,13 @@ p.add_argument("--out", default=".", help="folder for NAME.json and NAME.pt")
 p.add_argument("--train", default="biwi_hotel,students001,crowds_zara01,crowds_zara02")
 p.add_argument("--val", default="uni_examples")
 p.add_argument("--val_stride", type=int, default=5)
+p.add_argument("--dropout", type=float, default=0.0, help="dropout on the joint LSTM's and the head's inputs")
+p.add_argument("--ema", type=float, default=0.0, help="also evaluate an exponential moving average of the weights")
+p.add_argument("--last", type=int, default=0, help="loss on the last k steps of each window only (0: all)")
+p.add_argument("--batch", type=int, default=20)
+p.add_argument("--social_drop", type=float, default=0.0, help="dropout on the social stream's input (1: no social input)")
+p.add_argument("--reverse", action="store_true", help="also every training scene played backwards in time")
+p.add_argument("--scales", default="", help="also every training scene scaled by these factors, e.g. 0.75,1.33")
 a = p.parse_args()
 torch.set_num_threads(a.threads)
 TRAIN = a.train.split(",")
@@ -53,21 +61,20 @@ cache = Path(a.cache); cache.mkdir(parents=True, exist_ok=True)
 torch.manual_seed(0)
 encoder, _ = train_grid_encoder(GridPatches(), steps=300, seed=0)
 
-def frames(scene, mirror):
+def frames(scene, mirror, scale=1.0):
     fs = load_scene(scene_path(DATA_DIR, scene))
-    if mirror:
-        fs = [dataclasses.replace(f, positions=f.positions * [1, -1], velocities=f.velocities * [1, -1]) for f in fs]
-    return fs
+    return scaled(mirrored(fs) if mirror else fs, scale) if mirror or scale != 1.0 else fs
 
-def examples(scenes, stride, mirror, model):
-    key = cache / f"{'-'.join(scenes)}_s{stride}_m{int(mirror)}.pt"
+def examples(scenes, stride, mirror, model, scale=1.0, reverse=False):
+    key = cache / f"{'-'.join(scenes)}_s{stride}_m{int(mirror)}{f'_x{scale:g}' if scale != 1.0 else ''}{'_r' if reverse else ''}.pt"
     if key.exists():
         return torch.load(key, weights_only=False)
     parts = []
     for i, s in enumerate(scenes):
         for m in ([False, True] if mirror else [False]):
             agg = TaskAggregator(model.feature_extractors(), t_tbptt=15, t_pred=15, stride=stride, task_index=i)
-            ex = agg.extend(frames(s, m)).examples()
+            fs = frames(s, m, scale)
+            ex = agg.extend(backwards(fs) if reverse else fs).examples()
             if len(ex): parts.append(ex)
     ex = torch.cat(parts, 0)
     torch.save(ex, key)
@@ -77,9 +84,24 @@ opts = json.loads(a.opts)
 model = LSTMGrid(checkpoint=None, encoder=encoder, **opts)
 if a.init == "small":
     torch.nn.init.normal_(model.net.head[-1].weight, std=1e-3)
+if a.dropout:
+    drop = lambda module, args: (torch.nn.functional.dropout(args[0], a.dropout, module.training),) + args[1:]  # noqa: E731
+    model.net.joint.register_forward_pre_hook(drop)
+    model.net.head.register_forward_pre_hook(drop)
+if a.social_drop:
+    model.net.social.register_forward_pre_hook(
+        lambda module, args: ((torch.zeros_like(args[0]) if a.social_drop >= 1 else
+                               torch.nn.functional.dropout(args[0], a.social_drop, module.training)),) + args[1:])
+ema = (torch.optim.swa_utils.AveragedModel(model.net, multi_avg_fn=torch.optim.swa_utils.get_ema_multi_avg_fn(a.ema))
+       if a.ema else None)
+shadow = LSTMGrid(checkpoint=None, encoder=encoder, **opts) if a.ema else None
 with subnormals_flushed():
     t0 = time.perf_counter()
     train = examples(TRAIN, a.stride, a.mirror, model)
+    if a.reverse:
+        train = torch.cat([train, examples(TRAIN, a.stride, a.mirror, model, reverse=True)], 0)
+    if a.scales:
+        train = torch.cat([train] + [examples(TRAIN, a.stride, a.mirror, model, float(k)) for k in a.scales.split(",")], 0)
     vals = {v: examples([v], a.val_stride, False, model) for v in VALS}
     val = torch.cat(list(vals.values()), 0)
     print(f"{a.name}: {len(train)} train {len(val)} val, data {time.perf_counter()-t0:.0f}s", file=sys.stderr, flush=True)
@@ -88,7 +110,7 @@ with subnormals_flushed():
         opt = torch.optim.Adam(params, lr=a.lr, weight_decay=a.wd, fused=True)
     else:
         opt = torch.optim.AdamW(params, lr=a.lr, weight_decay=a.wd, fused=True)
-    steps_per_epoch = math.ceil(len(train) / 20)
+    steps_per_epoch = math.ceil(len(train) / a.batch)
     total = steps_per_epoch * a.epochs
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, total) if a.sched == "cosine" else None
     g = torch.Generator().manual_seed(0)
@@ -102,16 +124,19 @@ with subnormals_flushed():
         t1 = time.perf_counter(); model.train(); losses = []
         perm = torch.randperm(len(train), generator=g)
         for s in range(steps_per_epoch):
-            batch = train[perm[s*20:(s+1)*20]]
+            batch = train[perm[s*a.batch:(s+1)*a.batch]]
             if a.loss == "vel":
                 loss = prediction_loss(model, batch).mean()
             else:
                 pred = model(batch.exclude(schema.PRED)).get(schema.PRED_VEL)
                 err = torch.cumsum(pred - batch.get(schema.TARGET_VEL), dim=-2) * 0.2
+                if a.last:
+                    err = err[:, -a.last:]
                 loss = err.pow(2).sum(-1).add(1e-6).sqrt().mean() if a.loss == "dist" else err.pow(2).sum(-1).mean()
             opt.zero_grad(); loss.backward()
             torch.nn.utils.clip_grad_norm_(params, 0.5); opt.step()
             if sched: sched.step()
+            if ema is not None: ema.update_parameters(model.net)
             losses.append(loss.item())
         v = evaluate(model, val).summary()
         per = {k: round(evaluate(model, x).summary()["ade"], 4) for k, x in vals.items()}
@@ -119,6 +144,11 @@ with subnormals_flushed():
         n = sum(t.numel() for t in model.net.state_dict().values())
         e = {"epoch": epoch + 1, "loss": sum(losses)/len(losses), "val_ade": v["ade"], "val_fde": v["fde"],
              "per": per, "sec": time.perf_counter() - t1, "subnormal": sub / n}
+        if ema is not None:
+            shadow.net.load_state_dict(ema.module.state_dict())
+            ve = evaluate(shadow, val).summary()
+            e["ema_ade"], e["ema_fde"] = ve["ade"], ve["fde"]
+            e["ema_per"] = {k: round(evaluate(shadow, x).summary()["ade"], 4) for k, x in vals.items()}
         log["epochs"].append(e)
         print(json.dumps(e), file=sys.stderr, flush=True)
         if v["ade"] < best[0]:

@@ -17,7 +17,9 @@ import scl_framework
 from scl_framework.cli.main import main
 from scl_framework.core import checkpoint_io, schema
 from scl_framework.core.errors import UserError
-from scl_framework.drivers.pretraining import PRETRAIN, fresh_predictor, save_pretrained, scene_examples
+from scl_framework.drivers.pretraining import (PRETRAIN, augmented, backwards, fresh_predictor, save_pretrained,
+                                               scene_examples)
+from scl_framework.sources.eth_ucy import load_scene
 from scl_framework.experiments.loo import FOLDS, VALIDATION, fold_scenes, loo_markdown
 from scl_framework.learning.metrics import prediction_loss
 from scl_framework.predictors.lstm_grid import LSTMGrid
@@ -99,6 +101,29 @@ def test_dead_share_counts_zeros_and_subnormals_only():
 def test_shipped_checkpoints_are_alive(path):
     data = torch.load(path, weights_only=True)
     assert checkpoint_io.dead_share(data["model"]) < 0.01
+
+
+def test_augmented_scenes_are_scaled_and_played_backwards_consistently(tmp_path):
+    frames = load_scene(write_scene(tmp_path / "a.txt", [(0, 0, 1.2, 0.0, 0.05), (10, -5, -0.3, 0.9, -0.05)]))
+    versions = augmented(frames, mirror=True, scales=(0.5, 2.0), reverse=True)
+    assert len(versions) == 2 * 3 * 2
+    fast = versions[5]  # [scene, mirror, x0.5 of both, x2 of both]: the mirror image, scaled by 2
+    assert torch.allclose(torch.as_tensor(fast[5].positions), torch.as_tensor(frames[5].positions * [2.0, -2.0]))
+    reverse = backwards(frames)
+    assert [f.time for f in reverse] == pytest.approx([frames[-1].time + frames[0].time - f.time for f in frames[::-1]])
+    last, checked = {}, 0
+    for frame in reverse:  # velocities are the backward differences of the reversed tracks, as the loader's
+        for track, position, velocity in zip(frame.ids.tolist(), frame.positions, frame.velocities):
+            if track in last:
+                assert velocity == pytest.approx((position - last[track]) / 0.2, abs=1e-9)
+                checked += 1
+            last[track] = position
+    assert checked > 100
+
+
+def test_pretrain_names_a_bad_scale(tmp_path, capsys):
+    assert main(pretrain_args(scenes(tmp_path), tmp_path / "m.pt", 1, "--scales", "0.75,fast")) == 2
+    assert "--scales" in capsys.readouterr().err and not (tmp_path / "m.pt").exists()
 
 
 def test_test_scenes_cannot_be_trained_or_validated_on(tmp_path, capsys):

@@ -34,7 +34,7 @@ from tqdm.auto import tqdm
 from scl_framework.core import checkpoint_io, registry, schema
 from scl_framework.core.config import TrainConfig
 from scl_framework.core.errors import UserError
-from scl_framework.core.frame import Frame
+from scl_framework.core.frame import DT, Frame
 from scl_framework.core.types import EvalResult, TaskInfo
 from scl_framework.features.extractor import FeatureExtractor
 from scl_framework.features.grid import GridPatches
@@ -60,17 +60,45 @@ def mirrored(frames: Iterable[Frame]) -> list[Frame]:
     return [dataclasses.replace(f, positions=f.positions * flip, velocities=f.velocities * flip) for f in frames]
 
 
+def scaled(frames: Iterable[Frame], factor: float) -> list[Frame]:
+    """The scene with every position and velocity times ``factor``: the same paths walked
+    ``factor`` times as fast in a world ``factor`` times as large (the scenes have no map)."""
+    return [dataclasses.replace(f, positions=f.positions * factor, velocities=f.velocities * factor) for f in frames]
+
+
+def backwards(frames: Sequence[Frame]) -> list[Frame]:
+    """The scene played backwards in time, velocities the backward differences of the reversed
+    tracks (as the loader computes them; a track's first sample keeps its negated velocity)."""
+    end, last, out = frames[-1].time + frames[0].time, {}, []
+    for frame in reversed(frames):
+        velocities = -frame.velocities.copy()
+        for i, (track, position) in enumerate(zip(frame.ids.tolist(), frame.positions)):
+            if track in last and abs(last[track][0] - frame.time - DT) < DT / 4:
+                velocities[i] = (position - last[track][1]) / DT
+            last[track] = (frame.time, position)
+        out.append(dataclasses.replace(frame, time=end - frame.time, velocities=velocities))
+    return out
+
+
+def augmented(frames: list[Frame], mirror: bool = False, scales: Sequence[float] = (), reverse: bool = False
+              ) -> list[list[Frame]]:
+    """The scene and its augmented versions: x (1 + mirror) x (1 + len(scales)) x (1 + reverse)."""
+    versions = [frames] + ([mirrored(frames)] if mirror else [])
+    versions += [scaled(v, factor) for factor in scales for v in versions]
+    return versions + ([backwards(v) for v in versions] if reverse else [])
+
+
 def scene_examples(data_dir: str | Path, scenes: Sequence[str], extractors: Sequence[FeatureExtractor],
-                   stride: int, t_tbptt: int = 15, t_pred: int = 15, mirror: bool = False
-                   ) -> tuple[TensorDict, dict[str, int]]:
-    """Examples of every scene (each scene its own stream: ids are unique per file only); with
-    ``mirror`` every scene also in its mirror image (twice the examples)."""
+                   stride: int, t_tbptt: int = 15, t_pred: int = 15, mirror: bool = False,
+                   scales: Sequence[float] = (), reverse: bool = False) -> tuple[TensorDict, dict[str, int]]:
+    """Examples of every scene (each scene its own stream: ids are unique per file only), with the
+    augmented versions of :func:`augmented`."""
     paths = [scene_path(data_dir, s) for s in scenes]  # fail on a missing scene before any work
     parts, counts = [], {}
     for index, (scene, path) in enumerate(zip(scenes, paths)):
         frames = load_scene(path)
         counts[scene] = 0
-        for version in ([frames, mirrored(frames)] if mirror else [frames]):
+        for version in augmented(frames, mirror, scales, reverse):
             aggregator = TaskAggregator(extractors, t_tbptt=t_tbptt, t_pred=t_pred, stride=stride,
                                         task_index=index)
             examples = aggregator.extend(version).examples()
@@ -218,10 +246,15 @@ class PretrainSpec:
     """``cosine``: the learning rate falls from ``train.lr`` to 0 over ``epochs`` (one value per
     epoch); ``constant``."""
     train: TrainConfig = PRETRAIN
+    scales: tuple[float, ...] = ()
+    """Also every training scene scaled by these factors (:func:`scaled`): walkers faster and slower
+    than the training scenes' (ETH's walk 2.5x as fast as UNIV's)."""
+    reverse: bool = False
+    """Also every training scene (and its augmented versions) played backwards (:func:`backwards`)."""
 
     def flat(self) -> dict[str, Any]:
         """The spec as flat parameters (MLflow, the state file's fingerprint)."""
-        out = {k: (",".join(v) if isinstance(v, tuple) else v) for k, v in vars(self).items() if k != "train"}
+        out = {k: (",".join(map(str, v)) if isinstance(v, tuple) else v) for k, v in vars(self).items() if k != "train"}
         out.update({f"train.{k}": v for k, v in vars(self.train).items() if k != "steps"})
         return out
 
@@ -256,7 +289,8 @@ def run_pretraining(spec: PretrainSpec, hooks, device: torch.device | str = "cpu
     model, encoder_loss = fresh_predictor(spec.predictor, spec.seed, spec.encoder_steps)
     model = model.to(device)
     extractors = model.feature_extractors()
-    examples, counts = scene_examples(spec.data, spec.scenes, extractors, spec.stride, mirror=spec.mirror)
+    examples, counts = scene_examples(spec.data, spec.scenes, extractors, spec.stride, mirror=spec.mirror,
+                                      scales=spec.scales, reverse=spec.reverse)
     validation, val_counts = (scene_examples(spec.data, spec.val_scenes, extractors, spec.val_stride)
                               if spec.val_scenes else (None, {}))
     print(f"{spec.predictor}: {len(examples)} training examples ({counts}), "

@@ -44,6 +44,9 @@ def register(subparsers) -> None:
                         help=f"steps between two training windows of a pedestrian (default {DEFAULT_STRIDE})")
     parser.add_argument("--no-mirror", dest="mirror", action="store_false",
                         help="do not add the mirror image of every training scene")
+    parser.add_argument("--scales", default="", help="also every training scene with positions and velocities "
+                        "scaled by these factors, e.g. 0.75,1.33 (faster and slower walkers)")
+    parser.add_argument("--reverse", action="store_true", help="also every training scene played backwards in time")
     parser.add_argument("--threads", type=int, help="torch CPU threads (default: torch's; 1 is much faster "
                         "on a machine shared with other jobs)")
     parser.add_argument("--lr", type=float, help="learning rate (default scl_framework.drivers.pretraining.PRETRAIN)")
@@ -88,7 +91,8 @@ def _run(args) -> int:
                                              if v is not None})
     spec = PretrainSpec(args.predictor, str(args.data), tuple(split_names(args.scenes)),
                         tuple(split_names(args.val_scenes)), args.epochs, args.seed, args.stride, args.mirror,
-                        DEFAULT_VAL_STRIDE, args.encoder_steps, args.loss, args.schedule, train)
+                        DEFAULT_VAL_STRIDE, args.encoder_steps, args.loss, args.schedule, train,
+                        _scales(args.scales), args.reverse)
     overlap = sorted(set(test_scenes) & (set(spec.scenes) | set(spec.val_scenes)))
     if overlap:
         raise UserError(f"scene(s) {', '.join(overlap)} are test scenes: they cannot be trained or validated on")
@@ -136,3 +140,15 @@ def _run(args) -> int:
     print(f"saved {args.out}: epoch {outcome.best_epoch} of {len(outcome.history)} (best validation ADE), "
           f"{outcome.steps} steps; {test}; {summary['dead_share']:.1%} of the parameters zero or subnormal")
     return 0
+
+
+def _scales(text: str) -> tuple[float, ...]:
+    from scl_framework.core.errors import UserError
+
+    try:
+        factors = tuple(float(x) for x in split_names(text))
+    except ValueError:
+        raise UserError(f"--scales: expected comma-separated numbers, got '{text}'") from None
+    if any(not 0 < f < 10 for f in factors):
+        raise UserError(f"--scales: factors must be between 0 and 10, got '{text}'")
+    return factors
