@@ -5,6 +5,7 @@ Streams (sizes as in the authors' code, all configurable)::
     ego velocity  (v_t, v_{t-1} in the ego frame, 4) -> LSTM 32  --\
     grid embedding (frozen conv encoder, 64)         -> LSTM 256 ---+-> LSTM 512 -> Linear 256 -> ReLU
     social vector  (5 nearest x (dp, dv), 20)        -> LSTM 128 --/      -> Linear 30 = 15 future velocities
+                   [+ distance, bearing: 35; dp and distance x social_scale]
 
 Inputs and outputs are in the heading-aligned ego frame of the current step
 (:mod:`scl_framework.features.ego_coordinates`; ``frame="world"`` disables the rotation);
@@ -53,12 +54,13 @@ class _Network(nn.Module):
     """The streams and the head on tensors [..., T, ...]; ``lstm`` = nn.LSTM or its LoopLSTM twin."""
 
     def __init__(self, streams: dict[str, nn.Module], head: nn.Module, horizon: int, frame: str,
-                 residual: bool) -> None:
+                 residual: bool, social_scale: float = 1.0, social_extras: bool = False) -> None:
         super().__init__()
         for name in STREAMS:
             setattr(self, name, streams[name])
         self.head = head
         self.horizon, self.frame, self.residual = horizon, frame, residual
+        self.social_scale, self.social_extras = social_scale, social_extras
 
     def forward(self, vel: torch.Tensor, grid: torch.Tensor, social: torch.Tensor,
                 prev_vel: torch.Tensor | None = None, states: dict | None = None
@@ -70,6 +72,7 @@ class _Network(nn.Module):
         cos, sin = torch.cos(angle), torch.sin(angle)
         ego_vel = rotate_torch(vel, cos, -sin)
         ego_in = torch.cat([ego_vel, rotate_torch(previous, cos, -sin)], dim=-1)
+        social = self._social_input(social)
         out, new = {}, {}
         out["ego"], new["ego"] = self._stream("ego", ego_in, states.get("ego"))
         out["grid"], new["grid"] = self._stream("grid", grid, states.get("grid"))
@@ -80,6 +83,18 @@ class _Network(nn.Module):
         if self.residual:
             pred = pred + ego_vel.unsqueeze(-2)
         return rotate_torch(pred, cos.unsqueeze(-1), sin.unsqueeze(-1)), new
+
+    def _social_input(self, social: torch.Tensor) -> torch.Tensor:
+        """[..., n, 4] (dx, dy, dvx, dvy) -> [..., n, 4 or 7]: with ``social_extras`` the distance and the
+        bearing (a unit vector) appended, as in the authors' code; distances (m) times ``social_scale``."""
+        if self.social_extras:
+            distance = social[..., :2].norm(dim=-1, keepdim=True)
+            social = torch.cat([social, distance, social[..., :2] / distance.clamp_min(1e-3)], -1)
+        if self.social_scale == 1.0:
+            return social
+        factors = torch.ones(social.shape[-1], dtype=social.dtype, device=social.device)
+        factors[[0, 1, 4] if self.social_extras else [0, 1]] = self.social_scale
+        return social * factors
 
     def _stream(self, name: str, x: torch.Tensor, state: tuple[torch.Tensor, torch.Tensor] | None
                 ) -> tuple[torch.Tensor, tuple[torch.Tensor, torch.Tensor]]:
@@ -120,7 +135,9 @@ class LSTMGrid(Predictor):
     None for a random initialisation (then ``encoder`` gives the frozen grid
     encoder, else a random one). Options: ``ego``, ``grid``, ``social``,
     ``joint``, ``head`` (sizes), ``neighbours`` (5), ``frame`` ("ego"/"world"),
-    ``residual`` (True), ``horizon`` (15).
+    ``residual`` (True), ``horizon`` (15), ``social_extras`` (False: append each neighbour's distance and
+    bearing, as the authors' code does), ``social_scale`` (1.0: the factor on relative positions and
+    distances; 0.25 brings metres to the scale of the velocities, docs/pretraining.md).
     """
 
     in_keys = [schema.OBS_VEL, GRID, SOCIAL]
@@ -133,7 +150,7 @@ class LSTMGrid(Predictor):
         if data is not None:
             options = {**data["options"], **options}
         self.options = dict(ego=32, grid=256, social=128, joint=512, head=256, neighbours=5, frame="ego",
-                            residual=True, horizon=15)
+                            residual=True, horizon=15, social_scale=1.0, social_extras=False)
         unknown = sorted(set(options) - set(self.options))
         if unknown:
             raise UserError(f"unknown lstm_grid option(s): {', '.join(unknown)}; known: {', '.join(self.options)}")
@@ -142,10 +159,11 @@ class LSTMGrid(Predictor):
         self.horizon = int(o["horizon"])
         lstm = lambda i, h: nn.LSTM(i, h, batch_first=True)  # noqa: E731
         streams = {"ego": lstm(4, o["ego"]), "grid": lstm(EMBEDDING, o["grid"]),
-                   "social": lstm(4 * o["neighbours"], o["social"]),
+                   "social": lstm((7 if o["social_extras"] else 4) * o["neighbours"], o["social"]),
                    "joint": lstm(o["ego"] + o["grid"] + o["social"], o["joint"])}
         head = nn.Sequential(nn.Linear(o["joint"], o["head"]), nn.ReLU(), nn.Linear(o["head"], 2 * self.horizon))
-        self.net = _Network(streams, head, self.horizon, o["frame"], bool(o["residual"]))
+        self.net = _Network(streams, head, self.horizon, o["frame"], bool(o["residual"]), float(o["social_scale"]),
+                            bool(o["social_extras"]))
         frozen = GridEncoder()
         if data is not None:
             self.net.load_state_dict(data["model"])
@@ -209,7 +227,8 @@ class _Twin(nn.Module):
         super().__init__()
         net = model.net
         streams = {name: LoopLSTM(getattr(net, name)) for name in STREAMS}
-        self.net = _Network(streams, net.head, net.horizon, net.frame, net.residual)
+        self.net = _Network(streams, net.head, net.horizon, net.frame, net.residual, net.social_scale,
+                            net.social_extras)
 
     def forward(self, td: TensorDictBase) -> TensorDictBase:
         pred, _ = self.net(td.get(schema.OBS_VEL), td.get(GRID), td.get(SOCIAL))

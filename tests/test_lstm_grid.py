@@ -68,9 +68,10 @@ def test_vmappable_twin_equals_model_and_gives_per_example_gradients(frame, one_
             assert torch.allclose(per_example[name][i], p.grad, atol=1e-5), name
 
 
-def test_streaming_steps_equal_the_window_forward():
+@pytest.mark.parametrize("social", [{}, {"social_extras": True, "social_scale": 0.25}])
+def test_streaming_steps_equal_the_window_forward(social):
     torch.manual_seed(2)
-    model = perturbed(LSTMGrid(None, **SMALL)).eval()
+    model = perturbed(LSTMGrid(None, **SMALL, **social)).eval()
     td = batch(B=2, T=6)
     window = model(td.clone()).get(("pred", "vel"))
     state = None

@@ -17,8 +17,8 @@ import scl_framework
 from scl_framework.cli.main import main
 from scl_framework.core import checkpoint_io, schema
 from scl_framework.core.errors import UserError
-from scl_framework.drivers.pretraining import (PRETRAIN, augmented, backwards, fresh_predictor, save_pretrained,
-                                               scene_examples)
+from scl_framework.drivers.pretraining import (PRETRAIN, WeightAverage, augmented, backwards, fresh_predictor,
+                                               save_pretrained, scene_examples)
 from scl_framework.sources.eth_ucy import load_scene
 from scl_framework.experiments.loo import FOLDS, VALIDATION, fold_scenes, loo_markdown
 from scl_framework.learning.metrics import prediction_loss
@@ -121,6 +121,20 @@ def test_augmented_scenes_are_scaled_and_played_backwards_consistently(tmp_path)
     assert checked > 100
 
 
+def test_weight_average_follows_the_weights_and_is_applied_only_inside_its_block():
+    model = torch.nn.Linear(2, 1)
+    average = WeightAverage(0.5)
+    average.attach(model)
+    start = model.weight.detach().clone()
+    with torch.no_grad():
+        model.weight.add_(2.0)
+    average.scl_after_batch()
+    assert torch.allclose(average.shadow["weight"], start + 1.0)  # halfway: decay 0.5
+    with average.applied():
+        assert torch.allclose(model.weight, start + 1.0)
+    assert torch.allclose(model.weight, start + 2.0)
+
+
 def test_pretrain_names_a_bad_scale(tmp_path, capsys):
     assert main(pretrain_args(scenes(tmp_path), tmp_path / "m.pt", 1, "--scales", "0.75,fast")) == 2
     assert "--scales" in capsys.readouterr().err and not (tmp_path / "m.pt").exists()
@@ -138,15 +152,18 @@ def test_resumed_pretraining_ends_where_an_uninterrupted_run_ends(tmp_path, caps
     (tmp_path / "data").mkdir()
     data = scenes(tmp_path / "data")
     whole, split = tmp_path / "whole" / "m.pt", tmp_path / "split" / "m.pt"
-    assert main(pretrain_args(data, whole, 3, "--json", str(tmp_path / "whole.json"))) == 0
-    assert main(pretrain_args(data, split, 1)) == 0
-    assert main(pretrain_args(data, split, 3, "--resume", "--json", str(tmp_path / "split.json"))) == 0
+    recipe = ("--average", "0.9", "--option", "social_scale=0.25")  # the weight average resumes too
+    assert main(pretrain_args(data, whole, 3, *recipe, "--json", str(tmp_path / "whole.json"))) == 0
+    assert main(pretrain_args(data, split, 1, *recipe)) == 0
+    assert main(pretrain_args(data, split, 3, *recipe, "--resume", "--json", str(tmp_path / "split.json"))) == 0
     first, second = (json.loads((tmp_path / f"{n}.json").read_text()) for n in ("whole", "split"))
+    assert first["options.social_scale"] == 0.25 and first["average"] == 0.9
+    assert torch.load(whole, weights_only=True)["options"]["social_scale"] == 0.25
     assert second["resumed_from_epoch"] == 1 and first["resumed_from_epoch"] == 0
     assert [h["val_ade"] for h in first["history"]] == pytest.approx([h["val_ade"] for h in second["history"]])
     a, b = (torch.load(p, weights_only=True)["model"] for p in (whole, split))
     assert all(torch.equal(a[k], b[k]) for k in a)
-    assert main(pretrain_args(data, split, 4, "--resume", "--lr", "1e-4")) == 2
+    assert main(pretrain_args(data, split, 4, *recipe, "--resume", "--lr", "1e-4")) == 2
     assert "another pre-training configuration" in capsys.readouterr().err
     cosine = pretrain_args(data, tmp_path / "cosine" / "m.pt", 1)
     cosine[cosine.index("constant")] = "cosine"

@@ -15,6 +15,7 @@ with the lowest validation ADE (early stopping by model selection).
 """
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import hashlib
 import inspect
@@ -155,11 +156,55 @@ class PretrainResult:
         return next((r for r in self.history if r.epoch == self.best_epoch), None)
 
 
+class WeightAverage:
+    """An exponential moving average of a model's weights, brought up to date after every optimiser
+    step (a hook: register it with the trainer's plugins). Pre-training evaluates and keeps the
+    average instead of the last weights: the validation error of ``lstm_grid`` moves by ~1 % from
+    epoch to epoch, and the average smooths that noise out (docs/pretraining.md). :meth:`attach`
+    names the model (pre-training does, once it has built it)."""
+
+    def __init__(self, decay: float) -> None:
+        self.decay = decay
+        self.model: torch.nn.Module | None = None
+        self.shadow: dict[str, torch.Tensor] = {}
+
+    def attach(self, model: torch.nn.Module) -> None:
+        self.model = model
+        self.shadow = {k: v.detach().clone() for k, v in model.state_dict().items() if v.is_floating_point()}
+
+    @hookimpl
+    def scl_after_batch(self) -> None:
+        if self.model is None:
+            return
+        with torch.no_grad():
+            current = self.model.state_dict()
+            names = list(self.shadow)
+            torch._foreach_lerp_([self.shadow[k] for k in names], [current[k] for k in names], 1 - self.decay)
+
+    def state_dict(self) -> dict[str, torch.Tensor]:
+        return {k: v.clone() for k, v in self.shadow.items()}
+
+    def load_state_dict(self, state: dict[str, torch.Tensor]) -> None:
+        for k, v in state.items():
+            self.shadow[k].copy_(v)
+
+    @contextlib.contextmanager
+    def applied(self):
+        """The model with the averaged weights inside the block, its own after it."""
+        own = {k: v.detach().clone() for k, v in self.model.state_dict().items()}
+        self.model.load_state_dict(self.shadow, strict=False)
+        try:
+            yield self.model
+        finally:
+            self.model.load_state_dict(own)
+
+
 def pretrain(model: torch.nn.Module, examples: TensorDict, epochs: int, hooks, seed: int,
              config: TrainConfig = PRETRAIN, precision: str = "fp32",
              validation: TensorDict | None = None, state_path: str | Path | None = None,
              resume: bool = False, fingerprint: str = "", progress: "EpochProgress | None" = None,
-             loss: str = "mse", schedule: str = "constant") -> PretrainResult:
+             loss: str = "mse", schedule: str = "constant", average: WeightAverage | None = None
+             ) -> PretrainResult:
     """``epochs`` passes over ``examples`` (shuffled batches, seeded) with the framework's trainer
     and one optimiser, on the model's device; after each epoch an evaluation on ``validation``
     (logged through ``scl_evaluation`` as ``val``) and, with ``state_path``, the state file.
@@ -168,7 +213,9 @@ def pretrain(model: torch.nn.Module, examples: TensorDict, epochs: int, hooks, s
     configuration's). The model ends with the weights of the best validation epoch (the last
     epoch without ``validation``). ``progress``: the :class:`EpochProgress` registered in
     ``hooks``, whose epoch losses go into the history (NaN without); ``loss``: a name in
-    :data:`~scl_framework.learning.metrics.LOSSES`; ``schedule``: see :attr:`PretrainSpec.schedule`.
+    :data:`~scl_framework.learning.metrics.LOSSES`; ``schedule``: see :attr:`PretrainSpec.schedule`;
+    ``average``: the :class:`WeightAverage` registered in ``hooks``: then every epoch is validated,
+    and the checkpoint taken, with the averaged weights.
     """
     steps_per_epoch = math.ceil(len(examples) / config.batch_size)
     examples = examples.to(model_device(model))
@@ -179,39 +226,46 @@ def pretrain(model: torch.nn.Module, examples: TensorDict, epochs: int, hooks, s
                       optimizer=optimizer)
     result = PretrainResult()
     if resume and state_path is not None and Path(state_path).is_file():
-        _restore(state_path, fingerprint, model, optimizer, generator, trainer, result)
+        _restore(state_path, fingerprint, model, optimizer, generator, trainer, result, average)
     for epoch in range(len(result.history), epochs):
         started = time.perf_counter()
         if schedule == "cosine":
             for group in optimizer.param_groups:
                 group["lr"] = config.lr * 0.5 * (1 + math.cos(math.pi * epoch / epochs))
         info = TaskInfo(index=0, name="eth_ucy", n_tasks=1, steps=steps_per_epoch)
-        results = trainer.adapt(info, examples, {"val": validation} if validation is not None else None)
-        record = EpochRecord(epoch + 1, progress.last_loss if progress else math.nan, math.nan, math.nan,
-                             time.perf_counter() - started)
-        if "val" in results:
-            record.val_ade, record.val_fde = float(results["val"].ade.mean()), float(results["val"].fde.mean())
-        result.history.append(record)
-        if validation is None or result.best is None or record.val_ade < result.best.val_ade:
-            result.best_epoch = record.epoch
-            result.best_state = {k: v.detach().cpu().clone() for k, v in model.state_dict().items()}
+        sets = {"val": validation} if validation is not None else None
+        results = trainer.adapt(info, examples, sets if average is None else None)
+        with average.applied() if average is not None else contextlib.nullcontext(model):
+            if average is not None and validation is not None:
+                results = {"val": evaluate(model, validation, batch_size=config.eval_batch_size,
+                                           precision=precision)}
+                hooks.scl_evaluation(task=info, step=trainer.step, results=results)
+            record = EpochRecord(epoch + 1, progress.last_loss if progress else math.nan, math.nan, math.nan,
+                                 time.perf_counter() - started)
+            if "val" in results:
+                record.val_ade, record.val_fde = float(results["val"].ade.mean()), float(results["val"].fde.mean())
+            result.history.append(record)
+            if validation is None or result.best is None or record.val_ade < result.best.val_ade:
+                result.best_epoch = record.epoch
+                result.best_state = {k: v.detach().cpu().clone() for k, v in model.state_dict().items()}
         result.steps = trainer.step
         if state_path is not None:
-            _save(state_path, fingerprint, model, optimizer, generator, trainer, result)
+            _save(state_path, fingerprint, model, optimizer, generator, trainer, result, average)
     if result.best_state is not None:
         model.load_state_dict(result.best_state)
     return result
 
 
-def _save(path, fingerprint, model, optimizer, generator, trainer, result) -> None:
+def _save(path, fingerprint, model, optimizer, generator, trainer, result, average=None) -> None:
     checkpoint_io.save_atomic({
         "format": STATE_FORMAT, "fingerprint": fingerprint, "model": model.state_dict(),
         "optimizer": optimizer.state_dict(), "generator": generator.get_state(), "step": trainer.step,
         "history": [vars(r) for r in result.history], "best_epoch": result.best_epoch,
-        "best_state": result.best_state}, path)
+        "best_state": result.best_state, **({"average": average.state_dict()} if average is not None else {})},
+        path)
 
 
-def _restore(path, fingerprint, model, optimizer, generator, trainer, result) -> None:
+def _restore(path, fingerprint, model, optimizer, generator, trainer, result, average=None) -> None:
     state = checkpoint_io.load(path)
     if state.get("format") != STATE_FORMAT:
         raise UserError(f"{path}: not a pre-training state file; remove it or run without --resume")
@@ -224,6 +278,8 @@ def _restore(path, fingerprint, model, optimizer, generator, trainer, result) ->
     result.history = [EpochRecord(**r) for r in state["history"]]
     result.best_epoch, result.best_state = state["best_epoch"], state["best_state"]
     result.steps, result.resumed_from = trainer.step, len(result.history)
+    if average is not None:
+        average.load_state_dict(state["average"])
 
 
 @dataclass(frozen=True)
@@ -251,10 +307,16 @@ class PretrainSpec:
     than the training scenes' (ETH's walk 2.5x as fast as UNIV's)."""
     reverse: bool = False
     """Also every training scene (and its augmented versions) played backwards (:func:`backwards`)."""
+    average: float = 0.0
+    """Decay of the :class:`WeightAverage` that is validated and shipped (0: the last weights)."""
+    options: tuple[tuple[str, Any], ...] = ()
+    """The predictor's constructor options, as (name, value) pairs (e.g. ``(("social_scale", 0.25),)``)."""
 
     def flat(self) -> dict[str, Any]:
         """The spec as flat parameters (MLflow, the state file's fingerprint)."""
-        out = {k: (",".join(map(str, v)) if isinstance(v, tuple) else v) for k, v in vars(self).items() if k != "train"}
+        out = {k: (",".join(map(str, v)) if isinstance(v, tuple) else v) for k, v in vars(self).items()
+               if k not in ("train", "options")}
+        out.update({f"options.{k}": v for k, v in self.options})
         out.update({f"train.{k}": v for k, v in vars(self.train).items() if k != "steps"})
         return out
 
@@ -265,12 +327,13 @@ class PretrainSpec:
         return hashlib.sha256(json.dumps(content, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
-def fresh_predictor(name: str, seed: int = 0, encoder_steps: int = 300) -> tuple[torch.nn.Module, float | None]:
-    """A randomly initialised registered predictor (seeded); one whose constructor takes a grid
-    ``encoder`` gets a freshly trained frozen one (returns its loss, else None)."""
+def fresh_predictor(name: str, seed: int = 0, encoder_steps: int = 300, options: dict[str, Any] | None = None
+                    ) -> tuple[torch.nn.Module, float | None]:
+    """A randomly initialised registered predictor (seeded; ``options`` for its constructor); one whose
+    constructor takes a grid ``encoder`` gets a freshly trained frozen one (returns its loss, else None)."""
     factory = registry.get("predictors", name)
     parameters = inspect.signature(factory).parameters
-    options: dict[str, Any] = {"checkpoint": None} if "checkpoint" in parameters else {}
+    options = {**({"checkpoint": None} if "checkpoint" in parameters else {}), **(options or {})}
     encoder_loss = None
     if "encoder" in parameters:
         options["encoder"], encoder_loss = train_grid_encoder(GridPatches(), steps=encoder_steps, seed=seed)
@@ -283,11 +346,17 @@ def fresh_predictor(name: str, seed: int = 0, encoder_steps: int = 300) -> tuple
 
 def run_pretraining(spec: PretrainSpec, hooks, device: torch.device | str = "cpu", precision: str = "fp32",
                     state_path: str | Path | None = None, resume: bool = False,
-                    progress: "EpochProgress | None" = None) -> tuple[torch.nn.Module, PretrainResult, dict]:
+                    progress: "EpochProgress | None" = None, average: WeightAverage | None = None
+                    ) -> tuple[torch.nn.Module, PretrainResult, dict]:
     """Build, feed and train ``spec``'s predictor; returns the model (best validation epoch), the
-    outcome and a summary of the data (counts, sizes)."""
-    model, encoder_loss = fresh_predictor(spec.predictor, spec.seed, spec.encoder_steps)
+    outcome and a summary of the data (counts, sizes). ``progress`` and ``average`` (a
+    :class:`WeightAverage` of decay ``spec.average``) must be registered in ``hooks``."""
+    if bool(spec.average) != (average is not None) or (average is not None and average.decay != spec.average):
+        raise ValueError("run_pretraining: pass a WeightAverage of decay spec.average, registered in hooks")
+    model, encoder_loss = fresh_predictor(spec.predictor, spec.seed, spec.encoder_steps, dict(spec.options))
     model = model.to(device)
+    if average is not None:
+        average.attach(model)
     extractors = model.feature_extractors()
     examples, counts = scene_examples(spec.data, spec.scenes, extractors, spec.stride, mirror=spec.mirror,
                                       scales=spec.scales, reverse=spec.reverse)
@@ -298,7 +367,7 @@ def run_pretraining(spec: PretrainSpec, hooks, device: torch.device | str = "cpu
     outcome = pretrain(model, examples, spec.epochs, hooks, spec.seed, spec.train, precision,
                        validation=validation, state_path=state_path, resume=resume,
                        fingerprint=spec.fingerprint(), progress=progress, loss=spec.loss,
-                       schedule=spec.schedule)
+                       schedule=spec.schedule, average=average)
     data = {"n_train": len(examples), "train_counts": counts, "val_counts": val_counts,
             "n_val": len(validation) if validation is not None else 0, "encoder_loss": encoder_loss,
             "val_cv_distance_m": distance_from_cv(model, validation) if validation is not None else None}

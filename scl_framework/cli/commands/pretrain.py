@@ -47,6 +47,11 @@ def register(subparsers) -> None:
     parser.add_argument("--scales", default="", help="also every training scene with positions and velocities "
                         "scaled by these factors, e.g. 0.75,1.33 (faster and slower walkers)")
     parser.add_argument("--reverse", action="store_true", help="also every training scene played backwards in time")
+    parser.add_argument("--average", type=float, default=0.0,
+                        help="validate and ship an exponential moving average of the weights with this decay "
+                             "per step, e.g. 0.999 (default 0: the weights themselves)")
+    parser.add_argument("--option", action="append", default=[], metavar="NAME=VALUE",
+                        help="a constructor option of the predictor (JSON value), e.g. social_scale=0.25; repeatable")
     parser.add_argument("--threads", type=int, help="torch CPU threads (default: torch's; 1 is much faster "
                         "on a machine shared with other jobs)")
     parser.add_argument("--lr", type=float, help="learning rate (default scl_framework.drivers.pretraining.PRETRAIN)")
@@ -78,13 +83,15 @@ def _run(args) -> int:
     from scl_framework.core import checkpoint_io, numerics, registry
     from scl_framework.core.errors import UserError
     from scl_framework.core.types import TaskInfo
-    from scl_framework.drivers.pretraining import (PRETRAIN, EpochProgress, PretrainSpec, evaluate_scenes,
-                                                   run_pretraining, save_pretrained)
+    from scl_framework.drivers.pretraining import (PRETRAIN, EpochProgress, PretrainSpec, WeightAverage,
+                                                   evaluate_scenes, run_pretraining, save_pretrained)
     from scl_framework.drivers.session import TrackedRun, plugin_hooks
     from scl_framework.learning import factories as build
 
     if args.epochs < 0 or args.stride < 1:
         raise UserError("--epochs must be >= 0 and --stride >= 1")
+    if not 0 <= args.average < 1:
+        raise UserError(f"--average must be in [0, 1), got {args.average}")
     device, precision = numerics.prepare(args.device, args.precision)
     test_scenes = split_names(args.test_scenes)
     train = dataclasses.replace(PRETRAIN, **{k: v for k, v in (("lr", args.lr), ("weight_decay", args.weight_decay))
@@ -92,7 +99,7 @@ def _run(args) -> int:
     spec = PretrainSpec(args.predictor, str(args.data), tuple(split_names(args.scenes)),
                         tuple(split_names(args.val_scenes)), args.epochs, args.seed, args.stride, args.mirror,
                         DEFAULT_VAL_STRIDE, args.encoder_steps, args.loss, args.schedule, train,
-                        _scales(args.scales), args.reverse)
+                        _scales(args.scales), args.reverse, args.average, _options(args.option))
     overlap = sorted(set(test_scenes) & (set(spec.scenes) | set(spec.val_scenes)))
     if overlap:
         raise UserError(f"scene(s) {', '.join(overlap)} are test scenes: they cannot be trained or validated on")
@@ -107,14 +114,15 @@ def _run(args) -> int:
     # the per-task bars of a progress plugin would show one bar per epoch: EpochProgress instead
     plugins = build.build_plugins([name for name in registry.names("plugins") if name != "progress"])
     progress = EpochProgress(args.epochs, done=min(done, args.epochs))
-    hooks = plugin_hooks([*plugins, progress], plugin_options(args))
+    average = WeightAverage(spec.average) if spec.average else None
+    hooks = plugin_hooks([*plugins, progress, *([average] if average else [])], plugin_options(args))
     config = {"command": "pretrain", **spec.flat(), "data": "shipped" if args.data == str(DATA_DIR) else args.data,
               "threads": torch.get_num_threads(), "device": str(device), "precision": precision}
     run = TrackedRun(hooks)
     run.start(config, f"pretrain {args.predictor} e{args.epochs} s{args.seed}",
               tags={"command": "pretrain", "predictor": args.predictor, "seed": str(args.seed)})
     with run.failing():
-        model, outcome, data = run_pretraining(spec, hooks, device, precision, state, resuming, progress)
+        model, outcome, data = run_pretraining(spec, hooks, device, precision, state, resuming, progress, average)
         progress.close()
         train_s = time.perf_counter() - started
         result, test_counts = (evaluate_scenes(model, args.data, test_scenes, EVAL_STRIDE, precision)
@@ -152,3 +160,20 @@ def _scales(text: str) -> tuple[float, ...]:
     if any(not 0 < f < 10 for f in factors):
         raise UserError(f"--scales: factors must be between 0 and 10, got '{text}'")
     return factors
+
+
+def _options(pairs: list[str]) -> tuple[tuple[str, object], ...]:
+    import json
+
+    from scl_framework.core.errors import UserError
+
+    out = []
+    for pair in pairs:
+        name, sep, value = pair.partition("=")
+        if not sep or not name.strip():
+            raise UserError(f"--option: expected NAME=VALUE, got '{pair}'")
+        try:
+            out.append((name.strip(), json.loads(value)))
+        except json.JSONDecodeError:
+            out.append((name.strip(), value))  # a bare word: a string
+    return tuple(out)
