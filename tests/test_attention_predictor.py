@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 
-import numpy as np
 import pytest
 import torch
 from tensordict import TensorDict
@@ -23,6 +22,7 @@ from scl_framework.predictors.attention import AttentionPredictor
 from scl_framework.predictors.cv import ConstantVelocity
 from scl_framework.predictors.lstm_grid import LSTMGrid
 from scl_framework.sources.environment import build_environment
+from tests.test_lstm_grid import losses_before_and_after_training
 from tests.test_per_example import assert_same_statistic
 from tests.test_session import config as session_config
 from tests.test_strategies_cli import TINY
@@ -168,15 +168,8 @@ def test_per_example_gradients_equal_the_loop(method, one_thread):
 def test_it_learns_a_handful_of_examples(one_thread):
     torch.manual_seed(6)
     model = AttentionPredictor(None, **SMALL)
-    td = batch(B=4, T=5, seed=7)
-    optimizer = torch.optim.Adam(model.parameters(), lr=1e-2)
-    first = prediction_loss(model, td).mean().item()
-    for _ in range(150):
-        optimizer.zero_grad()
-        loss = prediction_loss(model, td).mean()
-        loss.backward()
-        optimizer.step()
-    assert loss.item() < 0.5 * first
+    first, last = losses_before_and_after_training(model, batch(B=4, T=5, seed=7))
+    assert last < 0.5 * first
 
 
 def sequence(strategy: str):
@@ -199,19 +192,13 @@ def test_every_built_in_strategy_runs_a_sequence(strategy, caplog):
 
 
 def test_the_live_learner_serves_and_adapts_it_on_a_simulated_map():
-    from scl_framework.drivers.online_learner import OnlineLearner
-    from tests.test_online import tiny
+    from tests.test_online import assert_learns_one_task_live, tiny
 
     env = build_environment("square", agents=4, seed=3)
     config = tiny(predictor="attention", strategy="ewc+coreset", predictor_options={"checkpoint": None, **SMALL},
                   task_length=8.0, strategy_options={"coreset": {"size": 20, "update": 5}},
                   train=TrainConfig(steps=2, eval_every=0))
-    with OnlineLearner(config, occupancy=env.occupancy) as learner:
-        for frame in env.frames(8.4):
-            learner.observe(frame.time, frame.ids, frame.positions, frame.velocities)
-        assert learner.wait(120) and learner.tasks_learned == 1 and learner.stats["rollbacks"] == 0
-        assert sorted(learner.predict()) == sorted(frame.ids.tolist())
-        assert all(np.isfinite(p).all() for p in learner.predict().values())
+    assert_learns_one_task_live(config, env)
 
 
 TINY_ATTENTION = TINY + "[predictor_options]\n" + "".join(

@@ -170,16 +170,17 @@ class WeightAverage:
 
     def attach(self, model: torch.nn.Module) -> None:
         self.model = model
-        self.shadow = {k: v.detach().clone() for k, v in model.state_dict().items() if v.is_floating_point()}
+        live = {k: v for k, v in model.state_dict().items() if v.is_floating_point()}
+        self.shadow = {k: v.detach().clone() for k, v in live.items()}
+        # the state dict's tensors share storage with the model's (updated in place by the optimiser)
+        self._pairs = (list(self.shadow.values()), list(live.values()))
 
     @hookimpl
     def scl_after_batch(self) -> None:
         if self.model is None:
             return
         with torch.no_grad():
-            current = self.model.state_dict()
-            names = list(self.shadow)
-            torch._foreach_lerp_([self.shadow[k] for k in names], [current[k] for k in names], 1 - self.decay)
+            torch._foreach_lerp_(*self._pairs, 1 - self.decay)
 
     def state_dict(self) -> dict[str, torch.Tensor]:
         return {k: v.clone() for k, v in self.shadow.items()}

@@ -56,7 +56,12 @@ def list_runs(tracking_uri: str, experiment: str | None = None, strategy: str | 
 
 def format_runs(runs: list[dict[str, Any]]) -> str:
     """An aligned text table of ``runs`` (metrics in metres, 3 decimals)."""
-    if not runs:
+    return _aligned(COLUMNS, runs)
+
+
+def _aligned(columns: tuple[str, ...], rows: list[dict[str, Any]]) -> str:
+    """``rows`` as an aligned text table of ``columns``: floats to 3 decimals (signed for forgetting)."""
+    if not rows:
         return "no runs found"
 
     def text(column: str, value: Any) -> str:
@@ -64,8 +69,8 @@ def format_runs(runs: list[dict[str, Any]]) -> str:
             return "-" if value is None else str(value)
         return f"{value:+.3f}" if column.startswith("forgotten") else f"{value:.3f}"
 
-    table = [list(COLUMNS)] + [[text(c, r.get(c)) for c in COLUMNS] for r in runs]
-    widths = [max(len(row[i]) for row in table) for i in range(len(COLUMNS))]
+    table = [list(columns)] + [[text(c, r.get(c)) for c in columns] for r in rows]
+    widths = [max(len(row[i]) for row in table) for i in range(len(columns))]
     return "\n".join("  ".join(cell.ljust(w) for cell, w in zip(row, widths)).rstrip() for row in table)
 
 
@@ -93,15 +98,4 @@ def group_runs(runs: list[dict[str, Any]], by: str) -> list[dict[str, Any]]:
 
 def format_groups(groups: list[dict[str, Any]], by: str) -> str:
     """An aligned text table of :func:`group_runs` (means in metres, 3 decimals)."""
-    if not groups:
-        return "no runs found"
-    columns = (by, "runs", *METRIC_COLUMNS)
-
-    def text(column: str, value: Any) -> str:
-        if not isinstance(value, float):
-            return "-" if value is None else str(value)
-        return f"{value:+.3f}" if column.startswith("forgotten") else f"{value:.3f}"
-
-    table = [list(columns)] + [[text(c, g.get(c)) for c in columns] for g in groups]
-    widths = [max(len(row[i]) for row in table) for i in range(len(columns))]
-    return "\n".join("  ".join(cell.ljust(w) for cell, w in zip(row, widths)).rstrip() for row in table)
+    return _aligned((by, "runs", *METRIC_COLUMNS), groups)
