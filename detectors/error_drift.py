@@ -24,7 +24,6 @@ scikit-learn). The defaults were chosen by measurement (docs/boundaries.md).
 from __future__ import annotations
 
 import math
-import pickle
 from typing import Any
 
 from scl_framework.learning.boundary import Observation
@@ -49,6 +48,8 @@ class ErrorDrift:
         self.min_rise, self.threshold, self.grace_blocks = float(min_rise), float(threshold), int(grace_blocks)
         self._sum, self._count, self._block_start = 0.0, 0, None
         self._blocks = 0
+        self._fed: list[float] = []
+        """The block means fed to river's detector since the reset: its state, replayed on a load."""
         self._detector = self._new()
 
     def _new(self) -> Any:
@@ -74,6 +75,7 @@ class ErrorDrift:
         adwin = self.method == "adwin"
         before = (self._detector.estimation, self._detector.width) if adwin else None
         self._detector.update(mean)
+        self._fed.append(mean)
         self._blocks += 1
         if not self._detector.drift_detected or self._blocks <= self.grace_blocks:
             return False
@@ -86,13 +88,19 @@ class ErrorDrift:
 
     def reset(self) -> None:
         self._sum, self._count, self._block_start, self._blocks = 0.0, 0, None, 0
+        self._fed = []
         self._detector = self._new()
 
     def state_dict(self) -> dict[str, Any]:
-        return {"detector": pickle.dumps(self._detector), "sum": self._sum, "count": self._count,
+        """Plain numbers (a checkpoint loads no pickled objects): river's detector is rebuilt by
+        feeding it the same block means again."""
+        return {"fed": list(self._fed), "sum": self._sum, "count": self._count,
                 "block_start": self._block_start, "blocks": self._blocks}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        self._detector = pickle.loads(state["detector"])
+        self._detector = self._new()
+        self._fed = [float(mean) for mean in state["fed"]]
+        for mean in self._fed:
+            self._detector.update(mean)
         self._sum, self._count = state["sum"], state["count"]
         self._block_start, self._blocks = state["block_start"], state["blocks"]

@@ -9,6 +9,9 @@ In both, when a task is over (``scl_task_end``, with its results), one line, flu
 Elapsed time counts from the start of the run (``scl_run_start``, else the first task); the time
 left is the elapsed time scaled by the work left over the work done, the work being optimiser
 steps (tasks, where nothing is trained). tqdm is imported only when a bar is drawn.
+
+A caller that draws its own progress (pre-training's epoch bar, a reproduction's grid) configures
+the plugins with ``own_progress``: then this plugin stays quiet.
 """
 from __future__ import annotations
 
@@ -65,6 +68,8 @@ class ProgressBars:
         self._steps = 0
         self._done = 0.0
         """Work of the tasks finished in this process (steps; 1 per task that trains nothing)."""
+        self.quiet = False
+        """The caller draws its own progress (option ``own_progress``): no bars, no lines."""
 
     def _stream(self) -> TextIO:
         return self.stream if self.stream is not None else sys.stderr
@@ -73,11 +78,17 @@ class ProgressBars:
         return is_terminal(self._stream()) if self.bars is None else self.bars
 
     @hookimpl
+    def scl_configure(self, options: Mapping[str, Any]) -> None:
+        self.quiet = bool(options.get("own_progress"))
+
+    @hookimpl
     def scl_run_start(self) -> None:
         self._run_started = self.clock()
 
     @hookimpl
     def scl_before_task(self, task) -> None:
+        if self.quiet:
+            return
         now = self.clock()
         if self._run_started is None:
             self._run_started = now
@@ -104,6 +115,8 @@ class ProgressBars:
 
     @hookimpl
     def scl_task_end(self, task, results: Mapping[str, Any]) -> None:
+        if self.quiet:
+            return
         self.write(self.task_line(task, results))
 
     def task_line(self, task, results: Mapping[str, Any]) -> str:

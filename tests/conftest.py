@@ -65,3 +65,35 @@ def tiny_config(tmp_path):
         "eval_every = 2\n"
     )
     return path
+
+
+def _write_stream(path, kind: str, seconds: float, agents: int = 3):
+    """``straight``: agents walk straight lines (constant velocity is exact); ``circles``: they walk
+    circles of 2 m radius at 1.2 m/s (constant velocity is off by metres within 3 s)."""
+    rows = ["time,id,x,y,vx,vy"]
+    for k in range(round(seconds / DT)):
+        t = k * DT
+        for agent in range(agents):
+            if kind == "straight":
+                pos, vel = np.array([1.2 * t, 3.0 * agent]), np.array([1.2, 0.0])
+            else:
+                w = 1.2 / 2.0
+                phase = w * t + agent
+                pos = np.array([8.0 * agent + 2 * np.cos(phase), 2 * np.sin(phase)])
+                vel = np.array([-1.2 * np.sin(phase), 1.2 * np.cos(phase)])
+            rows.append(f"{t:.1f},{agent},{pos[0]:.4f},{pos[1]:.4f},{vel[0]:.4f},{vel[1]:.4f}")
+    path.write_text("\n".join(rows) + "\n")
+    return path
+
+
+@pytest.fixture
+def write_stream():
+    """``write_stream(path, kind, seconds, agents=3)``: a tiny tracker CSV (``time,id,x,y,vx,vy``) of an
+    environment a constant-velocity model finds easy (``straight``) or hard (``circles``)."""
+    return _write_stream
+
+
+@pytest.fixture
+def walk():
+    """``walk(steps, agent=0, start=(0, 0), velocity=(1, 0), t0=0)``: frames of one pedestrian walking straight."""
+    return straight_walk

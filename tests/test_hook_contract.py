@@ -198,12 +198,16 @@ def test_before_step_sees_the_task_and_penalty_gradients_and_none_is_left_unchan
     torch.testing.assert_close(replace.seen[0][0], plain.seen[0][0] + 2 * start)
 
 
-def test_two_plugins_returning_gradients_is_an_error_naming_the_conflict():
+def test_the_first_plugin_returning_gradients_wins_and_the_later_ones_are_not_asked():
     zeros = lambda gradients: [torch.zeros_like(g) for g in gradients]  # noqa: E731
-    with pytest.raises(UserError, match="scl_before_step: 2 plugins returned .*Replace, Replace") as error:
-        one_step(Replace(zeros), Replace(zeros))
-    assert "\n" not in str(error.value)
-    one_step(Replace(zeros), Replace(lambda gradients: None))  # one returning None is no conflict
+    first_asked, asked_later = Replace(zeros), Replace(zeros)  # pluggy asks the last registered first
+    model, start, _ = one_step(asked_later, first_asked)
+    torch.testing.assert_close(model.linear.weight.detach(), start, atol=0, rtol=0)
+    assert len(first_asked.seen) == 1 and asked_later.seen == []  # firstresult: one answer
+    silent, answering = Replace(lambda gradients: None), Replace(zeros)
+    model, start, _ = one_step(answering, silent)  # None is no answer: the next one is asked
+    torch.testing.assert_close(model.linear.weight.detach(), start, atol=0, rtol=0)
+    assert len(silent.seen) == len(answering.seen) == 1
 
 
 def test_replacement_gradients_of_the_wrong_shape_are_a_clear_error():

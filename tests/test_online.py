@@ -8,6 +8,7 @@ import pytest
 import torch
 from tensordict import TensorDict
 
+from scl_framework.core import checkpoint_io
 from scl_framework.core.frame import DT, Frame
 from scl_framework.learning.hookspecs import hookimpl
 from scl_framework.core.maps import OccupancyMap
@@ -314,3 +315,81 @@ def test_tracking_plugins_log_the_live_run(tmp_path):
     run = mlflow.MlflowClient(uri).get_run(learner.run_info["mlflow_run_id"])
     assert run.info.status == "FINISHED" and run.data.params["mode"] == "online"
     assert len(mlflow.MlflowClient(uri).get_metric_history(run.info.run_id, "loss/task")) == 5
+
+
+class CountingDetector:
+    """Ends a task every ``every`` windows; counts the windows it saw over its whole life (state
+    that a reset keeps, so that a restored learner must carry it)."""
+
+    def __init__(self, every: int = 50) -> None:
+        self.every, self.seen, self.since_reset = every, 0, 0
+
+    def observe(self, observation) -> bool:
+        self.seen += 1
+        self.since_reset += 1
+        return self.since_reset >= self.every
+
+    def reset(self) -> None:
+        self.since_reset = 0
+
+    def state_dict(self):
+        return {"seen": self.seen, "since_reset": self.since_reset}
+
+    def load_state_dict(self, state) -> None:
+        self.seen, self.since_reset = state["seen"], state["since_reset"]
+
+
+def test_a_checkpoint_restores_the_detector_state(tmp_path):
+    path = tmp_path / "online.pt"
+    with OnlineLearner(tiny(task_length=1000), checkpoint=path, boundaries=CountingDetector()) as learner:
+        for frame in frames(12):
+            learner.observe(frame)
+        assert learner.wait(60) and learner.tasks_learned == 1
+        assert learner.detector.detector.seen > 50  # it went on observing the next task
+    at_boundary = checkpoint_io.load(path)["parts"]["detector"]["detector"]
+    assert at_boundary == {"seen": 50, "since_reset": 0}  # as it was at the task's end
+    fresh = CountingDetector()
+    with OnlineLearner(tiny(task_length=1000), checkpoint=path, boundaries=fresh) as restored:
+        assert restored.tasks_learned == 1 and fresh.state_dict() == at_boundary
+
+
+class Consolidations:
+    def __init__(self) -> None:
+        self.calls: list[tuple[str, int, int]] = []
+
+    @hookimpl
+    def scl_before_task(self, task, task_data) -> None:
+        self.calls.append(("before_task", task.index, len(task_data)))
+
+    @hookimpl
+    def scl_interim_adaptation(self, task, task_data) -> None:
+        self.calls.append(("interim", task.index, len(task_data)))
+
+    @hookimpl
+    def scl_after_task(self, task, task_data) -> None:
+        self.calls.append(("after_task", task.index, len(task_data)))
+
+
+def test_between_boundaries_the_learner_adapts_without_consolidating(tmp_path):
+    seen = Consolidations()
+    config = tiny(task_length=1000, strategy="ewc")
+    stream = frames(16)
+    with OnlineLearner(config, plugins=[seen], boundaries=CountingDetector(every=75), adapt_every=4.0) as learner:
+        served = learner.model
+        for frame in stream[:70]:  # 14 s: the first examples are complete at 6 s; no boundary yet
+            learner.observe(frame)
+            learner.wait(60)  # one adaptation at a time, so that none is replaced in the queue
+        interim = learner.stats["interim_adaptations"]
+        assert interim >= 2 and learner.tasks_learned == 0
+        assert learner.model is not served  # the serving model follows the task
+        assert learner.session.strategies[0].state_dict()["entries"] == []  # EWC consolidated nothing
+        for frame in stream[70:]:  # the boundary at the 75th window
+            learner.observe(frame)
+            learner.wait(60)
+        assert learner.tasks_learned == 1
+    kinds = [kind for kind, _, _ in seen.calls]
+    assert kinds[:interim + 2] == ["before_task", *["interim"] * interim, "after_task"]  # before_task once
+    assert {index for _, index, _ in seen.calls[:interim + 2]} == {0}
+    sizes = [n for _, _, n in seen.calls[1:interim + 2]]
+    assert sizes == sorted(sizes) and sizes[0] < sizes[-1]  # each adaptation learns the task's examples so far
+    assert len(learner.session.strategies[0].state_dict()["entries"]) == 1  # consolidated at the boundary, once

@@ -188,7 +188,7 @@ def test_pretraining_killed_mid_run_continues_from_its_last_epoch(tmp_path):
     process.send_signal(signal.SIGKILL)
     process.wait()
     assert state.exists() and not out.exists()
-    done = len(checkpoint_io.load(state)["history"])
+    done = checkpoint_io.load(state)["tasks_learned"]  # epochs
     assert 1 <= done < 40
     assert main(pretrain_args(data, out, done + 1, "--resume", "--json", str(tmp_path / "r.json"))) == 0
     summary = json.loads((tmp_path / "r.json").read_text())

@@ -29,7 +29,7 @@ def test_the_live_learner_continues_from_a_sequence_checkpoint(tmp_path):
     path = tmp_path / "stream.pt"
     outcome = run_sequence(config(), checkpoint=path)
     saved = checkpoint_io.load(path)
-    assert (saved["format"], saved["version"], saved["driver"], saved["tasks_learned"]) == ("scl-session", 2,
+    assert (saved["format"], saved["version"], saved["driver"], saved["tasks_learned"]) == ("scl-session", 3,
                                                                                            "sequence", 2)
     with OnlineLearner(config(), checkpoint=path) as learner:
         assert learner.tasks_learned == 2

@@ -13,7 +13,7 @@ import os
 import pkgutil
 import sys
 
-from scl_framework.cli import commands
+from scl_framework.cli import commands, options
 from scl_framework.core.errors import USER_ERRORS
 
 
@@ -22,6 +22,7 @@ def build_parser() -> argparse.ArgumentParser:
         prog="scl", description="Self-supervised continual learning of pedestrian prediction models."
     )
     subparsers = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    options.new_plugin_set()  # the command line's plugins: built once, each adds its own flags
     for info in sorted(pkgutil.iter_modules(commands.__path__), key=lambda m: m.name):
         if info.name.startswith("_"):
             continue

@@ -69,6 +69,7 @@ from scl_framework.core.frame import DT, Frame
 from scl_framework.core.maps import OccupancyMap
 from scl_framework.core.types import TaskInfo
 from scl_framework.core.config import RunConfig
+from scl_framework.drivers.checkpoint import Part
 from scl_framework.drivers.session import Session
 from scl_framework.drivers.serving import StreamingPredictor
 from scl_framework.core.map_change import map_change
@@ -87,7 +88,7 @@ class OnlineLearner:
                  occupancy: OccupancyMap | None = None, checkpoint: str | Path | None = None,
                  serving_threads: int = 1, training_threads: int = 1, training_nice: int = 19,
                  boundaries: str | BoundaryDetector = "fixed", min_task_length: float = 0.0,
-                 max_task_length: float | None = None) -> None:
+                 max_task_length: float | None = None, adapt_every: float | None = None) -> None:
         """``config``: what learns and how (predictor, strategy, task length, training budget, windows,
         seed; default: :class:`RunConfig`'s). ``predictor``: a model to serve and adapt instead of
         building ``config.predictor``. ``plugins``: objects registered after the configured plugins
@@ -96,7 +97,13 @@ class OnlineLearner:
         ``scl stream`` checkpoint of the same predictor and strategy). ``boundaries``: the detector that
         ends tasks (a name as ``scl stream --boundaries`` takes, or an object with the
         :class:`~scl_framework.learning.boundary.BoundaryDetector` methods), kept between
-        ``min_task_length`` and ``max_task_length`` seconds (None: unbounded)."""
+        ``min_task_length`` and ``max_task_length`` seconds (None: unbounded). ``adapt_every``: seconds
+        of stream time between adaptations without consolidation inside a task (``scl_interim_adaptation``,
+        as ``scl stream --adapt-every``), so that the serving model follows the environment it is in
+        (None or 0: adapt only at boundaries). The checkpoint carries the detector's state as it was
+        at the last task boundary."""
+        if adapt_every is not None and adapt_every < 0:
+            raise ValueError(f"adapt_every must be >= 0 seconds, got {adapt_every}")
         config = config if config is not None else RunConfig()
         self.config = config
         self.session = Session(config, plugin_options, plugins, predictor)
@@ -125,11 +132,27 @@ class OnlineLearner:
         self._serving_threads, self._training_threads = serving_threads, training_threads
         self._training_nice = training_nice
         self._checkpoint = Path(checkpoint) if checkpoint is not None else None
+        self._adapt_every = float(adapt_every or 0.0)
+        self._last_interim: float | None = None
+        self._started_task: int | None = None  # the task whose scl_before_task was called (worker thread)
         self.tasks_learned = 0
         """Tasks whose adaptation ended (successfully or rolled back): the stream position."""
-        saved = self.session.read_checkpoint(self._checkpoint, "online") if self._checkpoint is not None else None
-        if saved is not None:
-            self._restore(saved)
+        self._detector_state = self.detector.state_dict()
+        """The detector's state at the last task boundary: what a checkpoint keeps of it."""
+        self.session.parts.register("detector", Part(lambda: self._detector_state, self.detector.load_state_dict),
+                                    own=True)
+        self.session.parts.register("learner", Part(
+            lambda: {"stats": dict(self.stats), "adapt_s": list(self.adapt_s)}, self._load_learner), own=True)
+        name = config.predictor if predictor is None else type(predictor).__name__
+        self.session.begin("online", None, {"mode": "online", **config.flat(), "predictor": name},
+                           f"online {self.session.method} s{config.seed} {name}",
+                           {"mode": "online", "tasks": ""}, checkpoint=self._checkpoint,
+                           resume=self._checkpoint is not None)
+        with self.session.run.failing():
+            position = self.session.restore()
+        if position is not None:
+            self.tasks_learned = position["tasks_learned"]
+            self._detector_state = self.detector.state_dict()
         self._serving = StreamingPredictor(self._frozen_copy(model))
         self._tasks_closed = self.tasks_learned
         self._aggregator = self._new_aggregator()
@@ -143,12 +166,7 @@ class OnlineLearner:
         self._worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="scl-adapt",
                                           initializer=self._lower_worker_priority)
         self._closed = False
-        name = config.predictor if predictor is None else type(predictor).__name__
-        self.session.run.start({"mode": "online", **config.flat(), "predictor": name},
-                               f"online {self.session.method} s{config.seed} {name}",
-                               self.session.run_tags({"mode": "online", "tasks": ""}),
-                               resumed=saved["run_info"] if saved is not None and saved["driver"] == "online"
-                               else None)
+        self._interim: Future | None = None  # the latest adaptation without consolidation handed to the worker
 
     @property
     def run_info(self) -> dict[str, Any]:
@@ -176,9 +194,11 @@ class OnlineLearner:
         if self._task_start is not None and self._boundary(frame, cleaned):
             self.end_task()  # the detector's boundary (fixed: start + task_length): this frame opens the next task
         if self._task_start is None:
-            self._task_start = frame.time
+            self._task_start = self._last_interim = frame.time
             self._task_map = frame.occupancy
         self._aggregator.observe(frame)
+        if self._adapt_every and frame.time - self._last_interim >= self._adapt_every - 1e-9 and self._adapt_so_far():
+            self._last_interim = frame.time
         self._serve(cleaned)
         self._recent.append((frame.time, dict(zip(cleaned.ids.tolist(), cleaned.positions)), self._predictions))
 
@@ -234,6 +254,9 @@ class OnlineLearner:
         self.stats.update(self._aggregator.stats)
         self._task_start = None
         self.detector.reset()
+        detector_state = self.detector.state_dict()
+        if self._interim is not None:
+            self._interim.cancel()  # the boundary's adaptation learns the same examples and more
         signals, self._signals = self._signals, []
         if len(examples) == 0:
             self._aggregator = self._new_aggregator()
@@ -246,10 +269,23 @@ class OnlineLearner:
             index, self._tasks_closed = self._tasks_closed, self._tasks_closed + 1
         self._pending = [f for f in self._pending if not f.done()]
         self._aggregator = self._new_aggregator()
-        future = self._worker.submit(self._adapt, index, examples, signals)
+        future = self._worker.submit(self._adapt, index, examples, signals, detector_state)
         self._pending.append(future)
         self._queued = (future, index, examples)
         return future
+
+    def _adapt_so_far(self) -> bool:
+        """Learn the current task's examples so far without consolidating (``adapt_every``); a
+        waiting one is replaced (the worker never queues more than one). False: no examples yet."""
+        examples = self._aggregator.examples()
+        if len(examples) == 0:
+            return False
+        if self._interim is not None:
+            self._interim.cancel()
+        self._pending = [f for f in self._pending if not f.done()]
+        self._interim = self._worker.submit(self._adapt, self._tasks_closed, examples, (), None, False)
+        self._pending.append(self._interim)
+        return True
 
     def wait(self, timeout: float | None = None) -> bool:
         """Block until every submitted adaptation ended; False on timeout."""
@@ -280,8 +316,8 @@ class OnlineLearner:
         if error is not None:
             self.session.run.fail(error)
             return {}
-        return self.session.run.end({"tasks_learned": self.tasks_learned, "stats": dict(self.stats),
-                                     "adapt_s": list(self.adapt_s)})
+        return self.session.end({"tasks_learned": self.tasks_learned, "stats": dict(self.stats),
+                                 "adapt_s": list(self.adapt_s)})[0]
 
     def __enter__(self) -> "OnlineLearner":
         return self
@@ -351,9 +387,12 @@ class OnlineLearner:
             except OSError as exc:
                 log.warning("could not lower the adaptation thread's priority: %s", exc)
 
-    def _adapt(self, index: int, examples, signals: Sequence[tuple[float, dict[str, float], bool]] = ()) -> bool:
-        """Learn one task on the learning model; publish it if it is sound. Runs in the worker,
-        which first hands the task's detector signals to the plugins (``scl_boundary_signal``)."""
+    def _adapt(self, index: int, examples, signals: Sequence[tuple[float, dict[str, float], bool]] = (),
+               detector_state: dict[str, Any] | None = None, consolidate: bool = True) -> bool:
+        """Learn one task on the learning model (``consolidate=False``: its examples so far, the task
+        goes on); publish it if it is sound. Runs in the worker, which first hands the task's
+        detector signals to the plugins (``scl_boundary_signal``). A task's end writes the checkpoint
+        (with ``detector_state``, the detector's at the boundary)."""
         torch.set_num_threads(self._training_threads)
         for when, values, boundary in signals:
             self.session.hooks.scl_boundary_signal(time=when, signal=values, boundary=boundary)
@@ -362,7 +401,8 @@ class OnlineLearner:
                         steps=self._trainer.config.steps if model.trainable else 0)
         started = _time.perf_counter()
         try:
-            self._trainer.adapt(info, examples)
+            self._trainer.adapt(info, examples, starts_task=self._started_task != index, consolidate=consolidate)
+            self._started_task = index
             sound = all_finite(model.parameters())
         except Exception:  # never let one task stop the learner
             log.exception("adaptation to %s failed", info.name)
@@ -379,22 +419,17 @@ class OnlineLearner:
             fresh = StreamingPredictor(self._frozen_copy(model))
             with self._lock:
                 self._serving = fresh
+        if not consolidate:
+            self.stats["interim_adaptations"] += 1
+            return sound
         self.tasks_learned += 1
-        if self._checkpoint is not None:
-            self._save()
+        if detector_state is not None:
+            self._detector_state = detector_state
+        self.session.checkpoint(self.tasks_learned, {})
         return sound
 
     # --- checkpoints ------------------------------------------------------------------------------
 
-    def _save(self) -> None:
-        self.session.save(self._checkpoint, "online", self.session.model_key, self.tasks_learned,
-                          {"stats": dict(self.stats), "adapt_s": list(self.adapt_s)})
-
-    def _restore(self, state: dict[str, Any]) -> None:
-        """Continue from a checkpoint: the live learner's own, or a ``scl stream`` run's (its model and
-        strategies; the stream position counts its tasks)."""
-        self.session.load(state)
-        self.tasks_learned = state["tasks_learned"]
-        if state["driver"] == "online":
-            self.stats.update(state["progress"]["stats"])
-            self.adapt_s.extend(state["progress"]["adapt_s"])
+    def _load_learner(self, state: Mapping[str, Any]) -> None:
+        self.stats.update(state["stats"])
+        self.adapt_s.extend(state["adapt_s"])

@@ -7,9 +7,11 @@ bars), exactly as online adaptation runs; only the budget differs: epochs over
 the whole set, one optimiser (AdamW) kept over all of them.
 
 After every epoch the model is evaluated on the validation scenes (never a test
-scene) and the whole state is written atomically to a *state file* (model,
-optimiser, batch order, best epoch so far, per-epoch history): a run killed at
-any point continues from its last finished epoch with ``resume=True`` and ends
+scene) and the whole state is written atomically to a *state file*, a session
+checkpoint (:mod:`scl_framework.drivers.checkpoint`, driver ``pretrain``) of
+every stateful part: model, optimiser, RNGs (the batch order), trainer step,
+weight average, best epoch so far and per-epoch history. A run killed at any
+point continues from its last finished epoch with ``resume=True`` and ends
 where an uninterrupted run ends. The checkpoint shipped at the end is the epoch
 with the lowest validation ADE (early stopping by model selection).
 """
@@ -33,6 +35,8 @@ from tensordict import TensorDict
 from tqdm.auto import tqdm
 
 from scl_framework.core import checkpoint_io, registry, schema
+from scl_framework.drivers import checkpoint as checkpoints
+from scl_framework.drivers.checkpoint import Part, RngState, StatefulParts
 from scl_framework.core.config import TrainConfig
 from scl_framework.core.errors import UserError
 from scl_framework.core.frame import DT, Frame
@@ -52,7 +56,8 @@ PRETRAIN = TrainConfig(steps=0, batch_size=20, lr=1e-3, weight_decay=5e-4, decou
 decoupled (AdamW: coupled, it collapsed the network) and lr 1e-3 falling to 0 over the epochs
 (docs/pretraining.md: both measured)."""
 
-STATE_FORMAT = "scl-pretrain"
+MODEL_KEY = "pretrain"
+"""The model key of pre-training's state files (their fingerprint says which configuration)."""
 
 
 def mirrored(frames: Iterable[Frame]) -> list[Frame]:
@@ -226,8 +231,12 @@ def pretrain(model: torch.nn.Module, examples: TensorDict, epochs: int, hooks, s
     trainer = Trainer(model, hooks, config, loss_fn=LOSSES[loss], generator=generator, precision=precision,
                       optimizer=optimizer)
     result = PretrainResult()
-    if resume and state_path is not None and Path(state_path).is_file():
-        _restore(state_path, fingerprint, model, optimizer, generator, trainer, result, average)
+    parts = _parts(model, optimizer, generator, trainer, result, average)
+    saved = checkpoints.read(state_path, "pretrain", MODEL_KEY, fingerprint,
+                             another="pre-training configuration") if resume else None
+    if saved is not None:
+        parts.load_state_dict(saved["parts"], state_path)
+        result.steps, result.resumed_from = trainer.step, len(result.history)
     for epoch in range(len(result.history), epochs):
         started = time.perf_counter()
         if schedule == "cosine":
@@ -251,36 +260,28 @@ def pretrain(model: torch.nn.Module, examples: TensorDict, epochs: int, hooks, s
                 result.best_state = {k: v.detach().cpu().clone() for k, v in model.state_dict().items()}
         result.steps = trainer.step
         if state_path is not None:
-            _save(state_path, fingerprint, model, optimizer, generator, trainer, result, average)
+            checkpoints.write(state_path, "pretrain", MODEL_KEY, fingerprint, parts, len(result.history), {})
     if result.best_state is not None:
         model.load_state_dict(result.best_state)
     return result
 
 
-def _save(path, fingerprint, model, optimizer, generator, trainer, result, average=None) -> None:
-    checkpoint_io.save_atomic({
-        "format": STATE_FORMAT, "fingerprint": fingerprint, "model": model.state_dict(),
-        "optimizer": optimizer.state_dict(), "generator": generator.get_state(), "step": trainer.step,
-        "history": [vars(r) for r in result.history], "best_epoch": result.best_epoch,
-        "best_state": result.best_state, **({"average": average.state_dict()} if average is not None else {})},
-        path)
-
-
-def _restore(path, fingerprint, model, optimizer, generator, trainer, result, average=None) -> None:
-    state = checkpoint_io.load(path)
-    if state.get("format") != STATE_FORMAT:
-        raise UserError(f"{path}: not a pre-training state file; remove it or run without --resume")
-    if state["fingerprint"] != fingerprint:
-        raise UserError(f"{path}: state of another pre-training configuration; remove it or run without --resume")
-    model.load_state_dict(state["model"])
-    optimizer.load_state_dict(state["optimizer"])
-    generator.set_state(state["generator"])
-    trainer.step = state["step"]
-    result.history = [EpochRecord(**r) for r in state["history"]]
-    result.best_epoch, result.best_state = state["best_epoch"], state["best_state"]
-    result.steps, result.resumed_from = trainer.step, len(result.history)
+def _parts(model, optimizer, generator, trainer, result: PretrainResult, average: WeightAverage | None
+           ) -> StatefulParts:
+    """Every stateful part of a pre-training run, as its state file holds them."""
+    parts = StatefulParts()
+    parts.register("model", model)
+    parts.register("optimizer", optimizer)
+    parts.register("rng", RngState(generator))
+    parts.register("trainer", Part(lambda: {"step": trainer.step}, lambda s: setattr(trainer, "step", s["step"])))
+    parts.register("history", Part(
+        lambda: {"history": [vars(r) for r in result.history], "best_epoch": result.best_epoch,
+                 "best_state": result.best_state},
+        lambda s: (setattr(result, "history", [EpochRecord(**r) for r in s["history"]]),
+                   setattr(result, "best_epoch", s["best_epoch"]), setattr(result, "best_state", s["best_state"]))))
     if average is not None:
-        average.load_state_dict(state["average"])
+        parts.register("average", average)
+    return parts
 
 
 @dataclass(frozen=True)

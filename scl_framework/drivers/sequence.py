@@ -15,7 +15,6 @@ from typing import Any, Mapping, Sequence
 import torch
 from tensordict import TensorDict
 
-from scl_framework.core import numerics
 from scl_framework.core.config import RunConfig
 from scl_framework.pipeline.example_cache import ExampleCache
 from scl_framework.learning.hookspecs import hookimpl
@@ -23,6 +22,7 @@ from scl_framework.learning.metrics import sequence_summary
 from scl_framework.learning.transfer import transfer
 from scl_framework.core.types import EvalResult, TaskInfo
 from scl_framework.drivers.session import Session, fingerprint
+from scl_framework.learning.plugin_set import PluginSet
 from scl_framework.sources.tasks import TaskSpec, simulated_tasks, stream_seed, task_labels
 from scl_framework.pipeline.examples import aggregate_task, validation_set, validation_size
 
@@ -119,39 +119,25 @@ def run_sequence(config: RunConfig, tasks: Sequence[TaskSpec] | None = None, run
                  extra_plugins: Sequence[Any] = (), cache: ExampleCache | None = None,
                  checkpoint: str | Path | None = None, resume: bool = False,
                  plugin_options: Mapping[str, Any] | None = None, tags: Mapping[str, str] | None = None,
-                 parent: Mapping[str, Any] | None = None) -> RunOutcome:
+                 parent: Mapping[str, Any] | None = None, plugins: PluginSet | None = None) -> RunOutcome:
     """Learn ``tasks`` (default: the simulated environments of ``config.tasks``) one after another.
 
     With a ``cache``, the aggregated examples of tasks with a ``key`` are reused across runs.
     With a ``checkpoint`` path, the session is saved after every task; with ``resume`` a run
-    continues after the last saved task (see :mod:`scl_framework.drivers.session`).
-    ``plugin_options`` configure the plugins (e.g. ``{"tracking_uri": ...}``); ``tags`` and
-    ``parent`` (a study's info) label the run for trackers. Subnormal floats are flushed to zero
-    while it runs (aggregation too), in the calling thread
-    (:func:`scl_framework.core.numerics.subnormals_flushed`).
+    continues after the last saved task (:mod:`scl_framework.drivers.checkpoint`).
+    ``plugins``: the command's plugins (else built from ``config.plugins`` and configured with
+    ``plugin_options``, e.g. ``{"tracking_uri": ...}``); ``tags`` and ``parent`` (a study's info)
+    label the run for trackers. The session flushes subnormal floats to zero while it runs.
     """
-    with numerics.subnormals_flushed():
-        return _run_sequence(config, tasks, run_name, extra_plugins, cache, checkpoint, resume, plugin_options,
-                             tags, parent)
-
-
-def _run_sequence(config: RunConfig, tasks: Sequence[TaskSpec] | None, run_name: str | None,
-                  extra_plugins: Sequence[Any], cache: ExampleCache | None, checkpoint: str | Path | None,
-                  resume: bool, plugin_options: Mapping[str, Any] | None, tags: Mapping[str, str] | None,
-                  parent: Mapping[str, Any] | None) -> RunOutcome:
     if tasks is None:
         tasks = simulated_tasks(config.tasks, config.seed, config.task_length, config.agents,
                                 **config.environment_options)
     labels = task_labels(tasks)
     recorder = _CurveRecorder(labels)
-    session = Session(config, plugin_options, [*extra_plugins, recorder])
+    session = Session(config, plugin_options, [*extra_plugins, recorder], plugins=plugins)
     predictor, hooks, trainer = session.predictor, session.hooks, session.trainer
-
-    stamp = fingerprint(config.flat(), labels)
-    saved = session.read_checkpoint(checkpoint, "sequence", stamp) if checkpoint is not None and resume else None
-    session.run.start(config.flat(), run_name or session.default_run_name(), session.run_tags(tags), parent,
-                      resumed=saved["run_info"] if saved else None)
-    with session.run.failing():
+    with session.running("sequence", fingerprint(config.flat(), labels), config.flat(), run_name, tags, parent,
+                         checkpoint, resume):
         extractors = predictor.feature_extractors()
         examples, window = example_source(config, cache)
         validation, data_stats = validation_sets(config, tasks, labels, extractors, examples, window)
@@ -162,18 +148,13 @@ def _run_sequence(config: RunConfig, tasks: Sequence[TaskSpec] | None, run_name:
         recorder.record(0, -1, before_results)
 
         steps = config.train.steps if predictor.trainable else 0
-        after_task: list[list[EvalResult]] = []
-        adapt_s, n_train = [], []
-        train_s = 0.0  # the adaptations' seconds less their evaluations
-        if saved is not None:
-            session.load(saved)
-            progress = saved["progress"]
-            after_task = [[EvalResult(r["ade"], r["fde"]) for r in row] for row in progress["after_task"]]
-            adapt_s, n_train = progress["adapt_s"], progress["n_train"]
-            trainer.eval_s += progress.get("eval_s", 0.0)
-            train_s = progress.get("train_s", 0.0)
-            data_stats.update(progress["data_stats"])
-            recorder.curve = progress["curve"]
+        position = session.restore() or {"after_task": [], "adapt_s": [], "n_train": [], "eval_s": 0.0,
+                                         "train_s": 0.0, "data_stats": {}, "curve": recorder.curve}
+        after_task = [[EvalResult(r["ade"], r["fde"]) for r in row] for row in position["after_task"]]
+        adapt_s, n_train, train_s = position["adapt_s"], position["n_train"], position["train_s"]
+        trainer.eval_s += position["eval_s"]
+        data_stats.update(position["data_stats"])
+        recorder.curve = position["curve"]
         for index, (label, task) in enumerate(zip(labels, tasks)):
             if index < len(after_task):
                 continue  # learned before the run was interrupted
@@ -188,24 +169,19 @@ def _run_sequence(config: RunConfig, tasks: Sequence[TaskSpec] | None, run_name:
             started, eval_started = time.perf_counter(), trainer.eval_s
             results = trainer.adapt(info, task_data.to(session.device), validation)
             adapt_s.append(time.perf_counter() - started)
-            train_s += adapt_s[-1] - (trainer.eval_s - eval_started)
+            train_s += adapt_s[-1] - (trainer.eval_s - eval_started)  # the adaptation less its evaluations
             after_task.append([results[label_j] for label_j in labels])
-            if checkpoint is not None:
-                session.save(checkpoint, "sequence", stamp, index + 1, {
-                    "after_task": [[{"ade": r.ade, "fde": r.fde} for r in row] for row in after_task],
-                    "adapt_s": adapt_s, "n_train": n_train, "curve": recorder.curve,
-                    "eval_s": trainer.eval_s, "train_s": train_s,
-                    "data_stats": {k: v for k, v in data_stats.items() if k.endswith("/train")}})
+            session.checkpoint(index + 1, {
+                "after_task": [[{"ade": r.ade, "fde": r.fde} for r in row] for row in after_task],
+                "adapt_s": adapt_s, "n_train": n_train, "curve": recorder.curve,
+                "eval_s": trainer.eval_s, "train_s": train_s,
+                "data_stats": {k: v for k, v in data_stats.items() if k.endswith("/train")}})
 
-        result: dict[str, Any] = {
+        result, report = session.end({
             **matrix_result(config, labels, after_task, before, n_train, sizes),
             "timing": {"adapt_s": adapt_s, "task_s": config.task_length, "eval_s": trainer.eval_s,
                        "train_s": train_s},
             "data_stats": data_stats,
             "curve": recorder.curve,
-        }
-        result = session.run.end(result)
-    return RunOutcome(result, after_task, before, recorder.curve, predictor, validation,
-                      session.run.report_lines(result))
-
-
+        })
+    return RunOutcome(result, after_task, before, recorder.curve, predictor, validation, report)

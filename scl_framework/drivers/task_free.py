@@ -35,12 +35,13 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, Mapping, Sequence
 
 import numpy as np
 import torch
 
-from scl_framework.core import numerics, schema
+from scl_framework.core import schema
 from scl_framework.core.config import RunConfig
 from scl_framework.core.errors import UserError
 from scl_framework.core.frame import DT
@@ -48,7 +49,8 @@ from scl_framework.core.map_change import map_change
 from scl_framework.core.types import EvalResult, TaskInfo
 from scl_framework.drivers.sequence import (RunOutcome, _CurveRecorder, example_source, matrix_result,
                                             validation_sets)
-from scl_framework.drivers.session import Session
+from scl_framework.drivers.session import Session, fingerprint
+from scl_framework.learning.plugin_set import PluginSet
 from scl_framework.learning.boundary import BoundaryDetector, Observation
 from scl_framework.learning.boundary_scores import boundary_scores
 from scl_framework.learning.metrics import evaluate
@@ -97,136 +99,166 @@ def run_task_free(config: RunConfig, segments: Sequence[TaskSpec], detector: Bou
                   detector_name: str = "", adapt_every: float | None = 30.0, run_name: str | None = None,
                   extra_plugins: Sequence[Any] = (), cache: ExampleCache | None = None,
                   plugin_options: Mapping[str, Any] | None = None, tags: Mapping[str, str] | None = None,
-                  tolerance_s: float = 30.0) -> TaskFreeOutcome:
+                  tolerance_s: float = 30.0, checkpoint: str | Path | None = None, resume: bool = False,
+                  plugins: PluginSet | None = None) -> TaskFreeOutcome:
     """Learn the environments ``segments`` (one :class:`TaskSpec` each) as one stream whose tasks
     ``detector`` ends (see module docstring). ``adapt_every``: seconds between adaptations without
     consolidation inside a task (None or 0: adapt only at boundaries). ``tolerance_s``: how late a
-    detection may come and still count as finding a true boundary. The outcome's ``signal`` holds
-    what the detector saw."""
+    detection may come and still count as finding a true boundary. With a ``checkpoint`` path the
+    session (detector included) and the stream position are saved after every window that adapted;
+    with ``resume`` the stream continues after the last saved window, to the uninterrupted result.
+    The outcome's ``signal`` holds what the detector saw."""
     if adapt_every is not None and adapt_every < 0:
         raise UserError(f"--adapt-every must be >= 0 seconds, got {adapt_every}")
-    with numerics.subnormals_flushed():
-        return _run(config, segments, detector, detector_name, adapt_every or 0.0, run_name, extra_plugins, cache,
-                    plugin_options, tags, tolerance_s)
-
-
-def _run(config: RunConfig, segments: Sequence[TaskSpec], detector: BoundaryDetector, detector_name: str,
-         adapt_every: float, run_name: str | None, extra_plugins: Sequence[Any], cache: ExampleCache | None,
-         plugin_options: Mapping[str, Any] | None, tags: Mapping[str, str] | None, tolerance_s: float
-         ) -> TaskFreeOutcome:
+    adapt_every = adapt_every or 0.0
     labels = task_labels(segments)
     recorder = _CurveRecorder(labels)
-    session = Session(config, plugin_options, [*extra_plugins, recorder])
-    predictor, hooks, trainer = session.predictor, session.hooks, session.trainer
+    session = Session(config, plugin_options, [*extra_plugins, recorder], plugins=plugins)
+    session.parts.register("detector", detector)
     flat = {**config.flat(), "boundaries": detector_name, "adapt_every": adapt_every}
-    session.run.start(flat, run_name or f"{session.default_run_name()} [{detector_name}]",
-                      session.run_tags({**dict(tags or {}), "boundaries": detector_name}))
-    with session.run.failing():
-        extractors = predictor.feature_extractors()
-        examples, window = example_source(config, cache)
-        validation, data_stats = validation_sets(config, segments, labels, extractors, examples, window)
-        sizes = [validation_size(validation[label]) for label in labels]
-        validation = {k: v.to(session.device) for k, v in validation.items()}
-        stream = _play_back_to_back(segments, labels, examples, extractors, config, data_stats)
-        stream.examples = stream.examples.to(session.device)
-
-        before_results = trainer.evaluate(validation)
-        before = [before_results[label] for label in labels]
-        recorder.record(0, -1, before_results)
-        steps = config.train.steps if predictor.trainable else 0
-        signal = Signal()
-        rows: list[list[EvalResult]] = []
-        adapt_s: list[float] = []
-        learned: list[dict[str, Any]] = []
-        boundaries: list[float] = []
-        train_s, score_s = 0.0, 0.0
-        errors = np.full(len(stream.known), np.nan)
-        scored = np.full(len(stream.known), -1)
-        version = 0  # bumped whenever the serving model changes
-        state = {"first": 0, "start": 0, "started": False, "last_adapt": 0, "task": 0}
-        segment = 0
-        task_map = stream.maps[0]
-        window_adapt = round(adapt_every / DT) if adapt_every else 0
-        chunk = round(SCORE_CHUNK_S / DT)
-
-        def info() -> TaskInfo:
-            return TaskInfo(index=state["task"], name=f"task-{state['task']}", n_tasks=0, steps=steps)
-
-        def adapt(stop: int, consolidate: bool) -> None:
-            nonlocal train_s, version
-            data = stream.examples[state["first"]:stop]
-            started, eval_started = time.perf_counter(), trainer.eval_s
-            trainer.adapt(info(), data, None, starts_task=not state["started"], consolidate=consolidate)
-            adapt_s.append(time.perf_counter() - started)
-            train_s += adapt_s[-1] - (trainer.eval_s - eval_started)
-            state["started"] = True
-            version += 1
-
-        def snapshot() -> None:
-            results = trainer.evaluate(validation)
-            hooks.scl_evaluation(task=info(), step=trainer.step, results=results)
-            rows.append([results[label] for label in labels])
-
-        for k in range(stream.n_windows):
-            t = round(k * DT, 6)
-            entering = segment + 1 < len(stream.starts) and k >= stream.starts[segment + 1]
-            if entering:  # this window is the next environment's first
-                segment += 1
-            lo, hi = np.searchsorted(stream.known, [k, k + 1], side="left")
-            if hi > lo and (scored[lo:hi] != version).any():
-                stop = int(np.searchsorted(stream.known, k + chunk, side="left"))
-                began = time.perf_counter()
-                errors[lo:stop] = evaluate(predictor, stream.examples[lo:stop], batch_size=config.train.eval_batch_size,
-                                           precision=session.precision).ade.double().numpy()
-                score_s += time.perf_counter() - began
-                scored[lo:stop] = version
-            error = float(errors[lo:hi].mean()) if hi > lo else math.nan
-            change = map_change(task_map, stream.maps[segment])
-            task_time = round((k - state["start"]) * DT, 6)
-            observation = Observation(time=t, task_time=task_time, error=error, map_change=change, n_errors=int(hi - lo))
-            boundary = bool(detector.observe(observation)) and bool(hi > state["first"])
-            hooks.scl_boundary_signal(time=t, signal={"error": error, "map_change": change, "task_time": task_time},
-                                      boundary=boundary)
-            signal.time.append(t), signal.error.append(error), signal.map_change.append(change)
-            signal.boundary.append(boundary)
-            if boundary:
-                adapt(int(hi), consolidate=True)
-                learned.append({"start": round(state["start"] * DT, 6), "end": t, "examples": int(hi - state["first"])})
-                boundaries.append(t)
-                detector.reset()
-                state.update(first=int(hi), start=k, started=False, last_adapt=k, task=state["task"] + 1)
-                task_map = stream.maps[segment]
-            elif window_adapt and k - state["last_adapt"] >= window_adapt and hi > state["first"]:
-                adapt(int(hi), consolidate=False)
-                state["last_adapt"] = k
-                signal.adaptations.append(t)
-            if entering:
-                snapshot()  # the stream has left the previous environment (after this window's decision)
-        if len(stream.known) > state["first"]:
-            adapt(len(stream.known), consolidate=True)
-            learned.append({"start": round(state["start"] * DT, 6), "end": round(stream.n_windows * DT, 6),
-                            "examples": int(len(stream.known) - state["first"])})
-        snapshot()
-
-        true_boundaries = [round(s * DT, 6) for s in stream.starts[1:]]
-        stream_s = round(stream.n_windows * DT, 6)
-        result: dict[str, Any] = {
-            **matrix_result(config, labels, rows, before, stream.n_train, sizes),
-            "boundaries": boundaries,
+    bounds = [getattr(detector, "min_task_s", None), getattr(detector, "max_task_s", None)]
+    with session.running("task-free", fingerprint(flat, [labels, bounds, tolerance_s]), flat,
+                         run_name or f"{session.default_run_name()} [{detector_name}]",
+                         {**dict(tags or {}), "boundaries": detector_name}, None, checkpoint, resume):
+        player = _Player(session, config, segments, labels, detector, adapt_every, cache, recorder)
+        player.play()
+        true_boundaries = [round(s * DT, 6) for s in player.stream.starts[1:]]
+        stream_s = round(player.stream.n_windows * DT, 6)
+        at = player.at
+        result, report = session.end({
+            **matrix_result(config, labels, player.rows, player.before, player.stream.n_train, player.sizes),
+            "boundaries": at["boundaries"],
             "true_boundaries": true_boundaries,
             "boundary_detector": detector_name,
-            "boundary_scores": boundary_scores(boundaries, true_boundaries, stream_s, tolerance_s),
-            "learned_tasks": learned,
+            "boundary_scores": boundary_scores(at["boundaries"], true_boundaries, stream_s, tolerance_s),
+            "learned_tasks": at["learned"],
             "adapt_every": adapt_every,
             "stream_s": stream_s,
-            "timing": {"adapt_s": adapt_s, "task_s": config.task_length, "eval_s": trainer.eval_s,
-                       "train_s": train_s, "score_s": score_s},
-            "data_stats": data_stats,
+            "timing": {"adapt_s": at["adapt_s"], "task_s": config.task_length, "eval_s": session.trainer.eval_s,
+                       "train_s": at["train_s"], "score_s": at["score_s"]},
+            "data_stats": player.data_stats,
             "curve": recorder.curve,
-        }
-        result = session.run.end(result)
-    return TaskFreeOutcome(result, rows, before, recorder.curve, predictor, validation,
-                           session.run.report_lines(result), signal)
+        })
+    return TaskFreeOutcome(result, player.rows, player.before, recorder.curve, session.predictor,
+                           player.validation, report, Signal(**at["signal"]))
+
+
+class _Player:
+    """Plays the stream window by window (see module docstring); :attr:`at` is its whole position,
+    plain data that a checkpoint holds."""
+
+    def __init__(self, session: Session, config: RunConfig, segments: Sequence[TaskSpec], labels: Sequence[str],
+                 detector: BoundaryDetector, adapt_every: float, cache: ExampleCache | None,
+                 recorder: _CurveRecorder) -> None:
+        self.session, self.config, self.labels, self.detector, self.recorder = (session, config, labels, detector,
+                                                                                recorder)
+        trainer = session.trainer
+        extractors = session.predictor.feature_extractors()
+        examples, window = example_source(config, cache)
+        self.validation, self.data_stats = validation_sets(config, segments, labels, extractors, examples, window)
+        self.sizes = [validation_size(self.validation[label]) for label in labels]
+        self.validation = {k: v.to(session.device) for k, v in self.validation.items()}
+        self.stream = _play_back_to_back(segments, labels, examples, extractors, config, self.data_stats)
+        self.stream.examples = self.stream.examples.to(session.device)
+        before_results = trainer.evaluate(self.validation)
+        self.before = [before_results[label] for label in labels]
+        recorder.record(0, -1, before_results)
+        self.steps = config.train.steps if session.predictor.trainable else 0
+        self.window_adapt = round(adapt_every / DT) if adapt_every else 0
+        n = len(self.stream.known)
+        self.at: dict[str, Any] = {
+            "k": 0, "first": 0, "start": 0, "started": False, "last_adapt": 0, "task": 0, "segment": 0,
+            "task_map": 0, "version": 0, "rows": [], "adapt_s": [], "learned": [], "boundaries": [],
+            "train_s": 0.0, "score_s": 0.0, "eval_s": 0.0, "curve": recorder.curve,
+            "errors": np.full(n, np.nan), "scored": np.full(n, -1),
+            "signal": {"time": [], "error": [], "map_change": [], "boundary": [], "adaptations": []}}
+        saved = session.restore()
+        if saved is not None:
+            self.at = {k: saved[k] for k in self.at}
+            self.at["errors"], self.at["scored"] = saved["errors"].numpy(), saved["scored"].numpy()
+            trainer.eval_s += self.at["eval_s"]
+            recorder.curve = self.at["curve"]
+
+    @property
+    def rows(self) -> list[list[EvalResult]]:
+        return [[EvalResult(r["ade"], r["fde"]) for r in row] for row in self.at["rows"]]
+
+    def info(self) -> TaskInfo:
+        return TaskInfo(index=self.at["task"], name=f"task-{self.at['task']}", n_tasks=0, steps=self.steps)
+
+    def adapt(self, stop: int, consolidate: bool) -> None:
+        at, trainer = self.at, self.session.trainer
+        started, eval_started = time.perf_counter(), trainer.eval_s
+        trainer.adapt(self.info(), self.stream.examples[at["first"]:stop], None, starts_task=not at["started"],
+                      consolidate=consolidate)
+        at["adapt_s"].append(time.perf_counter() - started)
+        at["train_s"] += at["adapt_s"][-1] - (trainer.eval_s - eval_started)
+        at["started"] = True
+        at["version"] += 1  # the serving model changed
+
+    def snapshot(self) -> None:
+        """The errors on every validation set now: one row of the run result's matrices."""
+        results = self.session.trainer.evaluate(self.validation)
+        self.session.hooks.scl_evaluation(task=self.info(), step=self.session.trainer.step, results=results)
+        self.at["rows"].append([{"ade": results[label].ade, "fde": results[label].fde} for label in self.labels])
+
+    def save(self) -> None:
+        self.at["eval_s"] = self.session.trainer.eval_s
+        self.session.checkpoint(self.at["task"], {**self.at, "errors": torch.from_numpy(self.at["errors"].copy()),
+                                                  "scored": torch.from_numpy(self.at["scored"].copy())})
+
+    def play(self) -> None:
+        at, stream, session, signal = self.at, self.stream, self.session, self.at["signal"]
+        chunk = round(SCORE_CHUNK_S / DT)
+        errors, scored = at["errors"], at["scored"]
+        for k in range(at["k"], stream.n_windows):
+            at["k"] = k + 1
+            t = round(k * DT, 6)
+            entering = at["segment"] + 1 < len(stream.starts) and k >= stream.starts[at["segment"] + 1]
+            if entering:  # this window is the next environment's first
+                at["segment"] += 1
+            lo, hi = (int(i) for i in np.searchsorted(stream.known, [k, k + 1], side="left"))
+            if hi > lo and (scored[lo:hi] != at["version"]).any():
+                stop = int(np.searchsorted(stream.known, k + chunk, side="left"))
+                began = time.perf_counter()
+                errors[lo:stop] = evaluate(session.predictor, stream.examples[lo:stop],
+                                           batch_size=self.config.train.eval_batch_size,
+                                           precision=session.precision).ade.double().numpy()
+                at["score_s"] += time.perf_counter() - began
+                scored[lo:stop] = at["version"]
+            error = float(errors[lo:hi].mean()) if hi > lo else math.nan
+            change = map_change(stream.maps[at["task_map"]], stream.maps[at["segment"]])
+            task_time = round((k - at["start"]) * DT, 6)
+            observation = Observation(time=t, task_time=task_time, error=error, map_change=change, n_errors=hi - lo)
+            boundary = bool(self.detector.observe(observation)) and hi > at["first"]
+            session.hooks.scl_boundary_signal(time=t, signal={"error": error, "map_change": change,
+                                                              "task_time": task_time}, boundary=boundary)
+            signal["time"].append(t), signal["error"].append(error), signal["map_change"].append(change)
+            signal["boundary"].append(boundary)
+            adapted = boundary or bool(self.window_adapt and k - at["last_adapt"] >= self.window_adapt
+                                       and hi > at["first"])
+            if boundary:
+                self.adapt(hi, consolidate=True)
+                at["learned"].append({"start": round(at["start"] * DT, 6), "end": t, "examples": hi - at["first"]})
+                at["boundaries"].append(t)
+                self.detector.reset()
+                at.update(first=hi, start=k, started=False, last_adapt=k, task=at["task"] + 1,
+                          task_map=at["segment"])
+            elif adapted:
+                self.adapt(hi, consolidate=False)
+                at["last_adapt"] = k
+                signal["adaptations"].append(t)
+            if entering:
+                self.snapshot()  # the stream has left the previous environment (after this window's decision)
+            if adapted:
+                self.save()
+        n = len(stream.known)
+        if at["k"] == stream.n_windows and len(at["rows"]) < len(stream.starts):
+            if n > at["first"]:
+                self.adapt(n, consolidate=True)
+                at["learned"].append({"start": round(at["start"] * DT, 6), "end": round(stream.n_windows * DT, 6),
+                                      "examples": n - at["first"]})
+            self.snapshot()
 
 
 def _play_back_to_back(segments: Sequence[TaskSpec], labels: Sequence[str], examples, extractors,

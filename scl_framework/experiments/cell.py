@@ -18,7 +18,6 @@ from typing import Any
 import numpy as np
 import torch
 
-from scl_framework.core import registry
 
 from scl_framework.core import schema
 from scl_framework.core.config import RunConfig
@@ -112,10 +111,9 @@ class _StartModel:
 
 def cell_config(cell: Cell, spec: CellSpec) -> RunConfig:
     predictor, strategy = cell.predictor_strategy(spec.predictor)
-    plugins = [name for name in registry.names("plugins") if name != "progress"]  # the grid has its own bars
     return RunConfig.resolve(None, **{"device": spec.device, "precision": spec.precision, **spec.run_options},
                              predictor=predictor, strategy=strategy, tasks=list(cell.order), seed=cell.seed,
-                             agents=cell.agents, plugins=plugins)
+                             agents=cell.agents)
 
 
 def run_cell(cell: Cell, spec: CellSpec, index: int = 0, queue: Any = None) -> CellResult:
@@ -137,7 +135,8 @@ def run_cell(cell: Cell, spec: CellSpec, index: int = 0, queue: Any = None) -> C
 
         tasks = study_tasks(spec.environments, cell.order, config)
     outcome = run_sequence(config, tasks, run_name=cell.run_name, extra_plugins=plugins,
-                           cache=ExampleCache(spec.cache_dir), plugin_options=spec.plugin_options, tags=tags,
+                           cache=ExampleCache(spec.cache_dir), tags=tags,
+                           plugin_options={**spec.plugin_options, "own_progress": True},  # the grid draws bars
                            parent=spec.study)
     trajectories = {}
     if cell.seed == 0 and tuple(cell.order) == spec.qualitative_order:

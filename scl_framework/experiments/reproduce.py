@@ -36,8 +36,10 @@ from scl_framework.experiments.profiles import PROFILES
 from scl_framework.experiments.progress import GridProgress
 from scl_framework.experiments.store import CellStore
 from scl_framework.experiments.study import Study, check_orders
-from scl_framework.drivers.session import plugin_hooks
-from scl_framework.learning.factories import build_plugins, strategy_parts
+from scl_framework.drivers.tracked import TrackedStudy
+from scl_framework.learning import factories
+from scl_framework.learning.factories import strategy_parts
+from scl_framework.learning.plugin_set import PluginSet
 from scl_framework.sources.environment import build_environment
 
 OUTPUTS = ("table.md", "story.md", "table.tex", "paper_comparison.md", "significance.md", "square_curve.png", "trajectories.png",
@@ -73,6 +75,9 @@ class Reproduction:
     """RunConfig fields over the profile's (e.g. a tinier budget for tests)."""
     plugin_options: dict[str, Any] = field(default_factory=dict)
     """The plugins' options (the parsed command line, e.g. ``tracking_uri``), for the study and every cell."""
+    plugins: PluginSet | None = None
+    """The command's plugins (configured) for the study's record; None: built and configured with
+    ``plugin_options``. Every cell builds its own in its worker."""
     progress: bool | None = None
     """Progress bars: None = when stderr is a terminal."""
     fresh: bool = False
@@ -157,9 +162,19 @@ def reproduce(job: Reproduction) -> dict[str, Any]:
     on_cluster = job.backend == "ray" and job.address is not None
     workers = job.workers or max(1, len(pending) if on_cluster else min(len(pending), os.cpu_count() or 1))
 
-    hooks = plugin_hooks(build_plugins([n for n in registry.names("plugins") if n != "progress"]),
-                         job.plugin_options)
-    name, study = _start_study(hooks, job, store, run_options, workers)
+    plugins = job.plugins
+    if plugins is None:
+        plugins = PluginSet()
+        plugins.configure({**job.plugin_options, "own_progress": True})  # the grid draws its own bars
+    with TrackedStudy(factories.plugin_manager(plugins.plugins).hook) as tracked:
+        return _run_study(job, tracked, out, store, cells, finished, pending, run_options, workers, started)
+
+
+def _run_study(job: Reproduction, tracked: TrackedStudy, out: Path, store: CellStore, cells: list,
+               finished: dict, pending: list, run_options: dict[str, Any], workers: int, started: float
+               ) -> dict[str, Any]:
+    """The study's body: its cells, then its outputs; any exception ends its record FAILED."""
+    name, study = _start_study(tracked, job, store, run_options, workers)
     spec = CellSpec(predictor=job.predictor, run_options=run_options, plugin_options=job.plugin_options,
                     study=study, cache_dir=str(store.examples_dir), threads=job.threads,
                     device=job.device, precision=job.precision,
@@ -176,9 +191,6 @@ def reproduce(job: Reproduction) -> dict[str, Any]:
     try:
         if pending:
             run_cells(pending, spec, progress, job.backend, workers, job.address, on_result=keep)
-    except BaseException as error:
-        hooks.scl_study_failed(error=error)
-        raise
     finally:
         progress.close()
         store.end_session()
@@ -190,10 +202,7 @@ def reproduce(job: Reproduction) -> dict[str, Any]:
         "backend": job.backend, "workers": workers, "wall_s": wall_s,
         "wall_s_all_sessions": store.total_wall_s, "sessions": len(store.state["sessions"]), **study})
     summary_metrics = {**headline_metrics(data["rows"], job.agents is not None), "wall_s": wall_s}
-    for extra in hooks.scl_study_end(summary=summary_metrics, artifacts=[out / file for file in OUTPUTS]):
-        data.update(extra or {})
-    data["report"] = [line for lines in hooks.scl_report_lines(result=data) if lines for line in lines]
-    return data
+    return tracked.end(summary_metrics, [out / file for file in OUTPUTS], data)
 
 
 def _write_outputs(job: Reproduction, out: Path, results: list, extra: dict[str, Any],
@@ -255,7 +264,7 @@ def fingerprint(job: Reproduction, run_options: dict[str, Any]) -> dict[str, Any
             "run_options": run_options, "version": __version__, **extra}
 
 
-def _start_study(hooks, job: Reproduction, store: CellStore, run_options: dict[str, Any], workers: int
+def _start_study(tracked: TrackedStudy, job: Reproduction, store: CellStore, run_options: dict[str, Any], workers: int
                  ) -> tuple[str, dict[str, Any]]:
     """The study's name and info: those of the interrupted run of this grid, continued, else new ones
     (a grown grid, e.g. more seeds, is a new reproduction with the new parameters)."""
@@ -272,10 +281,8 @@ def _start_study(hooks, job: Reproduction, store: CellStore, run_options: dict[s
               "backend": job.backend, "workers": workers, "threads": job.threads,
               "device": job.device, "precision": job.precision,
               "run_options": json.dumps(run_options, sort_keys=True)}
-    study: dict[str, Any] = {}
-    for info in hooks.scl_study_start(name=name, params=params, tags={"kind": "reproduction", "profile": job.profile},
-                                      resumed=store.state.get("study_info", {}) if same else {}):
-        study.update(info or {})
+    study = dict(tracked.start(name, params, {"kind": "reproduction", "profile": job.profile},
+                               store.state.get("study_info", {}) if same else {}))
     store.state |= {"study_name": name, "study_grid": grid, "study_info": study}
     store.write_state()
     return name, study

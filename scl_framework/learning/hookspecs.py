@@ -222,13 +222,14 @@ def scl_after_backward(task: "TaskInfo", model: torch.nn.Module) -> None:
     """Gradients of the task loss alone are in ``param.grad`` (penalties come after)."""
 
 
-@hookspec
+@hookspec(firstresult=True)
 def scl_before_step(task: "TaskInfo", model: torch.nn.Module,
                     gradients: Sequence[torch.Tensor]) -> list[torch.Tensor] | None:
     """Every gradient of the step exists (task loss and penalties), before clipping and the
     optimiser step. ``gradients`` are those of the trainable parameters, in order (read only).
-    Return replacement gradients (e.g. a projection, as A-GEM and GEM do) or None; at most one
-    implementation may return them."""
+    Return replacement gradients (e.g. a projection, as A-GEM and GEM do) or None. One answer is
+    wanted (``firstresult``): the first implementation that returns gradients sets them, and the
+    later ones are not called."""
 
 
 @hookspec

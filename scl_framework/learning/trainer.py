@@ -183,16 +183,12 @@ class Trainer:
                               step=self.step)
 
     def _replace_gradients(self, task: TaskInfo, trainable: list[torch.nn.Parameter]) -> None:
-        """``scl_before_step``: the one implementation that returns gradients sets them."""
+        """``scl_before_step`` (``firstresult``): the first implementation that returns gradients sets them."""
         hook = self.hooks.scl_before_step
-        returned = [g for g in hook(task=task, model=self.model, gradients=[p.grad for p in trainable])
-                    if g is not None]
-        if not returned:
+        returned = hook(task=task, model=self.model, gradients=[p.grad for p in trainable])
+        if returned is None:
             return
-        if len(returned) > 1:
-            raise UserError(f"scl_before_step: {len(returned)} plugins returned replacement gradients, at most one "
-                            f"may (implemented by {_implementers(hook)}); combine them into one strategy")
-        gradients = list(returned[0])
+        gradients = list(returned)
         if len(gradients) != len(trainable):
             raise UserError(f"scl_before_step ({_implementers(hook)}) returned {len(gradients)} gradients for "
                             f"{len(trainable)} trainable parameters")

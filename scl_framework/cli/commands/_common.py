@@ -1,4 +1,4 @@
-"""Argument groups and output helpers shared by several sub-commands.
+"""Output helpers shared by several sub-commands (their shared flags: :mod:`scl_framework.cli.options`).
 
 Everything here is light: the command modules import it while the parser is
 built, which must not import torch (``scl --help`` and ``scl list`` stay
@@ -9,22 +9,8 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
+from scl_framework.cli.options import add_plugin_options, plugin_options  # noqa: F401  (where commands found them)
 from scl_framework.core.json_io import write_json  # noqa: F401  (the commands' one JSON writer)
-
-
-def add_plugin_options(parser: argparse.ArgumentParser, command: str) -> None:
-    """The installed plugins' own flags for ``scl COMMAND`` (``scl_add_options``), in a group of their own.
-
-    The command never reads them: :func:`plugin_options` hands them all to the plugins."""
-    from scl_framework.learning import factories
-
-    group = parser.add_argument_group("plugin options")
-    factories.plugin_manager(factories.build_plugins()).hook.scl_add_options(parser=group, command=command)
-
-
-def plugin_options(args: argparse.Namespace) -> dict[str, Any]:
-    """The parsed command line as the plugins' options (``scl_configure``)."""
-    return {k: v for k, v in vars(args).items() if not callable(v)}
 
 
 def announce(args: argparse.Namespace, config: Any = None) -> str:

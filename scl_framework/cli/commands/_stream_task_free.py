@@ -1,8 +1,11 @@
 """``scl stream --boundaries DETECTOR``: the files back to back as one stream, a detector ends the tasks."""
 from __future__ import annotations
 
-from scl_framework.cli.commands._common import plugin_options, print_run_summary, split_names, write_json
+from pathlib import Path
+
+from scl_framework.cli.commands._common import print_run_summary, split_names, write_json
 from scl_framework.cli.commands.run import compute_line
+from scl_framework.cli.options import command_plugins
 from scl_framework.core.config import RunConfig
 from scl_framework.core.errors import UserError
 from scl_framework.core.frame import DT
@@ -10,13 +13,12 @@ from scl_framework.core.frame import DT
 
 def run_task_free_stream(args) -> int:
     """Build the detector (one-line error for a bad ``--boundaries``), the environments, run, report."""
+    from scl_framework.drivers.session import fingerprint
     from scl_framework.drivers.task_free import run_task_free
     from scl_framework.learning.boundary_factory import DEFAULT_MAX_TASK_S, DEFAULT_MIN_TASK_S, build_detector
     from scl_framework.sources.recorded import parse_columns, recorded_tasks
     from scl_framework.sources.tasks import task_labels
 
-    if args.resume:
-        raise UserError("--resume works with --boundaries files only (a task-free stream is not checkpointed)")
     config_task_length = args.task_length
     min_task = DEFAULT_MIN_TASK_S if args.min_task_length is None else args.min_task_length
     max_task = DEFAULT_MAX_TASK_S if args.max_task_length is None else args.max_task_length
@@ -40,8 +42,12 @@ def run_task_free_stream(args) -> int:
             raise UserError(f"{label}: its validation part is {held_out:.1f} s, shorter than one {window_s:.0f} s "
                             "example; use a longer file or --val-fraction")
     adapt_every = 30.0 if args.adapt_every is None else args.adapt_every
-    outcome = run_task_free(config, segments, detector, args.boundaries, adapt_every,
-                            plugin_options=plugin_options(args))
+    # the checkpoint file is named by what the run is, so --resume finds the right one
+    identity = [[str(Path(t).resolve()) for t in tracks], args.maps, args.columns, args.time_unit, args.val_fraction,
+                args.val_stride, args.boundaries, adapt_every, min_task, max_task]
+    checkpoint = Path(args.checkpoint_dir) / f"stream-{fingerprint(config.flat(), identity)}.pt"
+    outcome = run_task_free(config, segments, detector, args.boundaries, adapt_every, checkpoint=checkpoint,
+                            resume=args.resume, plugins=command_plugins(args))
     result = outcome.result
     result["data_stats"] = {**result.get("data_stats", {}), **{f"{k}/ingest": v for k, v in ingest.items()}}
     write_json(args.json_out, result)
@@ -55,6 +61,7 @@ def run_task_free_stream(args) -> int:
     lines = [f"boundaries ({args.boundaries}): detected {result['boundaries']}  true {result['true_boundaries']}",
              f"delays {delays}; missed {scores['missed']}, false alarms {scores['false_alarms']} "
              f"({scores['false_alarms_per_hour']:.1f}/h)   bwt {result['bwt']:+.3f} m   fwt {result['fwt']:+.3f} m"]
-    extra = [line for line in (compute_line(result), *lines, f"figure {args.plot}" if args.plot else "") if line]
+    extra = [line for line in (compute_line(result), *lines, f"figure {args.plot}" if args.plot else "",
+                               f"checkpoint {checkpoint}") if line]
     print_run_summary(result, outcome.report, "\n".join(extra))
     return 0

@@ -13,8 +13,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from scl_framework.cli.commands._common import add_plugin_options, plugin_options, split_names, write_json
-from scl_framework.cli.commands.run import add_compute_args
+from scl_framework.cli.commands._common import split_names, write_json
+from scl_framework.cli.options import add_compute_args, add_plugin_options, command_plugins
 from scl_framework.sources.eth_ucy import DATA_DIR
 
 DEFAULT_STRIDE = 5
@@ -55,7 +55,7 @@ def run(args) -> int:
 
 def _run(args) -> int:
     from scl_framework.core import numerics
-    from scl_framework.drivers.session import TrackedRun, plugin_hooks
+    from scl_framework.drivers.tracked import TrackedRun
     from scl_framework.learning import factories as build
     from scl_framework.core.errors import UserError
     from scl_framework.drivers.pretraining import evaluate_scenes
@@ -78,7 +78,7 @@ def _run(args) -> int:
     config = {"command": "evaluate", "predictor": args.predictor, "checkpoint": args.checkpoint or "default",
               "data": args.data, "scenes": ",".join(scenes), "stride": args.stride, "device": str(device),
               "precision": precision}
-    hooks = plugin_hooks(build.build_plugins(), plugin_options(args))
+    hooks = build.plugin_manager(command_plugins(args).plugins).hook
     run = TrackedRun(hooks)
     run.start(config, f"evaluate {args.predictor} {'-'.join(scenes)}",
               tags={"command": "evaluate", "predictor": args.predictor})
@@ -96,7 +96,6 @@ def _run_loo(args, device) -> int:
     from scl_framework.core import registry
     from scl_framework.core.errors import UserError
     from scl_framework.experiments.loo import FOLDS, run_loo
-    from scl_framework.learning import factories as build
 
     predictors = split_names(args.predictors)
     unknown = [p for p in predictors if p not in registry.names("predictors")]
@@ -105,9 +104,9 @@ def _run_loo(args, device) -> int:
     if unknown or bad or args.epochs < 1:
         raise UserError(f"unknown predictor(s) {', '.join(unknown) or '-'} or fold(s) {', '.join(bad) or '-'} "
                         f"(folds: {', '.join(FOLDS)}), or --epochs < 1")
-    plugins = build.build_plugins([name for name in registry.names("plugins") if name != "progress"])
+    plugins = command_plugins(args, {"own_progress": True}).plugins  # each fold draws its epoch bar
     rows = run_loo(predictors, args.data, args.out, args.epochs, eval_stride=args.stride, resume=args.resume,
-                   plugins=plugins, plugin_options=plugin_options(args), folds=folds, device=device)
+                   plugins=plugins, folds=folds, device=device)
     write_json(args.json_out, rows)
     print((Path(args.out) / "loo.md").read_text(), end="")
     return 0

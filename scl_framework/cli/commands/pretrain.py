@@ -17,9 +17,9 @@ import sys
 import time
 from pathlib import Path
 
-from scl_framework.cli.commands._common import add_plugin_options, plugin_options, split_names, write_json
+from scl_framework.cli.commands._common import split_names, write_json
 from scl_framework.cli.commands.evaluate import DEFAULT_STRIDE as EVAL_STRIDE
-from scl_framework.cli.commands.run import add_compute_args
+from scl_framework.cli.options import add_compute_args, add_plugin_options, command_plugins
 from scl_framework.sources.eth_ucy import DATA_DIR, PRETRAIN_SCENES, TEST_SCENES, VALIDATION_SCENES
 
 DEFAULT_STRIDE = 5
@@ -80,13 +80,13 @@ def run(args) -> int:
 def _run(args) -> int:
     import torch
 
-    from scl_framework.core import checkpoint_io, numerics, registry
+    from scl_framework.core import checkpoint_io, numerics
     from scl_framework.core.errors import UserError
     from scl_framework.core.types import TaskInfo
     from scl_framework.drivers.pretraining import (PRETRAIN, EpochProgress, PretrainSpec, WeightAverage,
                                                    evaluate_scenes, run_pretraining, save_pretrained)
-    from scl_framework.drivers.session import TrackedRun, plugin_hooks
-    from scl_framework.learning import factories as build
+    from scl_framework.drivers.tracked import TrackedRun
+    from scl_framework.learning.factories import plugin_manager
 
     if args.epochs < 0 or args.stride < 1:
         raise UserError("--epochs must be >= 0 and --stride >= 1")
@@ -110,12 +110,11 @@ def _run(args) -> int:
     resuming = args.resume and state.is_file()
     if args.resume and not resuming:
         print(f"no state file {state}: starting from the first epoch", file=sys.stderr)
-    done = len(checkpoint_io.load(state).get("history", [])) if resuming else 0
-    # the per-task bars of a progress plugin would show one bar per epoch: EpochProgress instead
-    plugins = build.build_plugins([name for name in registry.names("plugins") if name != "progress"])
+    done = checkpoint_io.load(state).get("tasks_learned", 0) if resuming else 0  # epochs
+    plugins = command_plugins(args, {"own_progress": True})  # one bar over the epochs: EpochProgress
     progress = EpochProgress(args.epochs, done=min(done, args.epochs))
     average = WeightAverage(spec.average) if spec.average else None
-    hooks = plugin_hooks([*plugins, progress, *([average] if average else [])], plugin_options(args))
+    hooks = plugin_manager([*plugins.plugins, progress, *([average] if average else [])]).hook
     config = {"command": "pretrain", **spec.flat(), "data": "shipped" if args.data == str(DATA_DIR) else args.data,
               "threads": torch.get_num_threads(), "device": str(device), "precision": precision}
     run = TrackedRun(hooks)

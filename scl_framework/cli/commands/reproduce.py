@@ -3,8 +3,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from scl_framework.cli.commands._common import add_plugin_options, announce, plugin_options, split_names, write_json
-from scl_framework.cli.commands.run import add_compute_args
+from scl_framework.cli.commands._common import announce, split_names, write_json
+from scl_framework.cli.options import add_compute_args, add_plugin_options, command_plugins
 from scl_framework.experiments import BACKENDS
 
 
@@ -54,6 +54,8 @@ def job_from_args(args):
     orders = [tuple(split_names(o)) for o in args.orders.split(";") if o.strip()] if args.orders else \
         (default_orders(study) if study else list(ORDERS))
     predictors = split_names(args.predictors)
+    plugins = command_plugins(args, {"own_progress": True})  # the grid draws its own bars
+    plugin_options = dict(plugins.options)
     return Reproduction(
         out=Path(args.out), profile="quick" if args.quick else "paper",
         seeds=args.seeds if args.seeds is not None else (2 if args.quick else 5), agents=args.agents,
@@ -61,7 +63,7 @@ def job_from_args(args):
         predictors=predictors or None, study=study,
         backend=args.backend, address=args.address, workers=args.workers, threads=args.threads,
         device=args.device or "cpu", precision=args.precision or "fp32",
-        plugin_options=plugin_options(args), fresh=args.fresh,
+        plugin_options=plugin_options, plugins=plugins, fresh=args.fresh,
         report_only=args.report_only,
     )
 

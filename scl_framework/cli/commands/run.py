@@ -1,24 +1,10 @@
 """``scl run``: one continual-learning sequence over simulated environments."""
 from __future__ import annotations
 
-from scl_framework.cli.commands._common import add_plugin_options, plugin_options, print_run_summary, split_names, write_json
-from scl_framework.core.config import BUDGETS, EVAL_SETS, PRECISIONS, RunConfig
-
-
-def add_compute_args(parser) -> None:
-    """``--device`` and ``--precision``: where and in what precision the model computes."""
-    parser.add_argument("--device", help="torch device: cpu, cuda, cuda:N or mps (default cpu)")
-    parser.add_argument("--precision", choices=PRECISIONS,
-                        help="fp32 (default), or bf16 autocast of the forward passes where the device "
-                             "computes bf16 natively (CPUs: AVX-512-BF16 or AMX)")
-
-
-def add_eval_args(parser) -> None:
-    """The evaluation schedule (``TrainConfig.eval_every`` / ``eval_sets``) over the budget's."""
-    parser.add_argument("--eval-every", type=int, help="evaluate every N optimiser steps during a task "
-                        "(0: only after each task; default: the budget's)")
-    parser.add_argument("--eval-sets", choices=EVAL_SETS, help="validation sets evaluated during a task: "
-                        "all (default), seen (learned so far and current) or current; after a task, all")
+from scl_framework.cli.commands._common import print_run_summary, split_names, write_json
+from scl_framework.cli.options import (add_compute_args, add_eval_args, add_json_arg, add_learner_args,
+                                       add_plugin_options, command_plugins)
+from scl_framework.core.config import RunConfig
 
 
 def compute_line(result: dict) -> str:
@@ -33,14 +19,11 @@ def compute_line(result: dict) -> str:
 
 def register(subparsers) -> None:
     parser = subparsers.add_parser("run", help="one continual-learning sequence over simulated environments")
-    parser.add_argument("--predictor", help="predictor name (see `scl list`; default lstm_grid)")
-    parser.add_argument("--strategy", help="strategy name or +-joined combination, e.g. si+coreset")
+    add_learner_args(parser, seed_help="seed of data and training (default 0)",
+                     predictor_help="predictor name (see `scl list`; default lstm_grid)")
     parser.add_argument("--tasks", help="comma-separated environment names, e.g. square,obstacle,hall")
     parser.add_argument("--agents", type=int, help="pedestrians per environment (default: each environment's)")
-    parser.add_argument("--seed", type=int, help="seed of data and training (default 0)")
-    parser.add_argument("--budget", choices=sorted(BUDGETS), help="training budget (default quick)")
-    parser.add_argument("--config", help="TOML or JSON file with RunConfig fields")
-    parser.add_argument("--json", dest="json_out", help="write the run result JSON here")
+    add_json_arg(parser)
     add_compute_args(parser)
     add_eval_args(parser)
     add_plugin_options(parser, "run")
@@ -57,7 +40,7 @@ def run(args) -> int:
         train={"eval_every": args.eval_every, "eval_sets": args.eval_sets},
     )
     numerics.prepare(config.device, config.precision)  # before anything computes; one-line errors
-    outcome = run_sequence(config, plugin_options=plugin_options(args))
+    outcome = run_sequence(config, plugins=command_plugins(args))
     write_json(args.json_out, outcome.result)
     print_run_summary(outcome.result, outcome.report, compute_line(outcome.result))
     return 0

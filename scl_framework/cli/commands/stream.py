@@ -3,8 +3,9 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from scl_framework.cli.commands._common import add_plugin_options, plugin_options, print_run_summary, split_names, write_json
-from scl_framework.cli.commands.run import add_compute_args, add_eval_args, compute_line
+from scl_framework.cli.commands._common import print_run_summary, split_names, write_json
+from scl_framework.cli.commands.run import compute_line
+from scl_framework.cli.options import add_compute_args, add_eval_args, add_plugin_options, command_plugins
 from scl_framework.core.config import BUDGETS, RunConfig
 from scl_framework.core.errors import UserError
 
@@ -87,7 +88,7 @@ def run(args) -> int:
                 args.val_stride]
     checkpoint = Path(args.checkpoint_dir) / f"stream-{fingerprint(config.flat(), identity)}.pt"
     outcome = run_sequence(config, tasks, checkpoint=checkpoint, resume=args.resume,
-                           plugin_options=plugin_options(args))
+                           plugins=command_plugins(args))
     result = outcome.result
     result["data_stats"] = {**result.get("data_stats", {}), **{f"{k}/ingest": v for k, v in ingest.items()}}
     write_json(args.json_out, result)
