@@ -55,15 +55,7 @@ def tracking_uri(tmp_path) -> str:
 def tiny_config(tmp_path):
     """A TOML run configuration small enough for a test: short tasks, few steps."""
     path = tmp_path / "tiny.toml"
-    path.write_text(
-        "task_length = 16.0\n"
-        "val_size = 8\n"
-        "stride = 5\n"
-        "[train]\n"
-        "steps = 4\n"
-        "batch_size = 8\n"
-        "eval_every = 2\n"
-    )
+    path.write_text(TINY_TOML.replace("eval_every = 0", "eval_every = 2"))
     return path
 
 
@@ -97,3 +89,215 @@ def write_stream():
 def walk():
     """``walk(steps, agent=0, start=(0, 0), velocity=(1, 0), t0=0)``: frames of one pedestrian walking straight."""
     return straight_walk
+
+
+TINY_RUN = {"task_length": 16.0, "val_size": 12, "stride": 4, "environment_options": {},
+            "train": {"steps": 4, "eval_every": 2}}
+"""The tiny run options of a reproduction in a test: synthetic environment, a few steps."""
+EXPERIMENT_ORDERS = [("synthetic", "synthetic"), ("synthetic", "synthetic", "synthetic")]
+
+
+@pytest.fixture(scope="session")
+def tiny_run() -> dict:
+    """The tiny reproduction's run options (:data:`TINY_RUN`, a copy)."""
+    import copy
+
+    return copy.deepcopy(TINY_RUN)
+
+
+@pytest.fixture(scope="session")
+def experiment_orders() -> list:
+    return list(EXPERIMENT_ORDERS)
+
+
+@pytest.fixture(scope="session")
+def tiny_job():
+    """``tiny_job(out, tracking_uri, **overrides)``: the tiny reproduction the experiments tests share
+    (cv and vanilla on two orders of the synthetic environment, small LSTM, one seed, one worker)."""
+    from scl_framework.experiments.reproduce import Reproduction
+
+    def make(out, tracking: str, **overrides) -> Reproduction:
+        options = dict(out=out, profile="quick", seeds=1, methods=["cv", "vanilla"], orders=list(EXPERIMENT_ORDERS),
+                       predictor="lstm", workers=1, run_options=TINY_RUN,
+                       plugin_options={"tracking_uri": tracking, "experiment": "test-experiments"}, progress=False)
+        return Reproduction(**(options | overrides))
+
+    return make
+
+
+RECORDED_COLUMNS = "time=stamp_ms,id=track_id,x=pos_x,y=pos_y"
+RECORDED_CONFIG = 'predictor_options = {hidden = 8}\nval_size = 10\n[train]\nsteps = 3\neval_every = 0\n'
+
+
+def _circle(t: np.ndarray, agent: int) -> np.ndarray:
+    """A pedestrian at 1.2 m/s on a circle of radius 4 m (exactly known at any time)."""
+    w = 0.3 * (1 + 0.2 * agent)
+    return np.stack([10 + 4 * np.cos(w * t + agent), 10 + 4 * np.sin(w * t + agent)], -1)
+
+
+def _write_20hz_ms(path, seconds: float = 30.0, agents: int = 3) -> None:
+    """A hand-made tracker file: other column names, ms timestamps at 20 Hz, an extra column, no velocities."""
+    import csv
+
+    t = np.arange(0, seconds, 0.05)
+    with path.open("w", newline="") as out:
+        writer = csv.writer(out)
+        writer.writerow(["stamp_ms", "confidence", "track_id", "pos_x", "pos_y"])
+        for time in t:
+            for agent in range(agents):
+                x, y = _circle(np.array(time), agent)
+                writer.writerow([int(round(time * 1000)), 0.9, agent, f"{x:.6f}", f"{y:.6f}"])
+
+
+@pytest.fixture(scope="session")
+def tracker():
+    """A hand-made tracker recording and the command line that reads it: ``write(path, seconds=30,
+    agents=3)`` (20 Hz, ms stamps, other column names, no velocities, pedestrians on circles),
+    ``columns`` (the ``--columns`` mapping), ``config`` (a tiny run configuration, TOML), ``env``
+    (one intra-op thread) and ``scl(*args, cwd)`` (the CLI in a subprocess)."""
+    import subprocess
+    import sys
+    from types import SimpleNamespace
+
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}  # tiny models; the test machine is shared
+
+    def scl(*args, cwd):
+        return subprocess.run([sys.executable, "-m", "scl_framework.cli.main", *args], cwd=cwd, capture_output=True,
+                              text=True, timeout=300, env=env)
+
+    return SimpleNamespace(write=_write_20hz_ms, columns=RECORDED_COLUMNS, config=RECORDED_CONFIG, env=env, scl=scl,
+                           circle=_circle)
+
+
+def _linear_parts():
+    from tensordict import TensorDict
+    from torch import nn
+
+    from scl_framework.core import schema
+    from scl_framework.learning.predictor import Predictor
+
+    class LinearPredictor(Predictor):
+        """pred[b, t, h] = W vel[b, t] (a tiny trainable predictor with known gradients)."""
+
+        def __init__(self, horizon: int = 2) -> None:
+            super().__init__()
+            self.horizon = horizon
+            self.linear = nn.Linear(2, 2 * horizon, bias=False)
+
+        def forward(self, td):
+            vel = td.get(schema.OBS_VEL)
+            td.set(schema.PRED_VEL, self.linear(vel).unflatten(-1, (self.horizon, 2)))
+            return td
+
+    def dataset(n: int = 12, T: int = 3, H: int = 2, seed: int = 0) -> TensorDict:
+        g = torch.Generator().manual_seed(seed)
+        return TensorDict({
+            schema.OBS_VEL: torch.randn(n, T, 2, generator=g),
+            schema.TARGET_VEL: torch.randn(n, T, H, 2, generator=g),
+        }, batch_size=[n])
+
+    return LinearPredictor, dataset
+
+
+@pytest.fixture(scope="session")
+def linear():
+    """A tiny trainable predictor with known gradients and examples for it: ``Predictor(horizon=2)``
+    (pred[b, t, h] = W vel[b, t]) and ``dataset(n=12, T=3, H=2, seed=0)`` (random velocities and targets)."""
+    from types import SimpleNamespace
+
+    predictor, dataset = _linear_parts()
+    return SimpleNamespace(Predictor=predictor, dataset=dataset)
+
+
+TINY_TOML = "task_length = 16.0\nval_size = 8\nstride = 5\n[train]\nsteps = 4\nbatch_size = 8\neval_every = 0\n"
+"""The one tiny run configuration of the command-line tests (TOML)."""
+
+
+@pytest.fixture(scope="session")
+def tiny_toml() -> str:
+    """:data:`TINY_TOML`: short tasks, four optimiser steps, no evaluation during a task."""
+    return TINY_TOML
+
+
+@pytest.fixture(scope="session")
+def run_strategy():
+    """``run_strategy(tmp, strategy)``: ``scl run`` of the LSTM with ``strategy`` on two synthetic tasks at
+    :data:`TINY_TOML`, in-process; returns the run result."""
+    import json
+
+    from scl_framework.cli.main import main
+
+    def run(tmp, strategy: str) -> dict:
+        config, out = tmp / "tiny.toml", tmp / f"{strategy}.json"
+        config.write_text(TINY_TOML)
+        argv = ["run", "--predictor", "lstm", "--strategy", strategy, "--tasks", "synthetic,synthetic",
+                "--config", str(config), "--json", str(out), "--tracking-uri", f"sqlite:///{tmp / 'mlflow.db'}"]
+        assert main(argv) == 0
+        return json.loads(out.read_text())
+
+    return run
+
+
+@pytest.fixture(scope="session")
+def losses_after_training():
+    """``losses_after_training(model, examples, steps=150, lr=1e-2) -> (first, last)``: the mean
+    prediction loss on ``examples`` before and after ``steps`` Adam steps on them alone."""
+    from scl_framework.learning.metrics import prediction_loss
+
+    def losses(model, td, steps: int = 150, lr: float = 1e-2) -> tuple[float, float]:
+        optimizer = torch.optim.Adam(model.parameters(), lr=lr)
+        first = prediction_loss(model, td).mean().item()
+        for _ in range(steps):
+            optimizer.zero_grad()
+            loss = prediction_loss(model, td).mean()
+            loss.backward()
+            optimizer.step()
+        return first, loss.item()
+
+    return losses
+
+
+@pytest.fixture(scope="session")
+def same_statistic():
+    """``same_statistic(fast, looped, rtol=1e-4)``: asserts two per-parameter statistics are equal within
+    float32 tolerance, relative to each parameter's largest value (and that none is zero)."""
+    def check(fast: dict, looped: dict, rtol: float = 1e-4) -> None:
+        assert fast.keys() == looped.keys()
+        for name, expected in looped.items():
+            assert expected.abs().max() > 0, name  # a zero statistic would compare equal to anything small
+            torch.testing.assert_close(fast[name], expected, rtol=rtol, atol=rtol * expected.abs().max().item(),
+                                       msg=lambda m: f"{name}: {m}")
+
+    return check
+
+
+@pytest.fixture(scope="session")
+def straight_scene():
+    """``straight_scene(folder)``: writes ``folder/line.txt``, an ETH/UCY-format scene of three pedestrians
+    on straight lines (16 s, every 0.4 s: constant velocity is exact on it); returns ``folder``."""
+    def write(folder):
+        rows = []
+        for ped, (x0, y0, vx, vy) in enumerate([(0, 0, 1.2, 0.0), (10, -5, -0.3, 0.9), (-8, 4, 0.7, -0.7)]):
+            for k in range(40):
+                rows.append((10 * k, ped, x0 + 0.4 * k * vx, y0 + 0.4 * k * vy))
+        (folder / "line.txt").write_text("".join("\t".join(str(v) for v in row) + "\n" for row in rows))
+        return folder
+
+    return write
+
+
+@pytest.fixture(scope="session")
+def learns_one_task_live():
+    """``learns_one_task_live(config, env)``: ``config``'s live learner fed 8.4 s of ``env``: one task
+    learned without a rollback, and a finite prediction for every pedestrian of the last frame."""
+    def check(config, env) -> None:
+        from scl_framework.drivers.online_learner import OnlineLearner
+
+        with OnlineLearner(config, occupancy=env.occupancy) as learner:
+            for frame in env.frames(8.4):
+                learner.observe(frame.time, frame.ids, frame.positions, frame.velocities)
+            assert learner.wait(120) and learner.tasks_learned == 1 and learner.stats["rollbacks"] == 0
+            assert sorted(learner.predict()) == sorted(frame.ids.tolist())
+            assert all(np.isfinite(p).all() for p in learner.predict().values())
+
+    return check

@@ -15,6 +15,7 @@ from scl_framework.drivers.sequence import run_sequence
 from scl_framework.drivers.serving import StreamingPredictor
 from scl_framework.learning.metrics import prediction_loss
 from scl_framework.learning.per_example import made_of_linear_maps, mean_gradient_statistic
+from scl_framework.core.config import RunConfig
 from scl_framework.learning.trainer import TrainConfig
 from scl_framework.pipeline.aggregation import aggregate
 from scl_framework.predictors import attention
@@ -22,10 +23,6 @@ from scl_framework.predictors.attention import AttentionPredictor
 from scl_framework.predictors.cv import ConstantVelocity
 from scl_framework.predictors.lstm_grid import LSTMGrid
 from scl_framework.sources.environment import build_environment
-from tests.test_lstm_grid import losses_before_and_after_training
-from tests.test_per_example import assert_same_statistic
-from tests.test_session import config as session_config
-from tests.test_strategies_cli import TINY
 
 SMALL = dict(dim=16, heads=2, layers=2, ff=16, head=16, neighbours=2, history=4)
 
@@ -154,7 +151,7 @@ def test_bad_checkpoints_and_options_are_one_line_user_errors(tmp_path, monkeypa
 
 
 @pytest.mark.parametrize("method", ["activations", "vmap"])
-def test_per_example_gradients_equal_the_loop(method, one_thread):
+def test_per_example_gradients_equal_the_loop(method, one_thread, same_statistic):
     """EWC's Fisher and MAS's importances: the fast paths are exact on this model."""
     torch.manual_seed(5)
     model = perturbed(AttentionPredictor(None, **SMALL))
@@ -162,21 +159,22 @@ def test_per_example_gradients_equal_the_loop(method, one_thread):
     data = batch(B=5, T=6)
     fast = mean_gradient_statistic(model, data, prediction_loss, torch.square, method, chunk=2)
     assert fast.keys() == dict(model.named_parameters()).keys()
-    assert_same_statistic(fast, mean_gradient_statistic(model, data, prediction_loss, torch.square, "loop"))
+    same_statistic(fast, mean_gradient_statistic(model, data, prediction_loss, torch.square, "loop"))
 
 
-def test_it_learns_a_handful_of_examples(one_thread):
+def test_it_learns_a_handful_of_examples(one_thread, losses_after_training):
     torch.manual_seed(6)
     model = AttentionPredictor(None, **SMALL)
-    first, last = losses_before_and_after_training(model, batch(B=4, T=5, seed=7))
+    first, last = losses_after_training(model, batch(B=4, T=5, seed=7))
     assert last < 0.5 * first
 
 
 def sequence(strategy: str):
     """Two tiny synthetic tasks with ``strategy`` and a small fresh attention model."""
-    return run_sequence(session_config(predictor="attention", strategy=strategy,
-                                       predictor_options={"checkpoint": "none", **SMALL},
-                                       train=TrainConfig(steps=3, batch_size=8, eval_every=0)))
+    return run_sequence(RunConfig(predictor="attention", strategy=strategy, tasks=["synthetic", "synthetic"],
+                                  task_length=16.0, val_size=8, stride=5, plugins=[],
+                                  predictor_options={"checkpoint": "none", **SMALL},
+                                  train=TrainConfig(steps=3, batch_size=8, eval_every=0)))
 
 
 def finite_errors(result: dict) -> bool:
@@ -191,37 +189,33 @@ def test_every_built_in_strategy_runs_a_sequence(strategy, caplog):
     assert "per-example gradients" not in caplog.text  # EWC, MAS: the activations path, no fallback
 
 
-def test_the_live_learner_serves_and_adapts_it_on_a_simulated_map():
-    from tests.test_online import assert_learns_one_task_live, tiny
-
+def test_the_live_learner_serves_and_adapts_it_on_a_simulated_map(learns_one_task_live):
     env = build_environment("square", agents=4, seed=3)
-    config = tiny(predictor="attention", strategy="ewc+coreset", predictor_options={"checkpoint": None, **SMALL},
-                  task_length=8.0, strategy_options={"coreset": {"size": 20, "update": 5}},
-                  train=TrainConfig(steps=2, eval_every=0))
-    assert_learns_one_task_live(config, env)
+    config = RunConfig(predictor="attention", strategy="ewc+coreset", predictor_options={"checkpoint": None, **SMALL},
+                       task_length=8.0, strategy_options={"coreset": {"size": 20, "update": 5}}, plugins=[],
+                       train=TrainConfig(steps=2, eval_every=0))
+    learns_one_task_live(config, env)
 
 
-TINY_ATTENTION = TINY + "[predictor_options]\n" + "".join(
+ATTENTION_OPTIONS = "[predictor_options]\n" + "".join(
     f"{k} = {v}\n" for k, v in {"checkpoint": '"none"', **SMALL}.items())
-"""A tiny run configuration with a small fresh attention model (TOML has no None: "none")."""
+"""A small fresh attention model, appended to the tiny run configuration (TOML has no None: "none")."""
 
 
 @pytest.mark.slow
-def test_scl_run_stream_and_evaluate_take_it_by_name(tmp_path):
+def test_scl_run_stream_and_evaluate_take_it_by_name(tmp_path, tiny_toml, tracker, straight_scene):
     from scl_framework.cli.main import main
-    from tests.test_eth_ucy import straight_scene
-    from tests.test_recorded import COLUMNS, write_20hz_ms
 
-    (tmp_path / "tiny.toml").write_text(TINY_ATTENTION)
+    (tmp_path / "tiny.toml").write_text(tiny_toml + ATTENTION_OPTIONS)
     tracking = ["--tracking-uri", f"sqlite:///{tmp_path / 'mlflow.db'}"]
     assert main(["run", "--predictor", "attention", "--strategy", "scl", "--tasks", "square,hall", "--config",
                  str(tmp_path / "tiny.toml"), "--json", str(tmp_path / "run.json"), *tracking]) == 0
     result = json.loads((tmp_path / "run.json").read_text())
     assert result["predictor"] == "attention" and finite_errors(result)
 
-    write_20hz_ms(tmp_path / "a.csv", seconds=40)
-    write_20hz_ms(tmp_path / "b.csv", seconds=40, agents=2)
-    assert main(["stream", "--tracks", f"{tmp_path / 'a.csv'},{tmp_path / 'b.csv'}", "--columns", COLUMNS,
+    tracker.write(tmp_path / "a.csv", seconds=40)
+    tracker.write(tmp_path / "b.csv", seconds=40, agents=2)
+    assert main(["stream", "--tracks", f"{tmp_path / 'a.csv'},{tmp_path / 'b.csv'}", "--columns", tracker.columns,
                  "--time-unit", "ms", "--predictor", "attention", "--strategy", "ewc", "--config",
                  str(tmp_path / "tiny.toml"), "--json", str(tmp_path / "stream.json"), *tracking]) == 0
     result = json.loads((tmp_path / "stream.json").read_text())
@@ -242,13 +236,12 @@ def test_it_is_listed_by_scl_list_json(capsys):
 
 
 @pytest.mark.slow
-def test_a_tiny_reproduction_with_it(tmp_path, tracking_uri):
+def test_a_tiny_reproduction_with_it(tmp_path, tracking_uri, tiny_run, tiny_job):
     """``scl reproduce --predictor attention`` as an API call (the CLI has no predictor options: it
     starts from the shipped checkpoint, so here a fresh model through ``run_options``)."""
     from scl_framework.experiments.reproduce import reproduce
-    from tests._experiments_tiny import TINY as TINY_RUN, tiny_job
 
-    run_options = {**TINY_RUN, "predictor_options": {"checkpoint": "none", **SMALL}}
+    run_options = {**tiny_run, "predictor_options": {"checkpoint": "none", **SMALL}}
     data = reproduce(tiny_job(tmp_path, tracking_uri, predictor="attention", methods=["cv", "ewc"],
                               run_options=run_options))
     assert {row["method"] for row in data["rows"]} == {"cv", "ewc"}

@@ -193,9 +193,7 @@ def test_a_detector_from_a_throwaway_package_is_found_through_its_entry_point_an
 
 
 @pytest.mark.slow
-def test_scl_stream_uses_the_throwaway_detector_by_name(tmp_path):
-    from tests._boundary_streams import write_stream
-
+def test_scl_stream_uses_the_throwaway_detector_by_name(tmp_path, write_stream):
     env = install_throwaway_detector(tmp_path)
     write_stream(tmp_path / "a.csv", "straight", 40.0)
     write_stream(tmp_path / "b.csv", "circles", 40.0)

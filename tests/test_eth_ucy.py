@@ -58,16 +58,7 @@ def test_cli_reports_bad_data_and_missing_scenes_in_one_line(tmp_path, capsys):
     assert "nope.txt" in capsys.readouterr().err
 
 
-def straight_scene(tmp_path):
-    rows = []
-    for ped, (x0, y0, vx, vy) in enumerate([(0, 0, 1.2, 0.0), (10, -5, -0.3, 0.9), (-8, 4, 0.7, -0.7)]):
-        for k in range(40):  # 16 s, every 0.4 s
-            rows.append((10 * k, ped, x0 + 0.4 * k * vx, y0 + 0.4 * k * vy))
-    write(tmp_path / "line.txt", rows)
-    return tmp_path
-
-
-def test_constant_velocity_is_exact_on_straight_lines(tmp_path):
+def test_constant_velocity_is_exact_on_straight_lines(straight_scene, tmp_path):
     result, counts = evaluate_scenes(ConstantVelocity(), straight_scene(tmp_path), ["line"], stride=1)
     assert counts["line"] > 0 and result.n == counts["line"]
     assert float(result.ade.max()) < 1e-5 and float(result.fde.max()) < 1e-5
@@ -80,7 +71,7 @@ def tracking(tmp_path_factory):
 
 
 @pytest.mark.slow
-def test_evaluate_command_writes_the_contract_keys(tmp_path, tracking):
+def test_evaluate_command_writes_the_contract_keys(straight_scene, tmp_path, tracking):
     out = tmp_path / "r.json"
     code = main(["evaluate", "--predictor", "cv", "--data", str(straight_scene(tmp_path)), "--scenes", "line",
                  "--json", str(out), *tracking])
@@ -90,7 +81,7 @@ def test_evaluate_command_writes_the_contract_keys(tmp_path, tracking):
 
 
 @pytest.mark.slow
-def test_pretrain_writes_a_checkpoint_that_evaluate_loads(tmp_path, tracking):
+def test_pretrain_writes_a_checkpoint_that_evaluate_loads(straight_scene, tmp_path, tracking):
     data, ckpt = straight_scene(tmp_path), tmp_path / "m.pt"
     (data / "held_out.txt").write_text((data / "line.txt").read_text())  # a test scene is never trained on
     assert main(["pretrain", "--data", str(data), "--scenes", "line", "--val-scenes", "", "--test-scenes", "held_out",

@@ -10,8 +10,6 @@ from scl_framework.pipeline.example_cache import ExampleCache
 from scl_framework.experiments.compare import list_runs
 from scl_framework.experiments.reproduce import OUTPUTS, reproduce
 
-from _experiments_tiny import ORDERS, tiny_job
-
 
 @pytest.fixture(scope="module")
 def tracking(tmp_path_factory):
@@ -19,7 +17,7 @@ def tracking(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def tiny(tmp_path_factory, tracking):
+def tiny(tiny_job, tmp_path_factory, tracking):
     out = tmp_path_factory.mktemp("repro")
     return out, reproduce(tiny_job(out, tracking))
 
@@ -33,12 +31,12 @@ def test_tiny_reproduction_writes_every_output(tiny):
 
 
 @pytest.mark.slow
-def test_rows_follow_the_contract(tiny):
+def test_rows_follow_the_contract(experiment_orders, tiny):
     _, data = tiny
     keys = {"order", "method", "agents", "forgotten_ade", "forgotten_ade_std", "forgotten_fde",
             "forgotten_fde_std", "seq_end_ade", "seq_end_ade_std", "seq_end_fde", "seq_end_fde_std", "seeds"}
     assert {(r["order"], r["method"]) for r in data["rows"]} == {
-        (",".join(o), m) for o in ORDERS for m in ("cv", "vanilla")}
+        (",".join(o), m) for o in experiment_orders for m in ("cv", "vanilla")}
     for row in data["rows"]:
         assert keys <= set(row)
         assert row["agents"] == 6 and row["seeds"] == 1

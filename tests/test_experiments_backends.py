@@ -5,7 +5,6 @@ import pytest
 
 from scl_framework.experiments.reproduce import reproduce
 
-from _experiments_tiny import tiny_job
 
 pytestmark = pytest.mark.slow  # every test here takes >= ~3 s: deselected by default
 
@@ -19,19 +18,19 @@ def results(data: dict) -> tuple:
 
 
 @pytest.fixture(scope="module")
-def inline(tmp_path_factory):
+def inline(tiny_job, tmp_path_factory):
     tracking = f"sqlite:///{tmp_path_factory.mktemp('mlflow') / 'mlflow.db'}"
     job = tiny_job(tmp_path_factory.mktemp("inline"), tracking, orders=ORDERS, seeds=2)
     return tracking, results(reproduce(job))
 
 
-def test_process_pool_matches_in_process(inline, tmp_path):
+def test_process_pool_matches_in_process(tiny_job, inline, tmp_path):
     tracking, expected = inline
     job = tiny_job(tmp_path, tracking, orders=ORDERS, seeds=2, workers=2)
     assert results(reproduce(job)) == expected
 
 
-def test_ray_matches_in_process(inline, tmp_path):
+def test_ray_matches_in_process(tiny_job, inline, tmp_path):
     ray = pytest.importorskip("ray", reason="Ray is an optional extra: pip install 'scl-framework[ray]'")
     tracking, expected = inline
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)

@@ -10,7 +10,6 @@ from scl_framework.core.errors import UserError
 from scl_framework.experiments import backends
 from scl_framework.experiments.reproduce import reproduce
 
-from _experiments_tiny import TINY, tiny_job
 
 pytestmark = pytest.mark.slow  # every test here takes >= ~3 s (the first on the module MLflow store pays ~2.5 s for it): deselected by default
 
@@ -29,7 +28,7 @@ def tracking(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def uninterrupted(tmp_path_factory, tracking):
+def uninterrupted(tiny_job, tmp_path_factory, tracking):
     return reproduce(tiny_job(tmp_path_factory.mktemp("whole"), tracking, orders=ORDERS, seeds=2))
 
 
@@ -52,7 +51,7 @@ def counting_run_cell(monkeypatch, fail_at: int | None = None, before_failing=la
     return calls
 
 
-def test_interrupted_reproduction_resumes_to_the_same_result(tmp_path, tracking, uninterrupted, monkeypatch):
+def test_interrupted_reproduction_resumes_to_the_same_result(tiny_job, tmp_path, tracking, uninterrupted, monkeypatch):
     seen_at_failure = []
     calls = counting_run_cell(monkeypatch, fail_at=3, before_failing=lambda: seen_at_failure.append(
         json.loads((tmp_path / "cells" / "state.json").read_text())["sessions"]))
@@ -77,7 +76,7 @@ def test_interrupted_reproduction_resumes_to_the_same_result(tmp_path, tracking,
     assert not (tmp_path / "cells" / "examples").exists()  # the example cache goes once complete
 
 
-def test_more_seeds_reuse_the_finished_ones(tmp_path, tracking, uninterrupted, monkeypatch):
+def test_more_seeds_reuse_the_finished_ones(tiny_job, tmp_path, tracking, uninterrupted, monkeypatch):
     reproduce(tiny_job(tmp_path, tracking, orders=ORDERS, seeds=1))
     calls = counting_run_cell(monkeypatch)
     data = reproduce(tiny_job(tmp_path, tracking, orders=ORDERS, seeds=2))
@@ -85,9 +84,9 @@ def test_more_seeds_reuse_the_finished_ones(tmp_path, tracking, uninterrupted, m
     assert rows(data) == rows(uninterrupted)
 
 
-def test_another_configuration_is_refused_and_fresh_starts_over(tmp_path, tracking, monkeypatch):
+def test_another_configuration_is_refused_and_fresh_starts_over(tiny_run, tiny_job, tmp_path, tracking, monkeypatch):
     reproduce(tiny_job(tmp_path, tracking, orders=ORDERS))
-    longer = {**TINY, "train": {"steps": 5, "eval_every": 2}}
+    longer = {**tiny_run, "train": {"steps": 5, "eval_every": 2}}
     with pytest.raises(UserError, match=r"another configuration.*run_options"):
         reproduce(tiny_job(tmp_path, tracking, orders=ORDERS, run_options=longer))
     calls = counting_run_cell(monkeypatch)
@@ -95,7 +94,7 @@ def test_another_configuration_is_refused_and_fresh_starts_over(tmp_path, tracki
     assert len(calls) == 2
 
 
-def test_incomplete_cell_runs_again_and_corrupt_cell_is_named(tmp_path, tracking, monkeypatch):
+def test_incomplete_cell_runs_again_and_corrupt_cell_is_named(tiny_job, tmp_path, tracking, monkeypatch):
     reproduce(tiny_job(tmp_path, tracking, orders=ORDERS))
     vanilla_npz = next((tmp_path / "cells").glob("*vanilla*.npz"))
     vanilla_npz.with_suffix(".json").unlink()  # as if killed between writing the two files
@@ -108,7 +107,7 @@ def test_incomplete_cell_runs_again_and_corrupt_cell_is_named(tmp_path, tracking
         reproduce(tiny_job(tmp_path, tracking, orders=ORDERS))
 
 
-def test_report_only_writes_the_finished_cells_outputs_and_runs_nothing(tmp_path, tracking, monkeypatch):
+def test_report_only_writes_the_finished_cells_outputs_and_runs_nothing(tiny_job, tmp_path, tracking, monkeypatch):
     with pytest.raises(UserError, match="no reproduction here"):
         reproduce(tiny_job(tmp_path, tracking, orders=ORDERS, report_only=True))
     one_seed = reproduce(tiny_job(tmp_path, tracking, orders=ORDERS, seeds=1))

@@ -96,21 +96,9 @@ def test_inference_steps_on_lstm_cells_equal_the_lstm_layers():
         assert all(torch.allclose(cell_state.get(k), layer_state.get(k), atol=1e-6) for k in layer_state.keys())
 
 
-def losses_before_and_after_training(model, td, steps: int = 150, lr: float = 1e-2) -> tuple[float, float]:
-    """The mean prediction loss on ``td`` before and after ``steps`` Adam steps on it alone."""
-    optimizer = torch.optim.Adam(model.parameters(), lr=lr)
-    first = prediction_loss(model, td).mean().item()
-    for _ in range(steps):
-        optimizer.zero_grad()
-        loss = prediction_loss(model, td).mean()
-        loss.backward()
-        optimizer.step()
-    return first, loss.item()
-
-
-def test_overfits_a_handful_of_examples(one_thread):
+def test_overfits_a_handful_of_examples(losses_after_training, one_thread):
     torch.manual_seed(3)
-    first, last = losses_before_and_after_training(LSTMGrid(None, **SMALL), batch(B=4, T=4, seed=5))
+    first, last = losses_after_training(LSTMGrid(None, **SMALL), batch(B=4, T=4, seed=5))
     assert last < 0.2 * first
 
 

@@ -271,24 +271,13 @@ def test_the_adaptation_thread_runs_niced_on_linux():
         assert learner._worker.submit(nice).result() == min(nice() + 3, 19)
 
 
-def assert_learns_one_task_live(config, env) -> None:
-    """``config``'s learner fed 8.4 s of ``env`` live: one task learned without a rollback, and a finite
-    prediction for every pedestrian of the last frame."""
-    with OnlineLearner(config, occupancy=env.occupancy) as learner:
-        for frame in env.frames(8.4):
-            learner.observe(frame.time, frame.ids, frame.positions, frame.velocities)
-        assert learner.wait(120) and learner.tasks_learned == 1 and learner.stats["rollbacks"] == 0
-        assert sorted(learner.predict()) == sorted(frame.ids.tolist())
-        assert all(np.isfinite(p).all() for p in learner.predict().values())
-
-
-def test_simulator_as_live_source_with_the_grid_predictor_and_its_map():
+def test_simulator_as_live_source_with_the_grid_predictor_and_its_map(learns_one_task_live):
     env = build_environment("square", agents=4, seed=3)
     small = {"checkpoint": None, "ego": 4, "grid": 4, "social": 4, "joint": 8, "head": 8}
     config = tiny(predictor="lstm_grid", strategy="ewc+coreset", predictor_options=small, task_length=8.0,
                   strategy_options={"ewc": {"mode": "online"}, "coreset": {"size": 20, "update": 5}},
                   train=TrainConfig(steps=2, eval_every=0))
-    assert_learns_one_task_live(config, env)
+    learns_one_task_live(config, env)
 
 
 def test_tasks_closing_faster_than_adaptation_merge_instead_of_queueing():

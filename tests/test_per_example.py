@@ -38,16 +38,7 @@ def perturbed(model: nn.Module) -> nn.Module:
     return model
 
 
-def assert_same_statistic(fast: dict, looped: dict, rtol: float = 1e-4) -> None:
-    """Equal within float32 tolerance, relative to each parameter's largest value."""
-    assert fast.keys() == looped.keys()
-    for name, expected in looped.items():
-        assert expected.abs().max() > 0, name  # a zero statistic would compare equal to anything small
-        torch.testing.assert_close(fast[name], expected, rtol=rtol, atol=rtol * expected.abs().max().item(),
-                                   msg=lambda m: f"{name}: {m}")
-
-
-def test_activations_path_equals_the_loop_on_a_small_lstm_grid(one_thread):
+def test_activations_path_equals_the_loop_on_a_small_lstm_grid(same_statistic, one_thread):
     torch.manual_seed(0)
     model = perturbed(LSTMGrid(None, **SMALL_GRID))
     data = grid_examples(7)
@@ -55,20 +46,20 @@ def test_activations_path_equals_the_loop_on_a_small_lstm_grid(one_thread):
     fast = mean_gradient_statistic(model, data, prediction_loss, torch.square, "activations", chunk=3)
     looped = mean_gradient_statistic(model, data, prediction_loss, torch.square, "loop")
     assert fast.keys() == dict(model.named_parameters()).keys()
-    assert_same_statistic(fast, looped)
+    same_statistic(fast, looped)
 
 
 @pytest.mark.parametrize("transform, fn", [(torch.square, prediction_loss), (torch.abs, output_sq_norm),
                                            (lambda g: g ** 4, prediction_loss)])
 @pytest.mark.parametrize("cache_block", [per_example.CACHE_BLOCK, 400])
-def test_activations_path_equals_the_loop_on_the_small_lstm(transform, fn, cache_block, monkeypatch):
+def test_activations_path_equals_the_loop_on_the_small_lstm(same_statistic, transform, fn, cache_block, monkeypatch):
     # cache_block 400 bytes: blocks of one example x 10 of the 32 gate rows, the last one partial
     monkeypatch.setattr(per_example, "CACHE_BLOCK", cache_block)
     torch.manual_seed(0)
     model = perturbed(VelocityLSTM(hidden=8, horizon=3))
     data = velocity_examples(10)
     fast = mean_gradient_statistic(model, data, fn, transform, "activations", chunk=4)
-    assert_same_statistic(fast, mean_gradient_statistic(model, data, fn, transform, "loop"))
+    same_statistic(fast, mean_gradient_statistic(model, data, fn, transform, "loop"))
 
 
 class TwiceApplied(nn.Module):

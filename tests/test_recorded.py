@@ -15,27 +15,6 @@ from scl_framework.core.frame import DT
 from scl_framework.core.maps import load_ros_map
 from scl_framework.sources.recorded import parse_columns, read_tracks, recorded_tasks
 
-TINY = 'predictor_options = {hidden = 8}\nval_size = 10\n[train]\nsteps = 3\neval_every = 0\n'
-
-
-def circle(t: np.ndarray, agent: int) -> np.ndarray:
-    """A pedestrian at 1.2 m/s on a circle of radius 4 m (exactly known at any time)."""
-    w = 0.3 * (1 + 0.2 * agent)
-    return np.stack([10 + 4 * np.cos(w * t + agent), 10 + 4 * np.sin(w * t + agent)], -1)
-
-
-def write_20hz_ms(path, seconds: float = 30.0, agents: int = 3) -> None:
-    """A hand-made tracker file: other column names, ms timestamps at 20 Hz, an extra column, no velocities."""
-    t = np.arange(0, seconds, 0.05)
-    with path.open("w", newline="") as out:
-        writer = csv.writer(out)
-        writer.writerow(["stamp_ms", "confidence", "track_id", "pos_x", "pos_y"])
-        for k, time in enumerate(t):
-            for agent in range(agents):
-                x, y = circle(np.array(time), agent)
-                writer.writerow([int(round(time * 1000)), 0.9, agent, f"{x:.6f}", f"{y:.6f}"])
-
-
 def write_pgm_map(directory, ascii_pgm: bool = False):
     """A 40 x 40 map at 0.5 m whose left column is a wall; P5 (binary) or P2 (ASCII) PGM."""
     pixels = np.full((40, 40), 254, np.uint8)
@@ -53,24 +32,21 @@ def write_pgm_map(directory, ascii_pgm: bool = False):
     return yaml
 
 
-COLUMNS = "time=stamp_ms,id=track_id,x=pos_x,y=pos_y"
-
-
-def test_20hz_ms_resampled_to_grid_with_derived_velocities(tmp_path):
+def test_20hz_ms_resampled_to_grid_with_derived_velocities(tracker, tmp_path):
     path = tmp_path / "robot.csv"
-    write_20hz_ms(path)
-    recording = read_tracks(path, parse_columns(COLUMNS), "ms")
+    tracker.write(path)
+    recording = read_tracks(path, parse_columns(tracker.columns), "ms")
     times = np.array([f.time for f in recording.frames])
     np.testing.assert_allclose(np.diff(times), DT, atol=1e-9)
     assert times[0] == pytest.approx(DT)  # t=0 has no predecessor for the backward difference
     frame = recording.frames[10]
-    truth = np.stack([circle(np.array(frame.time), a) for a in frame.ids])
-    before = np.stack([circle(np.array(frame.time - DT), a) for a in frame.ids])
+    truth = np.stack([tracker.circle(np.array(frame.time), a) for a in frame.ids])
+    before = np.stack([tracker.circle(np.array(frame.time - DT), a) for a in frame.ids])
     np.testing.assert_allclose(frame.positions, truth, atol=1e-5)
     np.testing.assert_allclose(frame.velocities, (truth - before) / DT, atol=1e-4)
 
 
-def test_irregular_rate_interpolated_and_long_gaps_not_bridged(tmp_path):
+def test_irregular_rate_interpolated_and_long_gaps_not_bridged(tracker, tmp_path):
     rng = np.random.default_rng(0)
     t = np.cumsum(rng.uniform(0.05, 0.3, 200))
     t = t[(t < 10) | (t > 13)]  # a 3 s hole in the track
@@ -78,14 +54,14 @@ def test_irregular_rate_interpolated_and_long_gaps_not_bridged(tmp_path):
     with path.open("w") as out:
         out.write("time,id,x,y\n")
         for time in t:
-            x, y = circle(np.array(time), 0)
+            x, y = tracker.circle(np.array(time), 0)
             out.write(f"{time:.6f},7,{x:.6f},{y:.6f}\n")
     recording = read_tracks(path)
     present = {round(f.time / DT) for f in recording.frames if len(f)}
     assert not any(10.2 / DT < k < 13 / DT for k in present)  # never across the hole
     for frame in recording.frames:
         if len(frame):
-            np.testing.assert_allclose(frame.positions[0], circle(np.array(frame.time), 0), atol=0.02)
+            np.testing.assert_allclose(frame.positions[0], tracker.circle(np.array(frame.time), 0), atol=0.02)
 
 
 def test_ros_map_pgm_binary_and_ascii(tmp_path):
@@ -104,9 +80,9 @@ def test_ros_map_negate(tmp_path):
     assert not occupancy.occupied[:, 0].any() and occupancy.occupied[1:-1, 1:].all()
 
 
-def test_missing_required_column_names_file_and_column(tmp_path):
+def test_missing_required_column_names_file_and_column(tracker, tmp_path):
     path = tmp_path / "robot.csv"
-    write_20hz_ms(path)
+    tracker.write(path)
     with pytest.raises(DataError, match=r"robot\.csv: missing column 'track' \(the id field\)"):
         read_tracks(path, parse_columns("time=stamp_ms,id=track,x=pos_x,y=pos_y"), "ms")
 
@@ -136,10 +112,10 @@ def test_bad_values_are_dropped_and_counted(tmp_path):
         assert 3 not in frame.ids
 
 
-def test_task_length_cuts_a_file_and_holds_out_the_end_of_each_task(tmp_path):
+def test_task_length_cuts_a_file_and_holds_out_the_end_of_each_task(tracker, tmp_path):
     path = tmp_path / "robot.csv"
-    write_20hz_ms(path, seconds=60)
-    tasks, stats = recorded_tasks([path], columns=parse_columns(COLUMNS), time_unit="ms", task_length=20)
+    tracker.write(path, seconds=60)
+    tasks, stats = recorded_tasks([path], columns=parse_columns(tracker.columns), time_unit="ms", task_length=20)
     assert [t.name for t in tasks] == ["robot-t0", "robot-t1", "robot-t2"]
     for task in tasks:
         train, val = [f.time for f in task.train_frames()], [f.time for f in task.val_frames()]
@@ -147,21 +123,13 @@ def test_task_length_cuts_a_file_and_holds_out_the_end_of_each_task(tmp_path):
     assert stats["robot"]["rows"] == 1200 * 3
 
 
-ONE_THREAD = {**os.environ, "OMP_NUM_THREADS": "1"}  # tiny models; the test machine is shared
-
-
-def scl(*args, cwd):
-    return subprocess.run([sys.executable, "-m", "scl_framework.cli.main", *args], cwd=cwd, capture_output=True,
-                          text=True, timeout=300, env=ONE_THREAD)
-
-
 @pytest.mark.slow
-def test_scl_stream_on_hand_made_20hz_ms_csv_with_pgm_map(tmp_path):
-    write_20hz_ms(tmp_path / "a.csv", seconds=40)
-    write_20hz_ms(tmp_path / "b.csv", seconds=40, agents=2)
+def test_scl_stream_on_hand_made_20hz_ms_csv_with_pgm_map(tracker, tmp_path):
+    tracker.write(tmp_path / "a.csv", seconds=40)
+    tracker.write(tmp_path / "b.csv", seconds=40, agents=2)
     yaml = write_pgm_map(tmp_path)
-    (tmp_path / "tiny.toml").write_text(TINY)
-    out = scl("stream", "--tracks", "a.csv,b.csv", "--maps", yaml.name, "--columns", COLUMNS, "--time-unit", "ms",
+    (tmp_path / "tiny.toml").write_text(tracker.config)
+    out = tracker.scl("stream", "--tracks", "a.csv,b.csv", "--maps", yaml.name, "--columns", tracker.columns, "--time-unit", "ms",
               "--predictor", "lstm", "--strategy", "vanilla", "--config", "tiny.toml", "--json", "r.json",
               "--tracking-uri", f"sqlite:///{tmp_path / 'mlflow.db'}", cwd=tmp_path)
     assert out.returncode == 0, out.stderr
@@ -173,21 +141,21 @@ def test_scl_stream_on_hand_made_20hz_ms_csv_with_pgm_map(tmp_path):
 
 
 @pytest.mark.slow
-def test_scl_stream_missing_column_is_one_line_error(tmp_path):
-    write_20hz_ms(tmp_path / "a.csv", seconds=10)
-    out = scl("stream", "--tracks", "a.csv", "--predictor", "lstm", "--strategy", "vanilla", cwd=tmp_path)
+def test_scl_stream_missing_column_is_one_line_error(tracker, tmp_path):
+    tracker.write(tmp_path / "a.csv", seconds=10)
+    out = tracker.scl("stream", "--tracks", "a.csv", "--predictor", "lstm", "--strategy", "vanilla", cwd=tmp_path)
     assert out.returncode == 2
     assert out.stderr.strip().count("\n") == 0 and "a.csv: missing column 'time'" in out.stderr
 
 
 @pytest.mark.slow
-def test_scl_stream_on_files_written_by_scl_simulate(tmp_path):
+def test_scl_stream_on_files_written_by_scl_simulate(tracker, tmp_path):
     for env, seed in (("square", 1), ("hall", 2)):
-        out = scl("simulate", "--env", env, "--agents", "3", "--duration", "40", "--seed", str(seed),
+        out = tracker.scl("simulate", "--env", env, "--agents", "3", "--duration", "40", "--seed", str(seed),
                   "--out", env, cwd=tmp_path)
         assert out.returncode == 0, out.stderr
-    (tmp_path / "tiny.toml").write_text(TINY)
-    out = scl("stream", "--tracks", "square/tracks.csv,hall/tracks.csv", "--maps", "square/map.yaml,hall/map.yaml",
+    (tmp_path / "tiny.toml").write_text(tracker.config)
+    out = tracker.scl("stream", "--tracks", "square/tracks.csv,hall/tracks.csv", "--maps", "square/map.yaml,hall/map.yaml",
               "--predictor", "lstm", "--strategy", "vanilla", "--config", "tiny.toml", "--json", "r.json",
               "--tracking-uri", f"sqlite:///{tmp_path / 'mlflow.db'}", cwd=tmp_path)
     assert out.returncode == 0, out.stderr

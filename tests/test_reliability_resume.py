@@ -13,21 +13,20 @@ import torch
 
 from scl_framework.core import checkpoint_io as checkpoint
 from scl_framework.learning.hookspecs import hookimpl
-from test_recorded import COLUMNS, ONE_THREAD, write_20hz_ms
 
 # enough optimiser steps per task that the kill lands inside an adaptation
 CONFIG = 'predictor_options = {hidden = 8}\nval_size = 10\n[train]\nsteps = 1000\neval_every = 250\n'
 
 
-def stream_args(tmp_path, *extra):
+def stream_args(tracker, tmp_path, *extra):
     return [sys.executable, "-m", "scl_framework.cli.main", "stream", "--tracks", str(tmp_path / "robot.csv"),
-            "--columns", COLUMNS, "--time-unit", "ms", "--task-length", "30", "--predictor", "lstm",
+            "--columns", tracker.columns, "--time-unit", "ms", "--task-length", "30", "--predictor", "lstm",
             "--strategy", "vanilla", "--config", str(tmp_path / "c.toml"), *extra]
 
 
 @pytest.fixture
-def recorded(tmp_path):
-    write_20hz_ms(tmp_path / "robot.csv", seconds=100)
+def recorded(tracker, tmp_path):
+    tracker.write(tmp_path / "robot.csv", seconds=100)
     (tmp_path / "c.toml").write_text(CONFIG)
     return tmp_path
 
@@ -44,13 +43,13 @@ def test_checkpoint_is_plain_and_loads_weights_only(tmp_path):
 
 
 @pytest.mark.slow
-def test_sigkill_mid_adaptation_then_resume_gives_the_uninterrupted_result(recorded):
+def test_sigkill_mid_adaptation_then_resume_gives_the_uninterrupted_result(tracker, recorded):
     run_dir, ref_dir = recorded / "run", recorded / "ref"
     run_dir.mkdir(), ref_dir.mkdir()
     uri = f"sqlite:///{recorded / 'mlflow.db'}"
     ckpt_dir = run_dir / "ckpt"
-    victim = subprocess.Popen(stream_args(recorded, "--checkpoint-dir", str(ckpt_dir), "--tracking-uri", uri),
-                              cwd=run_dir, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=ONE_THREAD)
+    victim = subprocess.Popen(stream_args(tracker, recorded, "--checkpoint-dir", str(ckpt_dir), "--tracking-uri", uri),
+                              cwd=run_dir, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=tracker.env)
     try:
         deadline = time.monotonic() + 240
         while not list(ckpt_dir.glob("stream-*.pt")):  # task 0 learned and saved
@@ -66,13 +65,13 @@ def test_sigkill_mid_adaptation_then_resume_gives_the_uninterrupted_result(recor
     [saved] = list(ckpt_dir.glob("stream-*.pt"))
     assert checkpoint.load(saved)["tasks_learned"] == 1, "the kill did not land in task 1's adaptation"
 
-    resumed = subprocess.run(stream_args(recorded, "--checkpoint-dir", str(ckpt_dir), "--resume", "--json",
+    resumed = subprocess.run(stream_args(tracker, recorded, "--checkpoint-dir", str(ckpt_dir), "--resume", "--json",
                                          "r.json", "--tracking-uri", uri), cwd=run_dir, capture_output=True,
-                             text=True, timeout=300, env=ONE_THREAD)
+                             text=True, timeout=300, env=tracker.env)
     assert resumed.returncode == 0, resumed.stderr
-    reference = subprocess.run(stream_args(recorded, "--checkpoint-dir", str(ref_dir / "ckpt"), "--json",
+    reference = subprocess.run(stream_args(tracker, recorded, "--checkpoint-dir", str(ref_dir / "ckpt"), "--json",
                                            "r.json", "--tracking-uri", uri), cwd=ref_dir, capture_output=True,
-                               text=True, timeout=300, env=ONE_THREAD)
+                               text=True, timeout=300, env=tracker.env)
     assert reference.returncode == 0, reference.stderr
     got, want = (json.loads((d / "r.json").read_text()) for d in (run_dir, ref_dir))
     assert got["tasks"] == want["tasks"] == ["robot-t0", "robot-t1", "robot-t2"]
@@ -93,20 +92,20 @@ def test_sigkill_mid_adaptation_then_resume_gives_the_uninterrupted_result(recor
 
 
 @pytest.mark.slow
-def test_resume_refuses_a_checkpoint_of_another_configuration(recorded):
+def test_resume_refuses_a_checkpoint_of_another_configuration(tracker, recorded):
     ckpt_dir = recorded / "ckpt"
     (recorded / "c.toml").write_text(CONFIG.replace("steps = 1000", "steps = 2"))
-    first = subprocess.run(stream_args(recorded, "--checkpoint-dir", str(ckpt_dir), "--tracking-uri",
+    first = subprocess.run(stream_args(tracker, recorded, "--checkpoint-dir", str(ckpt_dir), "--tracking-uri",
                                        f"sqlite:///{recorded / 'mlflow.db'}"), cwd=recorded, capture_output=True,
-                           text=True, timeout=300, env=ONE_THREAD)
+                           text=True, timeout=300, env=tracker.env)
     assert first.returncode == 0, first.stderr
     [saved] = list(ckpt_dir.glob("stream-*.pt"))
     state = checkpoint.load(saved)
     state["fingerprint"] = "something else"
     checkpoint.save_atomic(state, saved)
-    again = subprocess.run(stream_args(recorded, "--checkpoint-dir", str(ckpt_dir), "--resume", "--tracking-uri",
+    again = subprocess.run(stream_args(tracker, recorded, "--checkpoint-dir", str(ckpt_dir), "--resume", "--tracking-uri",
                                        f"sqlite:///{recorded / 'mlflow.db'}"), cwd=recorded, capture_output=True,
-                           text=True, timeout=300, env=ONE_THREAD)
+                           text=True, timeout=300, env=tracker.env)
     assert again.returncode == 2 and "checkpoint of another configuration" in again.stderr
 
 

@@ -12,21 +12,20 @@ from scl_framework.cli.main import build_parser, main
 from scl_framework.experiments.compare import group_runs, list_runs
 from scl_framework.experiments.reproduce import reproduce
 
-from _experiments_tiny import TINY
 
 ARGS = ["reproduce", "--quick", "--predictors", "lstm_grid,attention", "--methods", "cv,vanilla,scl",
         "--orders", "synthetic,synthetic", "--seeds", "1"]
 
 
-def job(out, tracking):
+def job(out, tracking, run_options):
     args = build_parser().parse_args([*ARGS, "--out", str(out), "--tracking-uri", tracking])
-    return dataclasses.replace(job_from_args(args), run_options=TINY, workers=1, progress=False)
+    return dataclasses.replace(job_from_args(args), run_options=run_options, workers=1, progress=False)
 
 
 @pytest.mark.slow
-def test_one_table_with_both_predictors_resumes_and_groups_in_compare(tmp_path, tracking_uri, capsys):
+def test_one_table_with_both_predictors_resumes_and_groups_in_compare(tmp_path, tracking_uri, capsys, tiny_run):
     out = tmp_path / "repro"
-    data = reproduce(job(out, tracking_uri))
+    data = reproduce(job(out, tracking_uri, tiny_run))
     assert sorted((r["method"], r["predictor"]) for r in data["rows"]) == [
         ("cv", "cv"), ("scl", "attention"), ("scl", "lstm_grid"), ("vanilla", "attention"), ("vanilla", "lstm_grid")]
     table = (out / "table.md").read_text()
@@ -34,7 +33,7 @@ def test_one_table_with_both_predictors_resumes_and_groups_in_compare(tmp_path, 
     assert {t.get("predictor") for t in data["significance"]} == {"attention", "lstm_grid"}
     assert "| Predictor |" in (out / "significance.md").read_text()
     assert all(len(r["seq_end_ade_ci"]) == 2 for r in data["rows"])
-    again = reproduce(job(out, tracking_uri))  # every cell finished: resumed, none run again
+    again = reproduce(job(out, tracking_uri, tiny_run))  # every cell finished: resumed, none run again
     assert json.loads(json.dumps(again["rows"])) == json.loads(json.dumps(data["rows"]))
     assert "resuming: 5 of 5 cells" in capsys.readouterr().err
     runs = list_runs(tracking_uri)
@@ -47,8 +46,8 @@ def test_one_table_with_both_predictors_resumes_and_groups_in_compare(tmp_path, 
     assert printed[0].split()[:2] == ["predictor", "runs"] and len(printed) == 4
 
 
-def test_predictors_named_twice_is_a_one_line_error(tmp_path):
+def test_predictors_named_twice_is_a_one_line_error(tmp_path, tiny_run):
     from scl_framework.core.errors import UserError
 
     with pytest.raises(UserError, match="named twice"):
-        reproduce(dataclasses.replace(job(tmp_path, "sqlite:///x.db"), predictors=["attention", "attention"]))
+        reproduce(dataclasses.replace(job(tmp_path, "sqlite:///x.db", tiny_run), predictors=["attention", "attention"]))

@@ -14,13 +14,11 @@ from scl_framework.learning.metrics import prediction_loss
 from scl_framework.learning.trainer import TrainConfig, Trainer
 from scl_framework.strategies.agem import AGEM, flatten, project
 from scl_framework.strategies.coreset import Coreset
-from tests.test_strategies_cli import run
-from tests.test_trainer_hooks import LinearPredictor, dataset
 
 
-def tagged(n: int, tag: float, seed: int = 0) -> TensorDict:
+def tagged(linear, n: int, tag: float, seed: int = 0) -> TensorDict:
     """A data set whose examples carry ``tag`` in their first observed velocity (to tell tasks apart)."""
-    data = dataset(n=n, seed=seed)
+    data = linear.dataset(n=n, seed=seed)
     data[schema.OBS_VEL][:, 0, 0] = tag
     return data
 
@@ -35,11 +33,11 @@ def reference_gradient(agem: AGEM, model: torch.nn.Module) -> list[torch.Tensor]
     return list(torch.autograd.grad(loss, list(model.parameters())))
 
 
-def agem_with_memory(n: int = 6, **options) -> tuple[AGEM, LinearPredictor]:
+def agem_with_memory(linear, n: int = 6, **options) -> tuple[AGEM, torch.nn.Module]:
     torch.manual_seed(0)
-    model = LinearPredictor()
+    model = linear.Predictor()
     agem = AGEM(size=10, per_task=n, ref_batch=n, **options)
-    agem.scl_after_task(task_data=dataset(n=n, seed=3), loss_fn=prediction_loss)
+    agem.scl_after_task(task_data=linear.dataset(n=n, seed=3), loss_fn=prediction_loss)
     return agem, model
 
 
@@ -64,8 +62,8 @@ def test_a_projected_gradient_never_disagrees_with_the_reference_and_is_the_clos
     torch.testing.assert_close(difference, (difference @ flat_ref) / (flat_ref @ flat_ref) * flat_ref)
 
 
-def test_the_step_hook_projects_a_gradient_that_disagrees_with_the_memory():
-    agem, model = agem_with_memory()
+def test_the_step_hook_projects_a_gradient_that_disagrees_with_the_memory(linear):
+    agem, model = agem_with_memory(linear)
     g_ref = reference_gradient(agem, model)
     sideways = torch.randn(g_ref[0].shape, generator=torch.Generator().manual_seed(1))
     gradients = [-g_ref[0] + 0.1 * sideways]  # mostly against the memory's gradient
@@ -77,8 +75,8 @@ def test_the_step_hook_projects_a_gradient_that_disagrees_with_the_memory():
     assert gradients[0].equal(-g_ref[0] + 0.1 * sideways)  # the trainer's gradients are not modified
 
 
-def test_a_gradient_that_agrees_with_the_memory_is_left_exactly_as_it_is():
-    agem, model = agem_with_memory()
+def test_a_gradient_that_agrees_with_the_memory_is_left_exactly_as_it_is(linear):
+    agem, model = agem_with_memory(linear)
     g_ref = reference_gradient(agem, model)
     assert agem.scl_before_step(model=model, gradients=[g_ref[0] * 2.0]) is None
     assert agem.projected_steps == 0
@@ -89,36 +87,36 @@ def test_a_gradient_that_agrees_with_the_memory_is_left_exactly_as_it_is():
     task_data, after = agem.memory.clone(), []
     for strategies in ([agem], []):
         torch.manual_seed(0)
-        model = LinearPredictor()
+        model = linear.Predictor()
         Trainer(model, plugin_manager(strategies).hook, config).adapt(TaskInfo(1, "b", 2, steps=3), task_data.clone())
         after.append(model.linear.weight.detach())
     assert after[0].equal(after[1])
     assert agem.projected_steps == 0
 
 
-def test_in_training_steps_against_the_memory_are_projected_from_the_second_task_on():
+def test_in_training_steps_against_the_memory_are_projected_from_the_second_task_on(linear):
     agem = AGEM(size=20, per_task=10, ref_batch=10)
-    first = dataset(n=10, seed=5)
+    first = linear.dataset(n=10, seed=5)
     first[schema.TARGET_VEL] = 3.0 * first[schema.OBS_VEL].unsqueeze(-2).expand_as(first[schema.TARGET_VEL])
     second = first.clone()
     second[schema.TARGET_VEL] = -first[schema.TARGET_VEL]  # the second task's map undoes the first's
     steps = []
-    trainer = Trainer(LinearPredictor(), plugin_manager([agem]).hook, TrainConfig(steps=5, batch_size=10, eval_every=0))
+    trainer = Trainer(linear.Predictor(), plugin_manager([agem]).hook, TrainConfig(steps=5, batch_size=10, eval_every=0))
     for index, data in enumerate((first, second)):
         trainer.adapt(TaskInfo(index, f"t{index}", 2, steps=5), data)
         steps.append(agem.projected_steps)
     assert steps[0] == 0 and steps[1] > 0
 
 
-def test_no_reference_gradient_on_the_first_task():
+def test_no_reference_gradient_on_the_first_task(linear):
     agem = AGEM()
-    model = LinearPredictor()
+    model = linear.Predictor()
     assert agem.scl_before_step(model=model, gradients=[torch.ones(4, 2)]) is None
 
 
-def test_the_reference_batch_is_ref_batch_random_examples_of_the_memory():
+def test_the_reference_batch_is_ref_batch_random_examples_of_the_memory(linear):
     agem = AGEM(size=50, per_task=40, ref_batch=7, seed=3)
-    agem.scl_after_task(task_data=tagged(40, 1.0), loss_fn=prediction_loss)
+    agem.scl_after_task(task_data=tagged(linear, 40, 1.0), loss_fn=prediction_loss)
     batches = [agem.reference_batch(torch.device("cpu")) for _ in range(2)]
     assert [len(b) for b in batches] == [7, 7]
     assert not batches[0][schema.TARGET_VEL].equal(batches[1][schema.TARGET_VEL])
@@ -129,11 +127,11 @@ def test_the_reference_batch_is_ref_batch_random_examples_of_the_memory():
 
 # --- the episodic memory ---------------------------------------------------------------------------
 
-def test_the_memory_takes_per_task_examples_of_each_task_up_to_its_size():
+def test_the_memory_takes_per_task_examples_of_each_task_up_to_its_size(linear):
     agem = AGEM(size=50, per_task=20, seed=0)
     sizes, task_counts = [], []
     for index in range(4):
-        agem.scl_after_task(task_data=tagged(30, float(index + 10), seed=index), loss_fn=prediction_loss)
+        agem.scl_after_task(task_data=tagged(linear, 30, float(index + 10), seed=index), loss_fn=prediction_loss)
         sizes.append(len(agem.memory))
         tags = memory_tags(agem)
         task_counts.append([tags.count(float(t + 10)) for t in range(index + 1)])
@@ -143,7 +141,7 @@ def test_the_memory_takes_per_task_examples_of_each_task_up_to_its_size():
     assert task_counts[3][3] == 20 and sum(task_counts[3]) == 50
     # a task smaller than per_task is kept whole
     small = AGEM(size=50, per_task=20)
-    small.scl_after_task(task_data=tagged(5, 1.0), loss_fn=prediction_loss)
+    small.scl_after_task(task_data=tagged(linear, 5, 1.0), loss_fn=prediction_loss)
     assert len(small.memory) == 5
 
 
@@ -155,10 +153,10 @@ def test_defaults_match_the_coreset_budget_and_bad_options_are_user_errors():
             AGEM(**options)
 
 
-def test_state_dict_round_trip_through_a_checkpoint(tmp_path):
+def test_state_dict_round_trip_through_a_checkpoint(linear, tmp_path):
     agem = AGEM(size=30, per_task=20, ref_batch=5, seed=1)
     for index in range(2):
-        agem.scl_after_task(task_data=tagged(25, float(index), seed=index), loss_fn=prediction_loss)
+        agem.scl_after_task(task_data=tagged(linear, 25, float(index), seed=index), loss_fn=prediction_loss)
     agem.reference_batch(torch.device("cpu"))  # the generator moved on since the last task
     agem.projected_steps = 3
     path = checkpoint_io.save_atomic({"strategies": [agem.state_dict()]}, tmp_path / "ckpt.pt")
@@ -172,21 +170,21 @@ def test_state_dict_round_trip_through_a_checkpoint(tmp_path):
         a, b = agem.reference_batch(torch.device("cpu")), restored.reference_batch(torch.device("cpu"))
         assert a[schema.TARGET_VEL].equal(b[schema.TARGET_VEL])
     for strategy in (agem, restored):
-        strategy.scl_after_task(task_data=tagged(25, 7.0, seed=7), loss_fn=prediction_loss)
+        strategy.scl_after_task(task_data=tagged(linear, 25, 7.0, seed=7), loss_fn=prediction_loss)
     assert restored.memory[schema.OBS_VEL].equal(agem.memory[schema.OBS_VEL])
     empty = AGEM()
     empty.load_state_dict(AGEM().state_dict())
     assert len(empty.memory) == 0
 
 
-def test_agem_and_coreset_combine_side_by_side():
+def test_agem_and_coreset_combine_side_by_side(linear):
     parts = build_strategies("agem+coreset", {"agem": {"per_task": 5}, "coreset": {"size": 10, "update": 4}})
     assert [type(p) for p in parts] == [AGEM, Coreset]
     torch.manual_seed(0)
-    model = LinearPredictor()
+    model = linear.Predictor()
     trainer = Trainer(model, plugin_manager(parts).hook, TrainConfig(steps=6, batch_size=8, eval_every=0))
     for index in range(2):
-        trainer.adapt(TaskInfo(index, f"t{index}", 2, steps=6), tagged(16, float(index), seed=index))
+        trainer.adapt(TaskInfo(index, f"t{index}", 2, steps=6), tagged(linear, 16, float(index), seed=index))
     assert len(parts[0].memory) == 10 and len(parts[1].examples()) == 10
     assert torch.isfinite(model.linear.weight).all()
 
@@ -194,8 +192,8 @@ def test_agem_and_coreset_combine_side_by_side():
 # --- scl run ---------------------------------------------------------------------------------------
 
 @pytest.mark.slow
-def test_scl_run_with_agem_and_agem_plus_coreset(tmp_path):
-    vanilla, agem, both = (run(tmp_path, s) for s in ("vanilla", "agem", "agem+coreset"))
+def test_scl_run_with_agem_and_agem_plus_coreset(run_strategy, tmp_path):
+    vanilla, agem, both = (run_strategy(tmp_path, s) for s in ("vanilla", "agem", "agem+coreset"))
     assert agem["strategy"] == "agem" and both["strategy"] == "agem+coreset"
     for result in (agem, both):
         assert result["tasks"] == ["synthetic", "synthetic-2"] and isinstance(result["forgotten_ade"], float)

@@ -15,27 +15,14 @@ from scl_framework.cli.main import main
 pytestmark = pytest.mark.slow  # every test here takes >= ~3 s: deselected by default
 
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "my_strategy"
-TINY = ("task_length = 16.0\nval_size = 8\nstride = 5\n"
-        "[train]\nsteps = 4\nbatch_size = 8\neval_every = 0\n")
-
-
-def run(tmp: Path, strategy: str) -> dict:
-    config, out = tmp / "tiny.toml", tmp / f"{strategy}.json"
-    config.write_text(TINY)
-    argv = ["run", "--predictor", "lstm", "--strategy", strategy, "--tasks", "synthetic,synthetic",
-            "--config", str(config), "--json", str(out), "--tracking-uri", f"sqlite:///{tmp / 'mlflow.db'}"]
-    assert main(argv) == 0
-    return json.loads(out.read_text())
-
-
 @pytest.fixture(scope="module")
-def vanilla(tmp_path_factory) -> dict:
-    return run(tmp_path_factory.mktemp("vanilla"), "vanilla")
+def vanilla(tmp_path_factory, run_strategy) -> dict:
+    return run_strategy(tmp_path_factory.mktemp("vanilla"), "vanilla")
 
 
 @pytest.mark.parametrize("strategy", ["ewc", "coreset", "si", "scl", "offline", "mas", "si+coreset"])
-def test_scl_run_with_each_built_in_strategy(strategy, tmp_path, vanilla):
-    result = run(tmp_path, strategy)
+def test_scl_run_with_each_built_in_strategy(strategy, tmp_path, vanilla, run_strategy):
+    result = run_strategy(tmp_path, strategy)
     assert result["strategy"] == strategy and result["tasks"] == ["synthetic", "synthetic-2"]
     assert isinstance(result["forgotten_ade"], float)
     # same data, same seed: the first task is learned as by vanilla (nothing to remember yet),
@@ -44,13 +31,13 @@ def test_scl_run_with_each_built_in_strategy(strategy, tmp_path, vanilla):
     assert result["ade"][1] != pytest.approx(vanilla["ade"][1], abs=1e-6)
 
 
-def test_a_third_party_strategy_package_installs_and_runs_by_name(tmp_path):
+def test_a_third_party_strategy_package_installs_and_runs_by_name(tmp_path, tiny_toml):
     source, site = tmp_path / "my_strategy", tmp_path / "site"
     shutil.copytree(EXAMPLE, source, ignore=shutil.ignore_patterns("build", "*.egg-info", "__pycache__"))
     subprocess.run([sys.executable, "-m", "pip", "install", "-q", "--no-deps", "--no-build-isolation",
                     "--target", str(site), str(source)], check=True, capture_output=True)
     config, out = tmp_path / "tiny.toml", tmp_path / "l2.json"
-    config.write_text(TINY)
+    config.write_text(tiny_toml)
     env = {**os.environ, "PYTHONPATH": str(site)}
     done = subprocess.run([sys.executable, "-m", "scl_framework.cli.main", "run", "--predictor", "lstm",
                            "--strategy", "l2+coreset", "--tasks", "synthetic,synthetic", "--config", str(config),

@@ -8,7 +8,6 @@ import pytest
 
 from scl_framework.cli.main import main
 from scl_framework.core.maps import OccupancyMap, save_ros_map
-from tests._boundary_streams import write_stream
 
 COMPARED = ("tasks", "ade", "fde", "ade_std", "before_ade", "before_fde", "forgotten_ade", "forgotten_fde",
             "seq_end_ade", "seq_end_fde", "n_train", "n_val", "bwt", "fwt")
@@ -21,7 +20,7 @@ def stream(tmp_path, *flags, out="r.json"):
 
 
 @pytest.mark.slow
-def test_fixed_boundaries_at_the_files_ends_give_exactly_the_files_result(tmp_path, tiny_config, one_thread):
+def test_fixed_boundaries_at_the_files_ends_give_exactly_the_files_result(write_stream, tmp_path, tiny_config, one_thread):
     write_stream(tmp_path / "a.csv", "straight", 40.0)
     write_stream(tmp_path / "b.csv", "circles", 40.0)
     common = ["--tracks", "a.csv,b.csv", "--predictor", "lstm", "--strategy", "ewc+coreset", "--config", str(tiny_config)]
@@ -36,7 +35,7 @@ def test_fixed_boundaries_at_the_files_ends_give_exactly_the_files_result(tmp_pa
 
 
 @pytest.mark.slow
-def test_error_drift_finds_the_boundary_where_the_error_rises_and_logs_its_signal(tmp_path):
+def test_error_drift_finds_the_boundary_where_the_error_rises_and_logs_its_signal(write_stream, tmp_path):
     write_stream(tmp_path / "easy.csv", "straight", 40.0)
     write_stream(tmp_path / "hard.csv", "circles", 40.0)
     result = stream(tmp_path, "--tracks", "easy.csv,hard.csv", "--boundaries", "error-drift", "--predictor", "cv",
@@ -56,7 +55,7 @@ def test_error_drift_finds_the_boundary_where_the_error_rises_and_logs_its_signa
 
 
 @pytest.mark.slow
-def test_map_change_ends_the_task_exactly_where_the_map_changes(tmp_path):
+def test_map_change_ends_the_task_exactly_where_the_map_changes(write_stream, tmp_path):
     first = np.zeros((100, 100), bool)
     first[10:20, 10:20] = True
     second = np.zeros((100, 100), bool)
@@ -70,10 +69,9 @@ def test_map_change_ends_the_task_exactly_where_the_map_changes(tmp_path):
     assert result["boundaries"] == [24.0] == result["true_boundaries"]
 
 
-def test_online_learner_ends_tasks_where_its_detector_says_and_scores_predictions_in_hindsight():
+def test_online_learner_ends_tasks_where_its_detector_says_and_scores_predictions_in_hindsight(walk):
     from scl_framework.core.config import RunConfig
     from scl_framework.drivers.online_learner import OnlineLearner
-    from tests.conftest import straight_walk
 
     class At:
         def __init__(self):
@@ -95,7 +93,7 @@ def test_online_learner_ends_tasks_where_its_detector_says_and_scores_prediction
     detector = At()
     with OnlineLearner(RunConfig(predictor="cv", strategy="vanilla", task_length=1000.0, plugins=[]),
                        boundaries=detector) as learner:
-        for frame in straight_walk(60):
+        for frame in walk(60):
             learner.observe(frame)
         assert list(learner.boundaries) == [pytest.approx(7.0)]
         assert learner.wait(60) and learner.tasks_learned == 1
@@ -104,13 +102,12 @@ def test_online_learner_ends_tasks_where_its_detector_says_and_scores_prediction
     assert detector.seen[-1].n_errors == 1 and detector.seen[0].task_time == pytest.approx(0.2)
 
 
-def test_online_learner_default_fixed_detector_keeps_the_task_length():
+def test_online_learner_default_fixed_detector_keeps_the_task_length(walk):
     from scl_framework.core.config import RunConfig
     from scl_framework.drivers.online_learner import OnlineLearner
-    from tests.conftest import straight_walk
 
     with OnlineLearner(RunConfig(predictor="cv", strategy="vanilla", task_length=4.0, plugins=[])) as learner:
-        for frame in straight_walk(60):  # 11.8 s: tasks end at 4.0 and 8.0
+        for frame in walk(60):  # 11.8 s: tasks end at 4.0 and 8.0
             learner.observe(frame)
         assert list(learner.boundaries) == [pytest.approx(4.0), pytest.approx(8.0)]
 

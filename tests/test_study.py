@@ -14,10 +14,8 @@ from scl_framework.experiments.reproduce import reproduce
 from scl_framework.experiments.study import load_study
 from scl_framework.sources.tasks import stream_seed
 
-from _experiments_tiny import TINY
 
 ENVS = ("square", "synthetic")
-RUN = {**TINY, "val_size": 100}  # every non-overlapping window kept: no draw, as in the recorded study
 NAMES = {"time": "Time", "id": "PedestrianId", "x": "X", "y": "Y", "vx": "Vx", "vy": "Vy"}
 
 
@@ -30,12 +28,12 @@ def to_ms_with_other_names(source: Path, target: Path) -> None:
             writer.writerow(["1", round(float(row["time"]) * 1000), row["id"], row["x"], row["y"], row["vx"], row["vy"]])
 
 
-def simulate(tmp_path: Path) -> None:
+def simulate(tmp_path: Path, task_length: float) -> None:
     """The train and validation streams that `scl reproduce` simulates for seed 0, through `scl simulate`."""
     for env in ENVS:
         for split in ("train", "val"):
             folder = tmp_path / "rec" / f"{env}_{split}"
-            assert main(["simulate", "--env", env, "--duration", str(TINY["task_length"]),
+            assert main(["simulate", "--env", env, "--duration", str(task_length),
                          "--seed", str(stream_seed(env, 0, 0, split)), "--out", str(folder)]) == 0
             to_ms_with_other_names(folder / "tracks.csv", tmp_path / "rec" / f"{env}_{split}.csv")
 
@@ -55,22 +53,24 @@ def write_study(path: Path, recorded: bool) -> None:
     path.write_text("\n".join(lines) + "\n")
 
 
-def run_study(tmp_path: Path, name: str, tracking: str) -> dict:
+def run_study(tmp_path: Path, name: str, tracking: str, run_options: dict) -> dict:
     args = build_parser().parse_args(["reproduce", "--tasks-file", str(tmp_path / f"{name}.toml"), "--quick",
                                       "--methods", "cv,vanilla", "--seeds", "1", "--predictor", "lstm",
                                       "--out", str(tmp_path / name), "--tracking-uri", tracking])
     from scl_framework.cli.commands.reproduce import job_from_args
 
-    job = dataclasses.replace(job_from_args(args), run_options=RUN, workers=1, progress=False)
+    run_options = {**run_options, "val_size": 100}  # every non-overlapping window kept: no draw, as recorded
+    job = dataclasses.replace(job_from_args(args), run_options=run_options, workers=1, progress=False)
     return reproduce(job)
 
 
 @pytest.mark.slow
-def test_recorded_study_gives_the_rows_of_the_simulated_study_on_identical_data(tmp_path, tracking_uri):
-    simulate(tmp_path)
+def test_recorded_study_gives_the_rows_of_the_simulated_study_on_identical_data(tmp_path, tracking_uri, tiny_run):
+    simulate(tmp_path, tiny_run["task_length"])
     write_study(tmp_path / "simulated.toml", recorded=False)
     write_study(tmp_path / "recorded.toml", recorded=True)
-    simulated, recorded = run_study(tmp_path, "simulated", tracking_uri), run_study(tmp_path, "recorded", tracking_uri)
+    simulated = run_study(tmp_path, "simulated", tracking_uri, tiny_run)
+    recorded = run_study(tmp_path, "recorded", tracking_uri, tiny_run)
     assert [(r["order"], r["method"]) for r in recorded["rows"]] == [(r["order"], r["method"]) for r in simulated["rows"]]
     for ours, theirs in zip(recorded["rows"], simulated["rows"]):
         for key, value in theirs.items():

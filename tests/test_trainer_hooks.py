@@ -14,28 +14,6 @@ from scl_framework.core.types import TaskInfo
 from scl_framework.learning.trainer import TrainConfig, Trainer
 
 
-class LinearPredictor(Predictor):
-    """pred[b, t, h] = W vel[b, t] (a tiny trainable predictor with known gradients)."""
-
-    def __init__(self, horizon: int = 2) -> None:
-        super().__init__()
-        self.horizon = horizon
-        self.linear = nn.Linear(2, 2 * horizon, bias=False)
-
-    def forward(self, td):
-        vel = td.get(schema.OBS_VEL)
-        td.set(schema.PRED_VEL, self.linear(vel).unflatten(-1, (self.horizon, 2)))
-        return td
-
-
-def dataset(n: int = 12, T: int = 3, H: int = 2, seed: int = 0) -> TensorDict:
-    g = torch.Generator().manual_seed(seed)
-    return TensorDict({
-        schema.OBS_VEL: torch.randn(n, T, 2, generator=g),
-        schema.TARGET_VEL: torch.randn(n, T, H, 2, generator=g),
-    }, batch_size=[n])
-
-
 class Recorder:
     def __init__(self) -> None:
         self.calls: list[str] = []
@@ -64,12 +42,12 @@ class Recorder:
         self.calls.append(f"scl_train_data:{task.index}")
 
 
-def test_hook_order_at_task_boundaries():
+def test_hook_order_at_task_boundaries(linear):
     recorder = Recorder()
-    model = LinearPredictor()
+    model = linear.Predictor()
     trainer = Trainer(model, plugin_manager([recorder]).hook, TrainConfig(steps=3, batch_size=12, eval_every=0))
     for index in range(2):
-        trainer.adapt(TaskInfo(index, f"t{index}", 2, steps=3), dataset(), {"val": dataset(4)})
+        trainer.adapt(TaskInfo(index, f"t{index}", 2, steps=3), linear.dataset(), {"val": linear.dataset(4)})
     step = ["scl_before_batch", "scl_after_backward", "scl_loss_penalty", "scl_before_step", "scl_after_step",
             "scl_after_batch"]
     expected = []
@@ -96,17 +74,17 @@ class L2Penalty:
         self.grads_seen.append(model.linear.weight.grad.clone())
 
 
-def test_penalties_are_summed_into_the_loss_and_after_backward_sees_the_task_loss_only():
+def test_penalties_are_summed_into_the_loss_and_after_backward_sees_the_task_loss_only(linear):
     torch.manual_seed(0)
-    data = dataset(n=8)
-    model = LinearPredictor()
+    data = linear.dataset(n=8)
+    model = linear.Predictor()
     start = model.linear.weight.detach().clone()
     penalties = [L2Penalty(0.3), L2Penalty(0.2)]
     config = TrainConfig(steps=1, batch_size=8, lr=0.1, weight_decay=0.0, grad_clip=0.0)
     trainer = Trainer(model, plugin_manager(penalties).hook, config)
     trainer.adapt(TaskInfo(0, "t", 1, steps=1), data)
 
-    reference = LinearPredictor()
+    reference = linear.Predictor()
     reference.linear.weight.data.copy_(start)
     task_loss = prediction_loss(reference, data.clone()).mean()
     task_grad, = torch.autograd.grad(task_loss, reference.linear.weight)
@@ -126,18 +104,18 @@ class Rehearsal:
         return self.extra
 
 
-def test_rehearsal_data_joins_the_training_set():
-    model = LinearPredictor()
-    extra_a, extra_b = dataset(n=3, seed=1), dataset(n=5, seed=2)
+def test_rehearsal_data_joins_the_training_set(linear):
+    model = linear.Predictor()
+    extra_a, extra_b = linear.dataset(n=3, seed=1), linear.dataset(n=5, seed=2)
     trainer = Trainer(model, plugin_manager([Rehearsal(extra_a), Rehearsal(extra_b)]).hook)
-    joined = trainer.training_set(TaskInfo(0, "t"), dataset(n=4))
+    joined = trainer.training_set(TaskInfo(0, "t"), linear.dataset(n=4))
     assert len(joined) == 12
     assert any(torch.equal(row, extra_b[schema.OBS_VEL][0]) for row in joined[schema.OBS_VEL])
 
 
-def test_fixed_predictors_are_not_trained_but_still_hit_the_boundary_hooks():
+def test_fixed_predictors_are_not_trained_but_still_hit_the_boundary_hooks(linear):
     recorder = Recorder()
     from scl_framework.predictors.cv import ConstantVelocity
 
-    Trainer(ConstantVelocity(horizon=2), plugin_manager([recorder]).hook).adapt(TaskInfo(0, "t", steps=0), dataset())
+    Trainer(ConstantVelocity(horizon=2), plugin_manager([recorder]).hook).adapt(TaskInfo(0, "t", steps=0), linear.dataset())
     assert recorder.calls == ["scl_before_task:0", "scl_train_data:0", "scl_after_task:0", "scl_task_end:0"]

@@ -9,31 +9,30 @@ import pytest
 from scl_framework.pipeline.examples import validation_set, validation_size
 from scl_framework.sources.recorded import parse_columns, recorded_tasks
 
-from test_recorded import COLUMNS, TINY, scl, write_20hz_ms
 
 
-def test_held_out_windows_start_every_second_of_each_track(tmp_path):
+def test_held_out_windows_start_every_second_of_each_track(tracker, tmp_path):
     path = tmp_path / "robot.csv"
-    write_20hz_ms(path, seconds=90, agents=3)  # last 20 %: 18 s per track
-    tasks, _ = recorded_tasks([path], columns=parse_columns(COLUMNS), time_unit="ms")
+    tracker.write(path, seconds=90, agents=3)  # last 20 %: 18 s per track
+    tasks, _ = recorded_tasks([path], columns=parse_columns(tracker.columns), time_unit="ms")
     assert tasks[0].val_stride == 5
     examples, _ = validation_set(tasks[0].val_frames(), [], 0, t_tbptt=15, t_pred=15, size=10, seed=0,
                                  stride=tasks[0].val_stride)
     n, tracks, small = validation_size(examples)
     # a 6 s window fits 18 s from its start at 0 ... 12 s after the cut: 13 per track (no draw down to `size`)
     assert tracks == 3 and n == pytest.approx(3 * 13, abs=3) and small
-    old, _ = recorded_tasks([path], columns=parse_columns(COLUMNS), time_unit="ms", val_stride=None)
+    old, _ = recorded_tasks([path], columns=parse_columns(tracker.columns), time_unit="ms", val_stride=None)
     sparse, _ = validation_set(old[0].val_frames(), [], 0, t_tbptt=15, t_pred=15, size=100, seed=0,
                                stride=old[0].val_stride)
     assert len(sparse) <= 3 * 3 < n  # non-overlapping windows: what a 90 s recording gave before
 
 
 @pytest.mark.slow
-def test_scl_stream_on_a_90_s_recording_warns_and_reports_windows_and_tracks(tmp_path):
-    write_20hz_ms(tmp_path / "a.csv", seconds=90)
-    write_20hz_ms(tmp_path / "b.csv", seconds=90, agents=2)
-    (tmp_path / "tiny.toml").write_text(TINY)
-    out = scl("stream", "--tracks", "a.csv,b.csv", "--columns", COLUMNS, "--time-unit", "ms",
+def test_scl_stream_on_a_90_s_recording_warns_and_reports_windows_and_tracks(tracker, tmp_path):
+    tracker.write(tmp_path / "a.csv", seconds=90)
+    tracker.write(tmp_path / "b.csv", seconds=90, agents=2)
+    (tmp_path / "tiny.toml").write_text(tracker.config)
+    out = tracker.scl("stream", "--tracks", "a.csv,b.csv", "--columns", tracker.columns, "--time-unit", "ms",
               "--predictor", "lstm", "--strategy", "vanilla", "--config", "tiny.toml", "--json", "r.json",
               "--tracking-uri", f"sqlite:///{tmp_path / 'mlflow.db'}", cwd=tmp_path)
     assert out.returncode == 0, out.stderr
