@@ -2,16 +2,34 @@
 
 Strategies (EWC, coreset, SI, A-GEM, ...) and plugins (MLflow tracking,
 progress bars, ...) are plain objects whose ``scl_*`` methods implement these
-hooks; the trainer and the drivers call the hooks and know no plugin by name.
-An object implements only the hooks it needs, and only the arguments it needs
-(pluggy passes arguments by name). A method named ``scl_*`` that matches no
-hook below is an error at registration (a misspelled hook is never silently
-dead). Hooks never mutate their arguments: what a hook contributes, it returns.
+hooks; the trainer and the drivers call the hooks and know no strategy or
+plugin by name. ``docs/hooks.md`` is generated from this module
+(``python -m scl_framework.learning.hook_reference``).
+
+Rules for implementations:
+
+- An object implements only the hooks it needs, and each implementation takes
+  only the arguments it needs: pluggy passes arguments by name, so
+  ``def scl_after_task(self, model)`` implements ``scl_after_task(task, model, task_data, loss_fn)``.
+- Every method whose name starts with ``scl_`` is a hook implementation,
+  marked with ``@hookimpl`` or not, as ``pytest_`` methods are for pytest.
+- A misspelled hook is an error, not dead code: a ``scl_*`` method that
+  matches no hook, or that asks for an argument its hook does not have, is a
+  one-line ``UserError`` naming the plugin and the hook (with the closest hook
+  name as a hint), raised when the plugin manager is built, before anything runs.
+- Hooks never mutate their arguments: what a hook contributes, it returns.
+- The strategies of a run (the parts of ``a+b``), the command's plugins and the
+  run's own recorders are registered in one plugin manager. Where a hook
+  returns something, every implementation's result is collected (penalties
+  are summed, rehearsal data joined, run info and result fields merged),
+  except for a ``firstresult`` hook, where one answer is wanted: the first
+  implementation that returns something other than None gives it, and the
+  later ones are not called (pluggy calls the last registered first).
 
 Order of calls in one run::
 
     scl_add_options                            (building the command line: plugins add their flags)
-    scl_configure                              (the parsed options, before anything runs)
+    scl_configure                              (each plugin's own options, before anything runs)
     scl_run_start                              (-> run info, e.g. {"mlflow_run_id": ...})
     for each task:
         scl_before_task
@@ -35,25 +53,55 @@ Order of calls in one run::
         scl_log_metrics                        (any time: metrics for trackers)
     scl_run_end                                (-> fields for the run result), or scl_run_failed
 
-Task-free (``scl stream --boundaries DETECTOR``, the live learner): the stream is
-played window by window; each window's signal goes to the boundary detector and
-then to ``scl_boundary_signal``. Within a task the learner may adapt on the
-task's examples so far without consolidating (``adapt_every``): such an
-adaptation runs the training loop above (``scl_train_data`` ... ``scl_after_epoch``)
-and ends with ``scl_interim_adaptation`` instead of ``scl_after_task``,
-``scl_evaluation`` and ``scl_task_end``; ``scl_before_task`` comes once, before
-the task's first adaptation. Only a boundary (the detector's, or the stream's
-end) consolidates::
+The training loop runs only for a predictor with trainable parameters, a step
+budget above 0 and a non-empty training set; the task-boundary hooks are
+called for every task. A step whose task loss or clipped gradient is not
+finite is skipped: no optimiser step, and no ``scl_after_step`` or
+``scl_after_batch`` for it (docs/reliability.md).
+
+Task-free (``scl stream --boundaries DETECTOR``, ``OnlineLearner(boundaries=...)``):
+the stream is played window by window; each window's signal goes to the
+boundary detector and then to ``scl_boundary_signal``. Within a task the
+learner adapts on the task's examples so far without consolidating, every
+``adapt_every`` seconds (``scl stream --adapt-every``, default 30 s;
+``OnlineLearner(adapt_every=...)``, default off): such an adaptation runs the
+training loop above (``scl_train_data`` ... ``scl_after_epoch``) and ends
+with ``scl_interim_adaptation`` instead of ``scl_after_task``,
+``scl_evaluation`` and ``scl_task_end``; ``scl_before_task`` comes once,
+before the task's first adaptation. Only a boundary (the detector's, or the
+stream's end) consolidates, so a strategy consolidates exactly once per task
+whichever driver runs it::
 
     for each window:
         scl_boundary_signal                    (the detector's signal and decision)
-        every adapt_every s inside a task:     scl_before_task (the task's first), training, scl_interim_adaptation
-        at a boundary:                         [scl_before_task], training, scl_after_task, scl_task_end
+        every adapt_every s inside a task:     [scl_before_task], training loop, scl_interim_adaptation
+        at a boundary:                         [scl_before_task], training loop, scl_after_task, scl_task_end
+
+The live learner hands a task's ``scl_boundary_signal`` calls to its worker
+thread, just before learning the task, so that plugins are called from one
+thread.
 
 A reproduction groups its runs into a study: ``scl_study_start`` (-> study
 info, handed to every run of the study as ``parent``), then the runs, then
 ``scl_study_end`` or ``scl_study_failed``. ``scl_report_lines`` gives the
 lines a command prints about where a run or study was recorded.
+
+Types of the arguments:
+
+- ``task``: ``TaskInfo`` (``scl_framework/core/types.py``): ``index`` (position in
+  the sequence), ``name``, ``n_tasks`` (0: not known, task-free), ``steps``
+  (optimiser steps planned for this task; 0: no training, e.g. a fixed predictor).
+- ``results``: ``Mapping[str, EvalResult]`` keyed by environment/task name; an
+  ``EvalResult`` holds the per-example ``ade`` and ``fde`` tensors (metres), ``n``
+  and ``summary()``.
+- ``task_data``, ``batch``: TensorDicts of examples with batch size [N] / [B],
+  keys as in docs/architecture.md.
+- ``loss_fn``: ``loss_fn(model, batch) -> [B]``, the per-example prediction loss.
+- ``step``: optimiser steps over the whole run (the x axis of the learning curves).
+
+A boundary detector is not a hook implementation but a plugin of its own
+entry-point group, ``scl_framework.detectors``, with the methods of
+``scl_framework.learning.boundary.BoundaryDetector`` (docs/boundaries.md).
 """
 from __future__ import annotations
 
@@ -85,13 +133,18 @@ LossFn = Callable[["torch.nn.Module", "TensorDictBase"], "torch.Tensor"]
 @hookspec
 def scl_add_options(parser: argparse.ArgumentParser, command: str) -> None:
     """Add this plugin's command-line flags to ``scl COMMAND`` (every command that trains or
-    evaluates). Flags a plugin adds are its own: the core never reads them."""
+    evaluates; they appear under "plugin options" in ``--help``). Flags a plugin adds are its own:
+    the core never reads them, and :func:`scl_configure` hands this plugin their values. The
+    ``mlflow`` plugin adds ``--tracking-uri`` and ``--experiment`` this way."""
 
 
 @hookspec
 def scl_configure(options: Mapping[str, Any]) -> None:
-    """The options of this run (the parsed command line as a dict, or what a caller of the
-    Python API passed as ``plugin_options``), before anything runs; keep what you need."""
+    """The options of this command, once, before anything runs; keep what you need. From the command
+    line: the values of the flags this plugin added (:func:`scl_add_options`), by ``argparse``
+    destination, and the framework's common options
+    (:data:`scl_framework.learning.plugin_set.COMMON`: ``own_progress``, the caller draws its own
+    progress). From the Python API: the ``plugin_options`` the caller passed, to every plugin."""
 
 
 # --- run ----------------------------------------------------------------------------------
@@ -117,12 +170,15 @@ def scl_run_end(result: Mapping[str, Any]) -> dict[str, Any] | None:
 @hookspec
 def scl_run_failed(error: BaseException) -> None:
     """The run raised ``error`` after :func:`scl_run_start` (it propagates after this hook);
-    trackers close their record as failed rather than leaving it running."""
+    trackers close their record as failed rather than leaving it running (MLflow: FAILED, or KILLED
+    on Ctrl-C, with an ``error`` tag)."""
 
 
 @hookspec
 def scl_log_metrics(metrics: Mapping[str, float], step: int) -> None:
-    """Scalar metrics at a step; trackers record them (batched, not one call each)."""
+    """Scalar metrics at a step; trackers record them (batched, not one call each). The trainer
+    logs ``loss/task``, ``loss/penalty``, ``guard/skipped_steps``, ``guard/rollbacks``; the sequence
+    driver ``data/<task>/<reason>`` and ``data/<task>/examples``."""
 
 
 @hookspec
