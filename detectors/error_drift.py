@@ -18,8 +18,8 @@ least ``min_rise`` (relative) above the mean of the part it drops. ADWIN's
 bound assumes values in [0, 1] and is conservative: on the measured error
 signals it found boundaries tens of seconds late or not at all, hence the
 default (docs/boundaries.md). River is imported when the detector is built, not
-when the plugin is discovered (``import river.drift`` takes ~1.5 s: it pulls
-scikit-learn). The defaults were chosen by measurement (docs/boundaries.md).
+when the plugin is discovered (``import river.drift`` pulls scikit-learn, which
+is slow to import: docs/performance.md). The defaults were chosen by measurement (docs/boundaries.md).
 """
 from __future__ import annotations
 

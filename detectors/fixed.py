@@ -1,4 +1,4 @@
-"""``fixed``: a boundary every ``task_length`` seconds (the behaviour before detectors, the default)."""
+"""``fixed``: a boundary every ``task_length`` seconds (the default detector)."""
 from __future__ import annotations
 
 from typing import Any

@@ -101,8 +101,8 @@ class _Network(nn.Module):
         """One stream's LSTM on ``x`` [n, T, in] from ``state`` ([1, n, hidden] h and c).
 
         A single step without autograd (streaming inference) runs ``torch.lstm_cell`` on
-        the same weights: the same cell, ~20% faster than ``nn.LSTM``'s oneDNN layer for
-        a batch of 20 pedestrians (equal to float rounding, ~1e-7).
+        the same weights: the same cell, faster than ``nn.LSTM``'s oneDNN layer for a batch of
+        20 pedestrians (docs/performance.md), equal to float rounding.
         """
         lstm = getattr(self, name)
         if (state is None or x.dim() != 3 or x.shape[1] != 1 or torch.is_grad_enabled()

@@ -102,8 +102,13 @@ def test_cold_demo_runs_in_a_fresh_directory_with_its_own_store(tmp_path):
     assert seconds is None and "exited with 1" in error and "broken" in error
 
 
-def test_machine_reports_bf16_and_flush_denormal():
+def test_machine_reports_bf16_from_the_cpu_flags_and_flush_denormal(monkeypatch):
     state = bench.flush_denormal_state()
     assert set(state) == {"main_thread", "all_threads"} and all(isinstance(v, bool) for v in state.values())
-    info = bench.machine()
-    assert isinstance(info["bf16"], bool) and info["bf16"] == bench.bf16_supported()
+    from scl_framework.core import numerics
+
+    for flags, bf16, avx512 in (({"avx512f", "avx512_bf16"}, True, True), ({"amx_bf16"}, True, False),
+                                ({"avx512f", "avx2"}, False, True), (set(), False, False)):
+        monkeypatch.setattr(numerics, "cpu_flags", lambda flags=flags: set(flags))
+        info = bench.machine()
+        assert (info["bf16"], info["avx512"]) == (bf16, avx512), flags

@@ -79,8 +79,21 @@ class Once:
         self.fired = state["fired"]
 
 
+def test_every_registered_detector_and_the_wrappers_satisfy_the_protocol():
+    from scl_framework.core import registry
+
+    names = registry.names("detectors")
+    assert {"fixed", "error-drift", "map-change"} <= set(names)
+    for name in names:
+        built = build_detector(name, {"task_length": 10.0})
+        assert isinstance(built, BoundaryDetector) and isinstance(built.detector, BoundaryDetector), name
+        saved = built.state_dict()
+        built.load_state_dict(saved)  # a checkpoint's round trip
+        assert built.state_dict() == saved, name
+    assert isinstance(AnyOf([build_detector(n).detector for n in ("fixed", "map-change")]), BoundaryDetector)
+
+
 def test_a_or_b_fires_when_either_does_and_every_part_sees_every_window():
-    assert isinstance(Once(1), BoundaryDetector)
     either = AnyOf([Once(3.0), Once(1.0)])
     assert first_alarm(either, windows([0.1] * 30)) == pytest.approx(1.0)
     assert either.parts[0].fired is False

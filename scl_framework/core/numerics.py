@@ -1,12 +1,10 @@
 """How a process computes: subnormal floats flushed to zero, the device, the precision.
 
-Subnormal floats: the previously shipped ``lstm_grid`` checkpoint was mostly
-subnormal floats (weights decayed towards zero in pre-training), and weights that
-decay in training can become subnormal again; on x86 an operation with
-a subnormal operand or result takes a microcode slow path, which made the first
-task's steps and evaluations many times slower than the later ones (figures in
-docs/performance.md). Flushed to zero (FTZ) and read as zero (DAZ), a subnormal
-changes no result a model could tell apart: it is below 1.2e-38.
+Subnormal floats: weights that decay towards zero in training can become
+subnormal; on x86 an operation with a subnormal operand or result takes a
+microcode slow path, many times slower than the normal one (the measurements
+are in docs/performance.md). Flushed to zero (FTZ) and read as zero (DAZ), a
+subnormal changes no result a model could tell apart: it is below 1.2e-38.
 
 The flag is a register of each thread (MXCSR on x86), not of the process, and
 it governs every float operation of the thread, Python's and numpy's too. A new

@@ -6,7 +6,7 @@ seconds of stream time (or when :meth:`OnlineLearner.end_task` is called) the
 task's examples are learned in a background worker thread.
 
 Who ends a task is a boundary detector (``boundaries``, default ``fixed``: every
-``task_length`` seconds, exactly the behaviour before detectors): any name
+``task_length`` seconds): any name
 ``--boundaries`` takes (``error-drift``, ``map-change``, ``a|b``, an installed
 third-party detector) or a detector object. Each frame gives it the live
 prediction error (each pedestrian's prediction scored in hindsight, t_pred

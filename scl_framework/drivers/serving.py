@@ -39,7 +39,7 @@ class StreamingPredictor:
         obs = extract(frame, self.predictor.feature_extractors())
         state = self._states_for(frame.ids, obs)
         was_training = self.predictor.training
-        if was_training:  # a recursive train()/eval() costs ~0.5 ms: only when needed
+        if was_training:  # a recursive train()/eval() is not free (docs/performance.md): only when needed
             self.predictor.eval()
         pred, new_state = self.predictor.step(obs, state)
         if was_training:
@@ -51,7 +51,7 @@ class StreamingPredictor:
         """The states of ``ids`` in their order: kept ones where known, ``initial_state`` elsewhere.
 
         The same ids in the same order as the last frame (a steady scene) take the kept
-        states as they are instead of gathering them row by row (~0.4 ms).
+        states as they are instead of gathering them row by row (docs/performance.md).
         """
         state = self.predictor.initial_state(obs)
         if state is None or self._state is None or not len(self._ids):

@@ -14,10 +14,10 @@ get the per-example gradients, all exact:
   ``g = d fn / d z``, and example n's weight gradient is ``g[n]^T a[n]`` (bias:
   ``sum_p g[n]``), a batched matrix product computed, transformed and summed
   over examples one cache-sized block at a time. No vmap, no second forward:
-  on lstm_grid it costs ~1.4 training epochs (the forward and the backward to
-  the activations, ~2/3 of a training step, plus the products: as many
-  multiply-adds as a step's weight gradients, at an inner dimension of T, and
-  the squares of every example's 2.5 M gradients), against ~3.4 by vmap. Needs
+  the forward and the backward to the activations, plus the products (as many
+  multiply-adds as a step's weight gradients, at an inner dimension of T) and
+  the squares of every example's gradients (its cost against vmap's:
+  docs/performance.md). Needs
   ``fn(model, batch)[n]`` to depend on example n only (true of a loss or an
   output norm of a model in eval mode) and the parameters to enter ``fn`` only
   through the recorded maps (a trainable parameter that no recorded map

@@ -8,14 +8,14 @@ plugin manager; tracking and progress bars are plugins too. See
 
 Defaults follow the paper and its authors' code: Adam, lr 2e-3, weight decay
 5e-4, gradient-norm clipping 0.5, batches of 20. A fresh optimiser is created
-for every task (torch's fused Adam: the same update in one kernel, several
-times faster than the for-loop Adam: docs/performance.md), unless the caller
-owns one (pre-training: one AdamW over all epochs, saved in its state file).
+for every task (torch's fused Adam: the same update in one kernel;
+docs/performance.md), unless the caller owns one (pre-training: one AdamW over
+all epochs, saved in its state file).
 
 Divergence guard: a step whose loss or gradient is not finite is skipped (the
 parameters and the optimiser stay as they were; ``skipped_steps``). A
 non-finite parameter is found without checking every parameter after every
-step (that check cost ~6 % of a step): it makes the next step's loss
+step (a measurable share of a step: docs/performance.md): it makes the next step's loss
 non-finite, and the parameters are checked then, at every epoch's end and at
 the task's end. It is undone by restoring the last good state (taken at the
 task's start and after every epoch) with a reset optimiser (``rollbacks``).
@@ -35,8 +35,8 @@ every set. All the sets of one evaluation are joined into big batches and run
 under ``torch.inference_mode``; :attr:`Trainer.eval_s` counts the seconds.
 
 Adaptation and evaluation flush subnormal floats to zero in the thread they run
-in, and put the thread's flag back afterwards (the previous shipped checkpoint was mostly
-subnormals, which x86 computes on a slow path; docs/performance.md).
+in, and put the thread's flag back afterwards (x86 computes subnormals on a slow path:
+:mod:`scl_framework.core.numerics`).
 
 Precision: with ``precision="bf16"`` the forward passes (the loss function in
 training, the model in evaluation) run under ``torch.autocast`` with bf16;
