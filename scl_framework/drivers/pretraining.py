@@ -13,12 +13,14 @@ every stateful part: model, optimiser, RNGs (the batch order), trainer step,
 weight average, best epoch so far and per-epoch history. A run killed at any
 point continues from its last finished epoch with ``resume=True`` and ends
 where an uninterrupted run ends. The checkpoint shipped at the end is the epoch
-with the lowest validation ADE (early stopping by model selection).
+with the lowest validation ADE (early stopping by model selection). The
+scenes' examples and their augmented versions come from
+:mod:`scl_framework.pipeline.scenes`, the weight average from
+:mod:`scl_framework.learning.weight_average`.
 """
 from __future__ import annotations
 
 import contextlib
-import dataclasses
 import hashlib
 import inspect
 import json
@@ -27,28 +29,28 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterable, Sequence
+from typing import Any, Sequence
 
-import numpy as np
 import torch
 from tensordict import TensorDict
-from tqdm.auto import tqdm
 
 from scl_framework.core import checkpoint_io, registry, schema
-from scl_framework.drivers import checkpoint as checkpoints
-from scl_framework.drivers.checkpoint import Part, RngState, StatefulParts
 from scl_framework.core.config import TrainConfig
 from scl_framework.core.errors import UserError
-from scl_framework.core.frame import DT, Frame
 from scl_framework.core.types import EvalResult, TaskInfo
-from scl_framework.features.extractor import FeatureExtractor
+from scl_framework.drivers import checkpoint as checkpoints
+from scl_framework.drivers.checkpoint import Part, RngState, StatefulParts
+from scl_framework.drivers.epoch_progress import EpochProgress
 from scl_framework.features.grid import GridPatches
 from scl_framework.features.grid_encoder import train_grid_encoder
-from scl_framework.learning.hookspecs import hookimpl
 from scl_framework.learning.metrics import LOSSES, displacement_errors, evaluate, model_device
 from scl_framework.learning.trainer import Trainer, adam
-from scl_framework.pipeline.aggregation import TaskAggregator
-from scl_framework.sources.eth_ucy import load_scene, scene_path
+from scl_framework.learning.weight_average import WeightAverage
+from scl_framework.pipeline.scenes import augmented, backwards, mirrored, scaled, scene_examples
+
+__all__ = ["PRETRAIN", "EpochProgress", "WeightAverage", "PretrainSpec", "PretrainResult", "EpochRecord",
+           "pretrain", "run_pretraining", "fresh_predictor", "save_pretrained", "evaluate_scenes",
+           "distance_from_cv", "scene_examples", "augmented", "backwards", "mirrored", "scaled"]
 
 PRETRAIN = TrainConfig(steps=0, batch_size=20, lr=1e-3, weight_decay=5e-4, decoupled_weight_decay=True,
                        grad_clip=0.5, eval_every=0)
@@ -58,62 +60,6 @@ decoupled (AdamW: coupled, it collapsed the network) and lr 1e-3 falling to 0 ov
 
 MODEL_KEY = "pretrain"
 """The model key of pre-training's state files (their fingerprint says which configuration)."""
-
-
-def mirrored(frames: Iterable[Frame]) -> list[Frame]:
-    """The scene reflected across the x axis (y -> -y): pedestrians who keep to the other side."""
-    flip = np.array([1.0, -1.0])
-    return [dataclasses.replace(f, positions=f.positions * flip, velocities=f.velocities * flip) for f in frames]
-
-
-def scaled(frames: Iterable[Frame], factor: float) -> list[Frame]:
-    """The scene with every position and velocity times ``factor``: the same paths walked
-    ``factor`` times as fast in a world ``factor`` times as large (the scenes have no map)."""
-    return [dataclasses.replace(f, positions=f.positions * factor, velocities=f.velocities * factor) for f in frames]
-
-
-def backwards(frames: Sequence[Frame]) -> list[Frame]:
-    """The scene played backwards in time, velocities the backward differences of the reversed
-    tracks (as the loader computes them; a track's first sample keeps its negated velocity)."""
-    end, last, out = frames[-1].time + frames[0].time, {}, []
-    for frame in reversed(frames):
-        velocities = -frame.velocities.copy()
-        for i, (track, position) in enumerate(zip(frame.ids.tolist(), frame.positions)):
-            if track in last and abs(last[track][0] - frame.time - DT) < DT / 4:
-                velocities[i] = (position - last[track][1]) / DT
-            last[track] = (frame.time, position)
-        out.append(dataclasses.replace(frame, time=end - frame.time, velocities=velocities))
-    return out
-
-
-def augmented(frames: list[Frame], mirror: bool = False, scales: Sequence[float] = (), reverse: bool = False
-              ) -> list[list[Frame]]:
-    """The scene and its augmented versions: x (1 + mirror) x (1 + len(scales)) x (1 + reverse)."""
-    versions = [frames] + ([mirrored(frames)] if mirror else [])
-    versions += [scaled(v, factor) for factor in scales for v in versions]
-    return versions + ([backwards(v) for v in versions] if reverse else [])
-
-
-def scene_examples(data_dir: str | Path, scenes: Sequence[str], extractors: Sequence[FeatureExtractor],
-                   stride: int, t_tbptt: int = 15, t_pred: int = 15, mirror: bool = False,
-                   scales: Sequence[float] = (), reverse: bool = False) -> tuple[TensorDict, dict[str, int]]:
-    """Examples of every scene (each scene its own stream: ids are unique per file only), with the
-    augmented versions of :func:`augmented`."""
-    paths = [scene_path(data_dir, s) for s in scenes]  # fail on a missing scene before any work
-    parts, counts = [], {}
-    for index, (scene, path) in enumerate(zip(scenes, paths)):
-        frames = load_scene(path)
-        counts[scene] = 0
-        for version in augmented(frames, mirror, scales, reverse):
-            aggregator = TaskAggregator(extractors, t_tbptt=t_tbptt, t_pred=t_pred, stride=stride,
-                                        task_index=index)
-            examples = aggregator.extend(version).examples()
-            counts[scene] += len(examples)
-            if len(examples):
-                parts.append(examples)
-    if not parts:
-        raise ValueError(f"no examples in scenes {', '.join(scenes)}")
-    return torch.cat(parts, 0), counts
 
 
 def evaluate_scenes(model: torch.nn.Module, data_dir: str | Path, scenes: Sequence[str],
@@ -159,50 +105,6 @@ class PretrainResult:
     @property
     def best(self) -> EpochRecord | None:
         return next((r for r in self.history if r.epoch == self.best_epoch), None)
-
-
-class WeightAverage:
-    """An exponential moving average of a model's weights, brought up to date after every optimiser
-    step (a hook: register it with the trainer's plugins). Pre-training evaluates and keeps the
-    average instead of the last weights: the validation error of ``lstm_grid`` moves by ~1 % from
-    epoch to epoch, and the average smooths that noise out (docs/pretraining.md). :meth:`attach`
-    names the model (pre-training does, once it has built it)."""
-
-    def __init__(self, decay: float) -> None:
-        self.decay = decay
-        self.model: torch.nn.Module | None = None
-        self.shadow: dict[str, torch.Tensor] = {}
-
-    def attach(self, model: torch.nn.Module) -> None:
-        self.model = model
-        live = {k: v for k, v in model.state_dict().items() if v.is_floating_point()}
-        self.shadow = {k: v.detach().clone() for k, v in live.items()}
-        # the state dict's tensors share storage with the model's (updated in place by the optimiser)
-        self._pairs = (list(self.shadow.values()), list(live.values()))
-
-    @hookimpl
-    def scl_after_batch(self) -> None:
-        if self.model is None:
-            return
-        with torch.no_grad():
-            torch._foreach_lerp_(*self._pairs, 1 - self.decay)
-
-    def state_dict(self) -> dict[str, torch.Tensor]:
-        return {k: v.clone() for k, v in self.shadow.items()}
-
-    def load_state_dict(self, state: dict[str, torch.Tensor]) -> None:
-        for k, v in state.items():
-            self.shadow[k].copy_(v)
-
-    @contextlib.contextmanager
-    def applied(self):
-        """The model with the averaged weights inside the block, its own after it."""
-        own = {k: v.detach().clone() for k, v in self.model.state_dict().items()}
-        self.model.load_state_dict(self.shadow, strict=False)
-        try:
-            yield self.model
-        finally:
-            self.model.load_state_dict(own)
 
 
 def pretrain(model: torch.nn.Module, examples: TensorDict, epochs: int, hooks, seed: int,
@@ -383,35 +285,3 @@ def save_pretrained(model: torch.nn.Module, path: str | Path, **meta: Any) -> Pa
         raise UserError(f"{path}: not written: {dead:.0%} of the trained parameters are zero or subnormal "
                         "(a dead network; see docs/pretraining.md)")
     return model.to("cpu").save(path, **meta)
-
-
-class EpochProgress:
-    """One tqdm bar over the epochs of pre-training, with the last epoch's mean loss and
-    validation ADE; :attr:`last_loss` is the mean task loss of the last finished epoch."""
-
-    def __init__(self, epochs: int, done: int = 0) -> None:
-        self.bar = tqdm(total=epochs, initial=done, desc="pretrain", unit="epoch", file=sys.stderr,
-                        mininterval=0)
-        self.last_loss = math.nan
-        self._losses: list[float] = []
-
-    @hookimpl
-    def scl_after_batch(self, losses: dict[str, float]) -> None:
-        self._losses.append(losses["task"])
-
-    @hookimpl
-    def scl_after_epoch(self) -> None:
-        self.last_loss = sum(self._losses) / max(1, len(self._losses))
-        self._losses.clear()
-
-    @hookimpl
-    def scl_evaluation(self, results) -> None:
-        if "val" in results:
-            self.bar.set_postfix(loss=f"{self.last_loss:.4f}", val_ade=f"{float(results['val'].ade.mean()):.3f}")
-
-    @hookimpl
-    def scl_task_end(self) -> None:  # one task = one epoch
-        self.bar.update(1)
-
-    def close(self) -> None:
-        self.bar.close()

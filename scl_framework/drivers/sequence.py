@@ -2,117 +2,27 @@
 
 stream of frames -> task aggregation -> buffers -> trainer (+ strategy hooks)
 -> predictor -> evaluation on every task's validation set -> run result and
-tracking (plugins). The runner wires these pieces; it knows no strategy or
-plugin by name.
+tracking (plugins). The loop below learns one task after another; the session
+(:mod:`scl_framework.drivers.session`) owns the run's lifecycle and its
+checkpoints. It knows no strategy or plugin by name.
 """
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
-import torch
-from tensordict import TensorDict
-
 from scl_framework.core.config import RunConfig
-from scl_framework.pipeline.example_cache import ExampleCache
-from scl_framework.learning.hookspecs import hookimpl
-from scl_framework.learning.metrics import sequence_summary
-from scl_framework.learning.transfer import transfer
 from scl_framework.core.types import EvalResult, TaskInfo
+from scl_framework.drivers.outcome import CurveRecorder, RunOutcome, matrix_result
+from scl_framework.drivers.run_data import example_source, validation_sets
 from scl_framework.drivers.session import Session, fingerprint
 from scl_framework.learning.plugin_set import PluginSet
-from scl_framework.sources.tasks import TaskSpec, simulated_tasks, stream_seed, task_labels
-from scl_framework.pipeline.examples import aggregate_task, validation_set, validation_size
+from scl_framework.pipeline.example_cache import ExampleCache
+from scl_framework.pipeline.examples import aggregate_task, validation_size
+from scl_framework.sources.tasks import TaskSpec, simulated_tasks, task_labels
 
-
-@dataclass
-class RunOutcome:
-    """What a run produced: the JSON result and the per-example errors behind it."""
-
-    result: dict[str, Any]
-    after_task: list[list[EvalResult]]
-    """``after_task[i][j]``: errors on task j's validation set after learning task i."""
-    before: list[EvalResult]
-    curve: dict[str, Any] = field(default_factory=dict)
-    predictor: torch.nn.Module | None = None
-    """The model after the last task."""
-    validation: dict[str, Any] = field(default_factory=dict)
-    """The validation examples (TensorDict) of every task, by label."""
-    report: list[str] = field(default_factory=list)
-    """What the plugins say about the run (e.g. where it was recorded), a line each."""
-
-
-class _CurveRecorder:
-    """Records every evaluation along the run: the learning curves of the result."""
-
-    def __init__(self, labels: Sequence[str]) -> None:
-        self.curve: dict[str, Any] = {"step": [], "task": [], "ade": {k: [] for k in labels},
-                                      "fde": {k: [] for k in labels}}
-
-    def record(self, step: int, task: int, results: Mapping[str, EvalResult]) -> None:
-        """One point of every curve; NaN for a set this evaluation left out (``eval_sets``)."""
-        self.curve["step"].append(step)
-        self.curve["task"].append(task)
-        for metric in ("ade", "fde"):
-            for label, values in self.curve[metric].items():
-                res = results.get(label)
-                values.append(float(getattr(res, metric).mean()) if res is not None else float("nan"))
-
-    @hookimpl
-    def scl_evaluation(self, task: TaskInfo, step: int, results: dict[str, EvalResult]) -> None:
-        self.record(step, task.index, results)
-
-
-def matrix_result(config: RunConfig, labels: Sequence[str], rows: Sequence[Sequence[EvalResult]],
-                  before: Sequence[EvalResult], n_train: Sequence[int], sizes: Sequence[tuple]) -> dict[str, Any]:
-    """The run-result keys both drivers share (docs/run-result.md): the run, the error matrix
-    ``rows`` [after task i][on task j] and its summaries, transfer, and the data sizes."""
-    return {
-        "predictor": config.predictor,
-        "strategy": config.strategy,
-        "tasks": list(labels),
-        "seed": config.seed,
-        **sequence_summary(rows),
-        "before_ade": [float(r.ade.mean()) for r in before],
-        "before_fde": [float(r.fde.mean()) for r in before],
-        **transfer([[float(r.ade.mean()) for r in row] for row in rows], [float(r.ade.mean()) for r in before]),
-        "n_train": n_train,
-        "n_val": [n for n, _, _ in sizes],
-        "n_val_tracks": [tracks for _, tracks, _ in sizes],
-        "small_validation": [small for _, _, small in sizes],
-    }
-
-
-def example_source(config: RunConfig, cache: ExampleCache | None):
-    """``(examples, window)``: ``examples(task, split, index, make)`` returns ``make()``'s examples
-    through ``cache`` (keyed by task, split, predictor and window; uncached tasks and no cache: made
-    anew), and the window sizes ``make`` takes. Both drivers build their examples through it."""
-    window = dict(t_tbptt=config.t_tbptt, t_pred=config.t_pred)
-    features = f"{config.predictor}|{sorted(config.predictor_options.items())}|{sorted(window.items())}"
-
-    def examples(task: TaskSpec, split: str, index: int, make):
-        if cache is None or task.key is None:
-            return make()
-        return cache.get(f"{task.key}|{split}|{features}", index, make)
-
-    return examples, window
-
-
-def validation_sets(config: RunConfig, tasks: Sequence[TaskSpec], labels: Sequence[str], extractors, examples,
-                    window: dict) -> tuple[dict[str, TensorDict], dict[str, dict]]:
-    """Every task's held-out validation examples and their data statistics, through the drivers'
-    example cache ``examples(task, split, index, make)``: ``config.val_size`` windows drawn from a
-    simulated task, every ``task.val_stride``-th window of a recorded one (both drivers use it)."""
-    validation, data_stats = {}, {}
-    for index, (label, task) in enumerate(zip(labels, tasks)):
-        split = f"val|size={config.val_size}" if task.val_stride is None else f"val|stride={task.val_stride}"
-        validation[label], data_stats[f"{label}/val"] = examples(task, split, index, (
-            lambda task=task, label=label, index=index: validation_set(
-                task.val_frames(), extractors, index, size=config.val_size,
-                seed=stream_seed(label, config.seed, "val-draw"), stride=task.val_stride, **window)))
-    return validation, data_stats
+__all__ = ["RunOutcome", "matrix_result", "example_source", "validation_sets", "run_sequence"]
 
 
 def run_sequence(config: RunConfig, tasks: Sequence[TaskSpec] | None = None, run_name: str | None = None,
@@ -133,7 +43,7 @@ def run_sequence(config: RunConfig, tasks: Sequence[TaskSpec] | None = None, run
         tasks = simulated_tasks(config.tasks, config.seed, config.task_length, config.agents,
                                 **config.environment_options)
     labels = task_labels(tasks)
-    recorder = _CurveRecorder(labels)
+    recorder = CurveRecorder(labels)
     session = Session(config, plugin_options, [*extra_plugins, recorder], plugins=plugins)
     predictor, hooks, trainer = session.predictor, session.hooks, session.trainer
     with session.running("sequence", fingerprint(config.flat(), labels), config.flat(), run_name, tags, parent,

@@ -41,21 +41,20 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 import torch
 
-from scl_framework.core import schema
 from scl_framework.core.config import RunConfig
 from scl_framework.core.errors import UserError
 from scl_framework.core.frame import DT
 from scl_framework.core.map_change import map_change
 from scl_framework.core.types import EvalResult, TaskInfo
-from scl_framework.drivers.sequence import (RunOutcome, _CurveRecorder, example_source, matrix_result,
-                                            validation_sets)
+from scl_framework.drivers.outcome import CurveRecorder, RunOutcome, matrix_result
+from scl_framework.drivers.run_data import example_source, play_back_to_back, validation_sets
 from scl_framework.drivers.session import Session, fingerprint
 from scl_framework.learning.plugin_set import PluginSet
 from scl_framework.learning.boundary import BoundaryDetector, Observation
 from scl_framework.learning.boundary_scores import boundary_scores
 from scl_framework.learning.metrics import evaluate
 from scl_framework.pipeline.example_cache import ExampleCache
-from scl_framework.pipeline.examples import aggregate_task, validation_size
+from scl_framework.pipeline.examples import validation_size
 from scl_framework.sources.tasks import TaskSpec, task_labels
 
 SCORE_CHUNK_S = 10.0
@@ -81,20 +80,6 @@ class TaskFreeOutcome(RunOutcome):
     signal: Signal = field(default_factory=Signal)
 
 
-@dataclass
-class _Stream:
-    """The environments' training examples in the order their labels become known."""
-
-    examples: Any
-    known: np.ndarray
-    """[N] window index (time / DT) at which each example's label is known."""
-    starts: list[int]
-    """Window index at which each environment begins."""
-    maps: list[Any]
-    n_windows: int
-    n_train: list[int]
-
-
 def run_task_free(config: RunConfig, segments: Sequence[TaskSpec], detector: BoundaryDetector,
                   detector_name: str = "", adapt_every: float | None = 30.0, run_name: str | None = None,
                   extra_plugins: Sequence[Any] = (), cache: ExampleCache | None = None,
@@ -112,7 +97,7 @@ def run_task_free(config: RunConfig, segments: Sequence[TaskSpec], detector: Bou
         raise UserError(f"--adapt-every must be >= 0 seconds, got {adapt_every}")
     adapt_every = adapt_every or 0.0
     labels = task_labels(segments)
-    recorder = _CurveRecorder(labels)
+    recorder = CurveRecorder(labels)
     session = Session(config, plugin_options, [*extra_plugins, recorder], plugins=plugins)
     session.parts.register("detector", detector)
     flat = {**config.flat(), "boundaries": detector_name, "adapt_every": adapt_every}
@@ -149,7 +134,7 @@ class _Player:
 
     def __init__(self, session: Session, config: RunConfig, segments: Sequence[TaskSpec], labels: Sequence[str],
                  detector: BoundaryDetector, adapt_every: float, cache: ExampleCache | None,
-                 recorder: _CurveRecorder) -> None:
+                 recorder: CurveRecorder) -> None:
         self.session, self.config, self.labels, self.detector, self.recorder = (session, config, labels, detector,
                                                                                 recorder)
         trainer = session.trainer
@@ -158,7 +143,7 @@ class _Player:
         self.validation, self.data_stats = validation_sets(config, segments, labels, extractors, examples, window)
         self.sizes = [validation_size(self.validation[label]) for label in labels]
         self.validation = {k: v.to(session.device) for k, v in self.validation.items()}
-        self.stream = _play_back_to_back(segments, labels, examples, extractors, config, self.data_stats)
+        self.stream = play_back_to_back(segments, labels, examples, extractors, config, self.data_stats)
         self.stream.examples = self.stream.examples.to(session.device)
         before_results = trainer.evaluate(self.validation)
         self.before = [before_results[label] for label in labels]
@@ -259,35 +244,3 @@ class _Player:
                 at["learned"].append({"start": round(at["start"] * DT, 6), "end": round(stream.n_windows * DT, 6),
                                       "examples": n - at["first"]})
             self.snapshot()
-
-
-def _play_back_to_back(segments: Sequence[TaskSpec], labels: Sequence[str], examples, extractors,
-                       config: RunConfig, data_stats: dict[str, Any]) -> _Stream:
-    """Every environment's training examples on one clock, sorted by when their labels are known."""
-    window = dict(t_tbptt=config.t_tbptt, t_pred=config.t_pred)
-    label_delay = config.t_tbptt - 1 + config.t_pred  # windows from an example's first step to its last target
-    parts, known, starts, maps, n_train = [], [], [], [], []
-    offset = 0
-    for index, (label, task) in enumerate(zip(labels, segments)):
-        frames = list(task.train_frames())
-        if not frames:
-            raise UserError(f"{label}: no frames to play")
-        first, last = round(frames[0].time / DT), round(frames[-1].time / DT)
-        data, data_stats[f"{label}/train"] = examples(task, f"train|stride={config.stride}", index, (
-            lambda frames=frames, index=index: aggregate_task(frames, extractors, index, stride=config.stride,
-                                                              **window)))
-        shift = offset - first
-        if len(data):
-            data = data.clone()
-            data.set(schema.META_TIME, data.get(schema.META_TIME) + shift * DT)
-            parts.append(data)
-            known.append(np.round(data.get(schema.META_TIME).double().numpy() / DT).astype(np.int64) + label_delay)
-        n_train.append(len(data))
-        starts.append(offset)
-        maps.append(frames[0].occupancy)
-        offset += last - first + 1
-    if not parts:
-        raise UserError("the streams hold no complete example window")
-    joined = torch.cat(parts, 0)
-    order = np.argsort(np.concatenate(known), kind="stable")
-    return _Stream(joined[torch.as_tensor(order)], np.concatenate(known)[order], starts, maps, offset, n_train)
