@@ -81,7 +81,7 @@ def test_grid_cells_and_their_configuration():
     cv, vanilla = cell_config(cells[2], spec), cell_config(cells[0], spec)
     assert (cv.predictor, cv.strategy) == ("cv", "vanilla")
     assert (vanilla.predictor, vanilla.strategy, vanilla.agents) == ("lstm", "vanilla", 10)
-    assert vanilla.train.steps == 3 and vanilla.task_length == 16.0 and "progress" not in vanilla.plugins
+    assert vanilla.train.steps == 3 and vanilla.task_length == 16.0 and vanilla.plugins is None  # all: quiet bars
 
 
 def test_study_metric_names_read_as_method_and_order_and_are_valid_for_mlflow():

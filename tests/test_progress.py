@@ -130,6 +130,17 @@ def test_a_sequence_logs_one_line_per_task_to_stderr_when_it_is_no_terminal(caps
     assert lines[1].endswith("~0 s left") and "\r" not in err
 
 
+def test_a_caller_that_draws_its_own_progress_silences_the_bars(capsys):
+    from scl_framework.drivers.sequence import run_sequence
+
+    config = RunConfig.resolve(None, predictor="lstm", strategy="vanilla", tasks=["synthetic"], task_length=16.0,
+                               val_size=8, stride=5, plugins=["progress"], train={"steps": 2, "eval_every": 0})
+    run_sequence(config, plugin_options={"own_progress": True})  # as a reproduction's cells and pre-training
+    assert "task 1/1" not in capsys.readouterr().err
+    run_sequence(config)
+    assert "task 1/1 synthetic done" in capsys.readouterr().err
+
+
 # --- a reproduction: one line per cell --------------------------------------------------------------
 
 CELLS = [Cell(("square", "obstacle", "hall"), method, 0) for method in ("scl", "vanilla")] + [

@@ -53,7 +53,8 @@ class BoundaryDetector(Protocol):
         ...
 
     def state_dict(self) -> dict[str, Any]:
-        """Everything needed to continue detecting after a restart (picklable)."""
+        """Everything needed to continue detecting after a restart, as plain data (numbers, strings,
+        lists, dicts, tensors): checkpoints hold it and load with ``weights_only``, no pickled object."""
         ...
 
     def load_state_dict(self, state: dict[str, Any]) -> None:

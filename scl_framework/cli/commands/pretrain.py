@@ -123,7 +123,6 @@ def _run(args) -> int:
     with run.failing():
         model, outcome, data = run_pretraining(spec, hooks, device, precision, state, resuming, progress, average)
         progress.close()
-        train_s = time.perf_counter() - started
         result, test_counts = (evaluate_scenes(model, args.data, test_scenes, EVAL_STRIDE, precision)
                                if test_scenes else (None, {}))
         if result is not None:
