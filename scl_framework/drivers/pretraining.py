@@ -21,6 +21,7 @@ scenes' examples and their augmented versions come from
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import hashlib
 import inspect
 import json
@@ -50,7 +51,7 @@ from scl_framework.pipeline.scenes import augmented, backwards, mirrored, scaled
 
 __all__ = ["PRETRAIN", "EpochProgress", "WeightAverage", "PretrainSpec", "PretrainResult", "EpochRecord",
            "pretrain", "run_pretraining", "fresh_predictor", "save_pretrained", "evaluate_scenes",
-           "distance_from_cv", "scene_examples", "augmented", "backwards", "mirrored", "scaled"]
+           "distance_from_cv", "pretrain_to_file", "scene_examples", "augmented", "backwards", "mirrored", "scaled"]
 
 PRETRAIN = TrainConfig(steps=0, batch_size=20, lr=1e-3, weight_decay=5e-4, decoupled_weight_decay=True,
                        grad_clip=0.5, eval_every=0)
@@ -285,3 +286,43 @@ def save_pretrained(model: torch.nn.Module, path: str | Path, **meta: Any) -> Pa
         raise UserError(f"{path}: not written: {dead:.0%} of the trained parameters are zero or subnormal "
                         "(a dead network; see docs/pretraining.md)")
     return model.to("cpu").save(path, **meta)
+
+
+def pretrain_to_file(spec: PretrainSpec, plugins: Sequence[Any], out: str | Path, state: Path, resume: bool,
+                     test_scenes: Sequence[str], test_stride: int, device: torch.device, precision: str,
+                     config: dict[str, Any]) -> tuple[dict[str, Any], EvalResult | None]:
+    """One tracked pre-training run, start to end: ``spec`` trained (continuing ``state`` with
+    ``resume``), its best epoch saved to ``out`` and evaluated on ``test_scenes``; ``plugins``: the
+    command's (configured) plugins, which record it as one run (``config``: its parameters). Returns
+    the summary (the ``--json`` of ``scl pretrain``) and the test result."""
+    from scl_framework.drivers.tracked import TrackedRun
+    from scl_framework.learning.factories import plugin_manager
+
+    started = time.perf_counter()
+    done = checkpoint_io.load(state).get("tasks_learned", 0) if resume else 0  # epochs
+    progress = EpochProgress(spec.epochs, done=min(done, spec.epochs))
+    average = WeightAverage(spec.average) if spec.average else None
+    hooks = plugin_manager([*plugins, progress, *([average] if average else [])]).hook
+    run = TrackedRun(hooks)
+    run.start(config, f"pretrain {spec.predictor} e{spec.epochs} s{spec.seed}",
+              tags={"command": "pretrain", "predictor": spec.predictor, "seed": str(spec.seed)})
+    with run.failing():
+        model, outcome, data = run_pretraining(spec, hooks, device, precision, state, resume, progress, average)
+        progress.close()
+        result, test_counts = (evaluate_scenes(model, spec.data, test_scenes, test_stride, precision)
+                               if test_scenes else (None, {}))
+        if result is not None:
+            hooks.scl_evaluation(task=TaskInfo(0, "eth_ucy"), step=outcome.steps, results={"test": result})
+        # this sitting's epochs; the median, as the first also waits for the tracking store
+        epoch_s = sorted(r.seconds for r in outcome.history[outcome.resumed_from:])
+        median_epoch_s = epoch_s[len(epoch_s) // 2] if epoch_s else None
+        summary = {**spec.flat(), "steps": outcome.steps, **data,
+                   "best_epoch": outcome.best_epoch, "resumed_from_epoch": outcome.resumed_from,
+                   "history": [dataclasses.asdict(r) for r in outcome.history],
+                   "epoch_s": median_epoch_s,
+                   "step_s": median_epoch_s and median_epoch_s / -(-data["n_train"] // spec.train.batch_size),
+                   "dead_share": checkpoint_io.dead_share(model.state_dict()),
+                   "val": outcome.best and {"ade": outcome.best.val_ade, "fde": outcome.best.val_fde},
+                   "test": result and result.summary(), "test_counts": test_counts, "out": str(out), **run.info}
+        save_pretrained(model, out, **{k: v for k, v in summary.items() if isinstance(v, (int, float, str))})
+        return run.end({**summary, "wall_s": time.perf_counter() - started}), result

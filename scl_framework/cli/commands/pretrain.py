@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import dataclasses
 import sys
-import time
 from pathlib import Path
 
 from scl_framework.cli.commands._common import split_names, write_json
@@ -80,13 +79,9 @@ def run(args) -> int:
 def _run(args) -> int:
     import torch
 
-    from scl_framework.core import checkpoint_io, numerics
+    from scl_framework.core import numerics
     from scl_framework.core.errors import UserError
-    from scl_framework.core.types import TaskInfo
-    from scl_framework.drivers.pretraining import (PRETRAIN, EpochProgress, PretrainSpec, WeightAverage,
-                                                   evaluate_scenes, run_pretraining, save_pretrained)
-    from scl_framework.drivers.tracked import TrackedRun
-    from scl_framework.learning.factories import plugin_manager
+    from scl_framework.drivers.pretraining import PRETRAIN, PretrainSpec, pretrain_to_file
 
     if args.epochs < 0 or args.stride < 1:
         raise UserError("--epochs must be >= 0 and --stride >= 1")
@@ -105,46 +100,20 @@ def _run(args) -> int:
         raise UserError(f"scene(s) {', '.join(overlap)} are test scenes: they cannot be trained or validated on")
     if args.threads:
         torch.set_num_threads(args.threads)
-    started = time.perf_counter()
     state = Path(args.state) if args.state else Path(args.out).with_suffix(".state.pt")
     resuming = args.resume and state.is_file()
     if args.resume and not resuming:
         print(f"no state file {state}: starting from the first epoch", file=sys.stderr)
-    done = checkpoint_io.load(state).get("tasks_learned", 0) if resuming else 0  # epochs
-    plugins = command_plugins(args, {"own_progress": True})  # one bar over the epochs: EpochProgress
-    progress = EpochProgress(args.epochs, done=min(done, args.epochs))
-    average = WeightAverage(spec.average) if spec.average else None
-    hooks = plugin_manager([*plugins.plugins, progress, *([average] if average else [])]).hook
+    plugins = command_plugins(args, {"own_progress": True}).plugins  # one bar over the epochs: EpochProgress
     config = {"command": "pretrain", **spec.flat(), "data": "shipped" if args.data == str(DATA_DIR) else args.data,
               "threads": torch.get_num_threads(), "device": str(device), "precision": precision}
-    run = TrackedRun(hooks)
-    run.start(config, f"pretrain {args.predictor} e{args.epochs} s{args.seed}",
-              tags={"command": "pretrain", "predictor": args.predictor, "seed": str(args.seed)})
-    with run.failing():
-        model, outcome, data = run_pretraining(spec, hooks, device, precision, state, resuming, progress, average)
-        progress.close()
-        result, test_counts = (evaluate_scenes(model, args.data, test_scenes, EVAL_STRIDE, precision)
-                               if test_scenes else (None, {}))
-        if result is not None:
-            hooks.scl_evaluation(task=TaskInfo(0, "eth_ucy"), step=outcome.steps, results={"test": result})
-        # this sitting's epochs; the median, as the first also waits for the tracking store
-        epoch_s = sorted(r.seconds for r in outcome.history[outcome.resumed_from:])
-        median_epoch_s = epoch_s[len(epoch_s) // 2] if epoch_s else None
-        summary = {**spec.flat(), "steps": outcome.steps, **data,
-                   "best_epoch": outcome.best_epoch, "resumed_from_epoch": outcome.resumed_from,
-                   "history": [dataclasses.asdict(r) for r in outcome.history],
-                   "epoch_s": median_epoch_s,
-                   "step_s": median_epoch_s and median_epoch_s / -(-data["n_train"] // train.batch_size),
-                   "dead_share": checkpoint_io.dead_share(model.state_dict()),
-                   "val": outcome.best and {"ade": outcome.best.val_ade, "fde": outcome.best.val_fde},
-                   "test": result and result.summary(), "test_counts": test_counts, "out": args.out, **run.info}
-        save_pretrained(model, args.out, **{k: v for k, v in summary.items() if isinstance(v, (int, float, str))})
-        summary = run.end({**summary, "wall_s": time.perf_counter() - started})
+    summary, result = pretrain_to_file(spec, plugins, args.out, state, resuming, test_scenes, EVAL_STRIDE, device,
+                                       precision, config)
     write_json(args.json_out, summary)
     test = (f"test ADE {result.summary()['ade']:.3f} m FDE {result.summary()['fde']:.3f} m on {result.n} windows"
             if result is not None else "no test scenes")
-    print(f"saved {args.out}: epoch {outcome.best_epoch} of {len(outcome.history)} (best validation ADE), "
-          f"{outcome.steps} steps; {test}; {summary['dead_share']:.1%} of the parameters zero or subnormal")
+    print(f"saved {args.out}: epoch {summary['best_epoch']} of {len(summary['history'])} (best validation ADE), "
+          f"{summary['steps']} steps; {test}; {summary['dead_share']:.1%} of the parameters zero or subnormal")
     return 0
 
 
