@@ -91,9 +91,6 @@ def walk():
     return straight_walk
 
 
-TINY_RUN = {"task_length": 16.0, "val_size": 12, "stride": 4, "environment_options": {},
-            "train": {"steps": 4, "eval_every": 2}}
-"""The tiny run options of a reproduction in a test: synthetic environment, a few steps."""
 EXPERIMENT_ORDERS = [("synthetic", "synthetic"), ("synthetic", "synthetic", "synthetic")]
 
 
@@ -126,7 +123,6 @@ def tiny_job():
 
 
 RECORDED_COLUMNS = "time=stamp_ms,id=track_id,x=pos_x,y=pos_y"
-RECORDED_CONFIG = 'predictor_options = {hidden = 8}\nval_size = 10\n[train]\nsteps = 3\neval_every = 0\n'
 
 
 def _circle(t: np.ndarray, agent: int) -> np.ndarray:
@@ -209,8 +205,6 @@ def linear():
     return SimpleNamespace(Predictor=predictor, dataset=dataset)
 
 
-TINY_TOML = "task_length = 16.0\nval_size = 8\nstride = 5\n[train]\nsteps = 4\nbatch_size = 8\neval_every = 0\n"
-"""The one tiny run configuration of the command-line tests (TOML)."""
 
 
 @pytest.fixture(scope="session")
@@ -301,3 +295,40 @@ def learns_one_task_live():
             assert all(np.isfinite(p).all() for p in learner.predict().values())
 
     return check
+
+
+# --- the one tiny run configuration -------------------------------------------------------------
+
+TINY = {"task_length": 16.0, "val_size": 8, "stride": 5, "train": {"steps": 4, "batch_size": 8, "eval_every": 0}}
+"""The tests' one tiny run configuration (``RunConfig`` fields): short tasks, a few optimiser steps.
+Each variant below is this one with what its kind of test needs changed, said there."""
+
+
+def _with(base: dict, **changes) -> dict:
+    """``base`` with ``changes`` (a ``train`` dict replaces the base's keys it names; None drops a key)."""
+    out = {**base, **{k: v for k, v in changes.items() if k != "train"}}
+    if "train" in changes:
+        out["train"] = {k: v for k, v in {**base["train"], **changes["train"]}.items() if v is not None}
+    return {k: v for k, v in out.items() if v is not None}
+
+
+def _toml(fields: dict) -> str:
+    """``RunConfig`` fields as the TOML a ``--config`` file holds."""
+    def value(v):
+        if isinstance(v, dict):
+            return "{" + ", ".join(f"{k} = {value(x)}" for k, x in v.items()) + "}"
+        return str(v).lower() if isinstance(v, bool) else repr(v) if isinstance(v, str) else str(v)
+
+    top = [f"{k} = {value(v)}" for k, v in fields.items() if k != "train"]
+    return "\n".join([*top, "[train]", *(f"{k} = {value(v)}" for k, v in fields["train"].items())]) + "\n"
+
+
+TINY_TOML = _toml(TINY)
+"""The command-line tests' configuration file."""
+TINY_RUN = _with(TINY, val_size=12, stride=4, environment_options={}, train={"batch_size": None, "eval_every": 2})
+"""A reproduction's run options: 12 validation windows and an evaluation every 2 steps, so that the
+curves and the significance tests have points; the default batch."""
+RECORDED_CONFIG = _toml(_with(TINY, task_length=None, stride=None, val_size=10, predictor_options={"hidden": 8},
+                              train={"steps": 3, "batch_size": None}))
+"""Recorded streams: an 8-unit LSTM, the task length and stride of the recording's command line."""
+
