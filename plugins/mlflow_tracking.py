@@ -207,7 +207,10 @@ class MlflowTracking:
     @hookimpl
     def scl_run_failed(self, error: BaseException) -> None:
         """Close the record as KILLED (interrupted) or FAILED, with what was logged so far; one try
-        only (the run is already failing: no waiting for an absent server, the spool keeps it)."""
+        only (the run is already failing: no waiting for an absent server, the spool keeps it).
+        Nothing where no record was opened (another plugin refused the run first)."""
+        if self._client is None and not self._outbox:
+            return
         self._queue_metrics()
         status = "KILLED" if isinstance(error, KeyboardInterrupt) else "FAILED"
         self._outbox.extend([("tags", {"error": f"{type(error).__name__}: {error}"[:5000]}), ("end", status)])

@@ -100,3 +100,25 @@ def test_a_cv_run_is_tagged_as_cv_not_as_a_strategy(tmp_path):
     assert (run.data.tags["method"], run.data.tags["strategy"]) == ("cv", "none")
     assert run.info.run_name == "cv s0 synthetic"
     assert (tmp_path / "mlruns").is_dir()  # artifacts beside the store, not in the working directory
+
+
+def test_a_plugin_that_refuses_the_run_at_its_start_leaves_no_record_running(tmp_path, tracking_uri):
+    import mlflow
+
+    from scl_framework.core.config import RunConfig
+    from scl_framework.core.errors import UserError
+    from scl_framework.drivers.sequence import run_sequence
+    from scl_framework.learning.hookspecs import hookimpl
+
+    class Refuses:
+        @hookimpl(trylast=True)  # after the tracker opened its record
+        def scl_run_start(self) -> None:
+            raise UserError("not this run")
+
+    config = RunConfig(predictor="cv", strategy="vanilla", tasks=["synthetic"], task_length=16.0, val_size=8,
+                       plugins=["mlflow"])
+    with pytest.raises(UserError, match="not this run"):
+        run_sequence(config, extra_plugins=[Refuses()], plugin_options={"tracking_uri": tracking_uri})
+    client = mlflow.MlflowClient(tracking_uri)
+    [run] = client.search_runs([client.get_experiment_by_name("scl").experiment_id])
+    assert run.info.status == "FAILED"

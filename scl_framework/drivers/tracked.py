@@ -28,10 +28,11 @@ class TrackedRun:
 
     def start(self, config: Mapping[str, Any], run_name: str, tags: Mapping[str, str] | None = None,
               parent: Mapping[str, Any] | None = None, resumed: Mapping[str, Any] | None = None) -> dict[str, Any]:
-        for part in self.hooks.scl_run_start(config=dict(config), run_name=run_name, tags=dict(tags or {}),
-                                             parent=dict(parent or {}), resumed=dict(resumed or {})):
-            self.info.update(part or {})
-        self.active = True
+        self.active = True  # a plugin that refuses the run: those that started it close their record
+        with self.failing():
+            for part in self.hooks.scl_run_start(config=dict(config), run_name=run_name, tags=dict(tags or {}),
+                                                 parent=dict(parent or {}), resumed=dict(resumed or {})):
+                self.info.update(part or {})
         return self.info
 
     def end(self, result: Mapping[str, Any]) -> dict[str, Any]:
@@ -71,10 +72,10 @@ class TrackedStudy:
 
     def start(self, name: str, params: Mapping[str, Any], tags: Mapping[str, str] | None = None,
               resumed: Mapping[str, Any] | None = None) -> dict[str, Any]:
+        self.active = True
         for part in self.hooks.scl_study_start(name=name, params=dict(params), tags=dict(tags or {}),
                                                resumed=dict(resumed or {})):
             self.info.update(part or {})
-        self.active = True
         return self.info
 
     def end(self, summary: Mapping[str, float], artifacts: Sequence[Path], data: Mapping[str, Any]
