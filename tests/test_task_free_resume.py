@@ -64,3 +64,15 @@ def test_sigkill_of_a_task_free_stream_then_resume_gives_the_uninterrupted_resul
         assert got[key] == want[key], key
     assert len(got["timing"]["adapt_s"]) == len(want["timing"]["adapt_s"])  # no adaptation lost or repeated
     assert got["curve"]["step"] == want["curve"]["step"]
+
+
+def test_numpy_state_of_a_detector_survives_a_weights_only_checkpoint(tmp_path):
+    import numpy as np
+    import torch
+
+    state = {"window": np.arange(6, dtype=np.float64).reshape(2, 3), "count": np.int64(4), "mean": np.float32(0.5)}
+    checkpoint_io.save_atomic({"parts": {"detector": state}}, tmp_path / "c.pt")
+    torch.load(tmp_path / "c.pt", weights_only=True)  # nothing pickled
+    back = checkpoint_io.load(tmp_path / "c.pt")["parts"]["detector"]
+    assert isinstance(back["window"], np.ndarray) and np.array_equal(back["window"], state["window"])
+    assert back["count"] == 4 and isinstance(back["count"], int) and back["mean"] == 0.5

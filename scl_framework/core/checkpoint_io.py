@@ -1,7 +1,8 @@
 """Checkpoints that survive ``kill -9``: atomic writes, loads that execute no code.
 
 A checkpoint is a plain nested structure of tensors, numbers, strings, lists
-and dicts (TensorDicts are stored as their plain dict and batch size), written
+and dicts (TensorDicts are stored as their plain dict and batch size, numpy
+arrays as tensors, numpy scalars as Python numbers), written
 with ``torch.save`` to a temporary file in the same folder, flushed to disk and
 renamed over the previous one (``os.replace`` is atomic): a reader sees the old
 checkpoint or the new one, never half of one. Loading uses
@@ -15,18 +16,24 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 from tensordict import TensorDict, TensorDictBase
 
 from scl_framework.core.errors import UserError
 
 _TD = "__tensordict__"
+_ND = "__ndarray__"
 
 
 def to_plain(value: Any) -> Any:
     """Turn TensorDicts (at any depth) into plain dicts that ``weights_only`` loading accepts."""
     if isinstance(value, TensorDictBase):
         return {_TD: to_plain(value.to_dict()), "batch_size": list(value.batch_size)}
+    if isinstance(value, np.ndarray):
+        return {_ND: torch.from_numpy(np.ascontiguousarray(value).copy())}
+    if isinstance(value, np.generic):
+        return value.item()
     if isinstance(value, dict):
         return {k: to_plain(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):
@@ -39,6 +46,8 @@ def from_plain(value: Any) -> Any:
     if isinstance(value, dict):
         if _TD in value:
             return TensorDict(from_plain(value[_TD]), batch_size=value["batch_size"])
+        if _ND in value:
+            return value[_ND].numpy()
         return {k: from_plain(v) for k, v in value.items()}
     if isinstance(value, list):
         return [from_plain(v) for v in value]
