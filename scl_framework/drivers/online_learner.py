@@ -87,7 +87,7 @@ class OnlineLearner:
                  occupancy: OccupancyMap | None = None, checkpoint: str | Path | None = None,
                  serving_threads: int = 1, training_threads: int = 1, training_nice: int = 19,
                  boundaries: str | BoundaryDetector = "fixed", min_task_length: float = 0.0,
-                 max_task_length: float | None = None) -> None:
+                 max_task_length: float | None = None, mcap: str | Path | None = None) -> None:
         """``config``: what learns and how (predictor, strategy, task length, training budget, windows,
         seed; default: :class:`RunConfig`'s). ``predictor``: a model to serve and adapt instead of
         building ``config.predictor``. ``plugins``: objects registered after the configured plugins
@@ -96,8 +96,11 @@ class OnlineLearner:
         ``scl stream`` checkpoint of the same predictor and strategy). ``boundaries``: the detector that
         ends tasks (a name as ``scl stream --boundaries`` takes, or an object with the
         :class:`~scl_framework.learning.boundary.BoundaryDetector` methods), kept between
-        ``min_task_length`` and ``max_task_length`` seconds (None: unbounded)."""
+        ``min_task_length`` and ``max_task_length`` seconds (None: unbounded). ``mcap``: write what
+        is served as a Foxglove scene to this file (the ``foxglove`` plugin's ``mcap`` option)."""
         config = config if config is not None else RunConfig()
+        if mcap is not None:
+            plugin_options = {**(plugin_options or {}), "mcap": str(mcap)}
         self.config = config
         self.session = Session(config, plugin_options, plugins, predictor)
         model = self.session.predictor
@@ -180,6 +183,8 @@ class OnlineLearner:
             self._task_map = frame.occupancy
         self._aggregator.observe(frame)
         self._serve(cleaned)
+        self.session.hooks.scl_stream_frames(task=TaskInfo(index=self.tasks_learned, name=f"task-{self.tasks_learned}",
+                                                           n_tasks=0, steps=0), frames=(cleaned,), model=self.model)
         self._recent.append((frame.time, dict(zip(cleaned.ids.tolist(), cleaned.positions)), self._predictions))
 
     def _boundary(self, frame: Frame, cleaned: Frame) -> bool:

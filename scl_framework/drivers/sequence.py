@@ -7,6 +7,7 @@ plugin by name.
 """
 from __future__ import annotations
 
+import itertools
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -188,6 +189,8 @@ def _run_sequence(config: RunConfig, tasks: Sequence[TaskSpec] | None, run_name:
             started, eval_started = time.perf_counter(), trainer.eval_s
             results = trainer.adapt(info, task_data.to(session.device), validation)
             adapt_s.append(time.perf_counter() - started)
+            hooks.scl_stream_frames(task=info, frames=itertools.chain(task.train_frames(), task.val_frames()),
+                                    model=predictor)
             train_s += adapt_s[-1] - (trainer.eval_s - eval_started)
             after_task.append([results[label_j] for label_j in labels])
             if checkpoint is not None:

@@ -54,10 +54,11 @@ A reproduction groups its runs into a study: ``scl_study_start`` (-> study
 info, handed to every run of the study as ``parent``), then the runs, then
 ``scl_study_end`` or ``scl_study_failed``. ``scl_report_lines`` gives the
 lines a command prints about where a run or study was recorded.
+``scl_stream_frames`` hands viewers the played frames and the model serving them.
 """
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any, Callable, Mapping, Sequence
+from typing import TYPE_CHECKING, Any, Callable, Iterable, Mapping, Sequence
 
 import pluggy
 
@@ -68,6 +69,7 @@ if TYPE_CHECKING:  # names for the annotations only: importing this module must 
     import torch
     from tensordict import TensorDictBase
 
+    from scl_framework.core.frame import Frame
     from scl_framework.core.types import EvalResult, TaskInfo
 
 PROJECT = "scl_framework"
@@ -246,3 +248,17 @@ def scl_after_batch(task: "TaskInfo", step: int, losses: Mapping[str, float]) ->
 @hookspec
 def scl_evaluation(task: "TaskInfo", step: int, results: Mapping[str, "EvalResult"]) -> None:
     """Errors on every validation set (keyed by environment/task name) at ``step``."""
+
+
+# --- stream playback --------------------------------------------------------------------------
+
+@hookspec
+def scl_stream_frames(task: "TaskInfo", frames: Iterable["Frame"], model: torch.nn.Module) -> None:
+    """Frames of the stream, in time order, with the ``model`` that serves them (read only: do not
+    train it). For viewers that draw the scene (the ``foxglove`` plugin's predictions over the map).
+
+    The sequence driver calls it once per task, right after ``scl_task_end``, with the task's frames
+    (training part, then held-out part: a lazy iterable, read only if a plugin iterates it) and the
+    model as adapted after the task. The live learner calls it for every frame it serves, with that
+    frame and the serving model (``task.index``: the tasks learned so far). The model a plugin sees
+    at its first ``scl_before_task`` or ``scl_stream_frames`` is the one the run started from."""

@@ -110,7 +110,14 @@ def read_tracks(path: str | Path, columns: Mapping[str, str] | None = None, time
     mapping = dict(parse_columns(None) if columns is None else columns)
     stats: Counter = Counter()
     times, ids, values = _read_rows(path, mapping, stats)
-    times = times * TIME_UNITS[time_unit]
+    return recording_from_rows(path, times * TIME_UNITS[time_unit], ids, values, stats, occupancy, max_gap, dt)
+
+
+def recording_from_rows(path: Path, times: np.ndarray, ids: np.ndarray, values: np.ndarray, stats: Counter,
+                        occupancy: OccupancyMap | None = None, max_gap: float = 0.5, dt: float = DT) -> Recording:
+    """Rows of any tracker source (``times`` [N] s, integer ``ids`` [N], ``values`` [N, 2] positions or
+    [N, 4] positions and velocities) -> a :class:`Recording` on the ``dt`` grid, exactly as
+    :func:`read_tracks` makes one from a CSV file (defects dropped and counted in ``stats``)."""
     keep = _drop_bad_rows(times, ids, values, stats)
     times, ids, values = times[keep], ids[keep], values[keep]
     has_vel = values.shape[1] == 4
@@ -284,21 +291,29 @@ def recorded_tasks(tracks: Sequence[str | Path], maps: Sequence[str | Path] | No
         if not recording.frames:
             raise DataError(f"{path}: no usable rows")
         stats[_label(path)] = dict(recording.stats)
-        span = recording.end + DT - recording.start
-        length = span if task_length is None else task_length
-        count = max(1, round(span / length))
-        for part in range(count):
-            start = recording.start + part * length
-            stop = recording.end + DT if part == count - 1 else start + length
-            cut = start + (1 - val_fraction) * (stop - start)
-            name = _label(path) if count == 1 else f"{_label(path)}-t{part}"
-            tasks.append(TaskSpec(
-                name=name,
-                train_frames=lambda r=recording, a=start, b=cut: r.between(a, b),
-                val_frames=lambda r=recording, a=cut, b=stop: r.between(a, b),
-                val_stride=stride,
-            ))
+        tasks.extend(split_recording(recording, _label(path), task_length, val_fraction, stride))
     return tasks, stats
+
+
+def split_recording(recording: Recording, label: str, task_length: float | None, val_fraction: float,
+                    stride: int | None) -> list[TaskSpec]:
+    """One recording -> its tasks: the whole of it, or ``round(span / task_length)`` consecutive
+    tasks (the last takes the rest), each with its last ``val_fraction`` held out."""
+    span = recording.end + DT - recording.start
+    length = span if task_length is None else task_length
+    count = max(1, round(span / length))
+    tasks = []
+    for part in range(count):
+        start = recording.start + part * length
+        stop = recording.end + DT if part == count - 1 else start + length
+        cut = start + (1 - val_fraction) * (stop - start)
+        tasks.append(TaskSpec(
+            name=label if count == 1 else f"{label}-t{part}",
+            train_frames=lambda r=recording, a=start, b=cut: r.between(a, b),
+            val_frames=lambda r=recording, a=cut, b=stop: r.between(a, b),
+            val_stride=stride,
+        ))
+    return tasks
 
 
 ID_OFFSET = 1 << 32

@@ -1,7 +1,7 @@
 """``scl stream --boundaries DETECTOR``: the files back to back as one stream, a detector ends the tasks."""
 from __future__ import annotations
 
-from scl_framework.cli.commands._common import plugin_options, print_run_summary, split_names, write_json
+from scl_framework.cli.commands._common import plugin_options, print_run_summary, write_json
 from scl_framework.cli.commands.run import compute_line
 from scl_framework.core.config import RunConfig
 from scl_framework.core.errors import UserError
@@ -12,7 +12,6 @@ def run_task_free_stream(args) -> int:
     """Build the detector (one-line error for a bad ``--boundaries``), the environments, run, report."""
     from scl_framework.drivers.task_free import run_task_free
     from scl_framework.learning.boundary_factory import DEFAULT_MAX_TASK_S, DEFAULT_MIN_TASK_S, build_detector
-    from scl_framework.sources.recorded import parse_columns, recorded_tasks
     from scl_framework.sources.tasks import task_labels
 
     if args.resume:
@@ -20,13 +19,13 @@ def run_task_free_stream(args) -> int:
     config_task_length = args.task_length
     min_task = DEFAULT_MIN_TASK_S if args.min_task_length is None else args.min_task_length
     max_task = DEFAULT_MAX_TASK_S if args.max_task_length is None else args.max_task_length
-    tracks = split_names(args.tracks) or []
     # the detector first: a bad --boundaries fails before any file is read
     probe = RunConfig.resolve(args.config, predictor=args.predictor, strategy=args.strategy, tasks=["stream"],
                               seed=args.seed, budget=args.budget, task_length=config_task_length)
     detector = build_detector(args.boundaries, {"task_length": probe.task_length}, None, min_task, max_task)
-    segments, ingest = recorded_tasks(tracks, split_names(args.maps), parse_columns(args.columns), args.time_unit,
-                                      None, args.val_fraction, args.val_stride)
+    from scl_framework.cli.commands.stream import recorded_stream
+
+    segments, ingest = recorded_stream(args, None)
     labels = task_labels(segments)
     config = RunConfig.resolve(
         args.config, predictor=args.predictor, strategy=args.strategy, tasks=labels, seed=args.seed,

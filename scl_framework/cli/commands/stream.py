@@ -10,8 +10,12 @@ from scl_framework.core.errors import UserError
 
 
 def register(subparsers) -> None:
-    parser = subparsers.add_parser("stream", help="continual learning on recorded tracker CSV files")
-    parser.add_argument("--tracks", required=True, help="comma-separated tracker CSV files (one task each)")
+    parser = subparsers.add_parser("stream", help="continual learning on recorded tracker CSV files or ROS bags")
+    parser.add_argument("--tracks", help="comma-separated tracker CSV files (one task each)")
+    parser.add_argument("--bag", help="comma-separated ROS bags in place of --tracks/--maps (one task each; "
+                        ".bag, ROS 2 bag folder, .db3 or .mcap)")
+    parser.add_argument("--tracks-topic", help="with --bag: the tracker topic (default: the one of a supported type)")
+    parser.add_argument("--map-topic", help="with --bag: the OccupancyGrid topic (default: the one, or /map)")
     parser.add_argument("--maps", help="comma-separated ROS map YAML files: one per tracks file, or one for all")
     parser.add_argument("--columns", help="column mapping time=COL,id=COL,x=COL,y=COL[,vx=COL,vy=COL]")
     parser.add_argument("--time-unit", default="s", choices=["s", "ms"], help="unit of the time column")
@@ -51,7 +55,6 @@ def register(subparsers) -> None:
 def run(args) -> int:
     from scl_framework.core import numerics
     from scl_framework.core.frame import DT
-    from scl_framework.sources.recorded import parse_columns, recorded_tasks
     from scl_framework.drivers.session import fingerprint
     from scl_framework.drivers.sequence import run_sequence
     from scl_framework.sources.tasks import task_labels
@@ -65,9 +68,8 @@ def run(args) -> int:
              args.max_task_length), ("--adapt-every", args.adapt_every), ("--plot", args.plot)) if value is not None]
     if given:
         raise UserError(f"{given[0]} needs a boundary detector (--boundaries fixed, error-drift, ...), not files")
-    tracks = split_names(args.tracks) or []
-    tasks, ingest = recorded_tasks(tracks, split_names(args.maps), parse_columns(args.columns), args.time_unit,
-                                   args.task_length, args.val_fraction, args.val_stride)
+    tracks = split_names(args.bag if args.bag else args.tracks) or []
+    tasks, ingest = recorded_stream(args, args.task_length)
     labels = task_labels(tasks)
     spans = [sum(1 for _ in task.train_frames()) * DT / (1 - args.val_fraction) for task in tasks]
     config = RunConfig.resolve(
@@ -84,7 +86,7 @@ def run(args) -> int:
                             f"{window_s:.0f} s example; use a longer --task-length or --val-fraction")
     # the checkpoint file is named by what the run is, so --resume finds the right one
     identity = [[str(Path(t).resolve()) for t in tracks], args.maps, args.columns, args.time_unit, args.val_fraction,
-                args.val_stride]
+                args.val_stride] + ([args.tracks_topic, args.map_topic] if args.bag else [])
     checkpoint = Path(args.checkpoint_dir) / f"stream-{fingerprint(config.flat(), identity)}.pt"
     outcome = run_sequence(config, tasks, checkpoint=checkpoint, resume=args.resume,
                            plugin_options=plugin_options(args))
@@ -94,3 +96,23 @@ def run(args) -> int:
     extra = [line for line in (compute_line(result), f"checkpoint {checkpoint}") if line]
     print_run_summary(result, outcome.report, "\n".join(extra))
     return 0
+
+
+def recorded_stream(args, task_length: float | None):
+    """(tasks, ingestion counts) of ``--tracks`` CSV files or ``--bag`` bags (exactly one of them)."""
+    from scl_framework.sources.recorded import parse_columns, recorded_tasks
+
+    if bool(args.bag) == bool(args.tracks):
+        raise UserError("give --tracks (CSV files) or --bag (ROS bags), one of them")
+    if args.bag:
+        given = [f for f, v in (("--maps", args.maps), ("--columns", args.columns)) if v]
+        if given or args.time_unit != "s":
+            raise UserError(f"{(given or ['--time-unit'])[0]} is for --tracks; a bag carries its map and stamps")
+        from scl_framework.sources.bag import bag_tasks
+
+        return bag_tasks(split_names(args.bag), args.tracks_topic, args.map_topic, task_length, args.val_fraction,
+                         args.val_stride)
+    if args.tracks_topic or args.map_topic:
+        raise UserError("--tracks-topic and --map-topic are for --bag")
+    return recorded_tasks(split_names(args.tracks), split_names(args.maps), parse_columns(args.columns),
+                          args.time_unit, task_length, args.val_fraction, args.val_stride)

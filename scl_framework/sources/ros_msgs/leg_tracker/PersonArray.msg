@@ -1,0 +1,3 @@
+# People tracked from laser legs (leg_tracker).
+std_msgs/Header header
+leg_tracker/Person[] people

@@ -1,0 +1,21 @@
+# One object of a ZED camera (zed-ros2-interfaces); tracking_state 1 is OK.
+string label
+int16 label_id
+string sublabel
+float32 confidence
+float32[3] position
+float32[6] position_covariance
+float32[3] velocity
+bool tracking_available
+int8 tracking_state
+int8 action_state
+zed_msgs/BoundingBox2Di bounding_box_2d
+zed_msgs/BoundingBox3D bounding_box_3d
+float32[3] dimensions_3d
+bool skeleton_available
+int8 body_format
+zed_msgs/BoundingBox2Df head_bounding_box_2d
+zed_msgs/BoundingBox3D head_bounding_box_3d
+float32[3] head_position
+zed_msgs/Skeleton2D skeleton_2d
+zed_msgs/Skeleton3D skeleton_3d
