@@ -65,3 +65,15 @@ def tiny_config(tmp_path):
         "eval_every = 2\n"
     )
     return path
+
+
+@pytest.fixture(scope="session")
+def square_stream(tmp_path_factory):
+    """A small known stream from `scl simulate` (square, 3 pedestrians, 40 s): its folder with
+    tracks.csv and map.yaml + map.png, shared by the bag and Foxglove tests (read only)."""
+    from scl_framework.cli.main import main
+
+    folder = tmp_path_factory.mktemp("square-stream") / "square"
+    assert main(["simulate", "--env", "square", "--agents", "3", "--duration", "40", "--seed", "1",
+                 "--out", str(folder)]) == 0
+    return folder

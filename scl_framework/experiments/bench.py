@@ -630,6 +630,11 @@ def measure(quick: bool = False, predictor: str | None = None, steps: int | None
             absolute["predict_latency_ms_idle"] = predict_latency_ms(adapting=False)
         phase("latency")
 
+    from scl_framework.experiments.bench_bag import bag_read_rows_per_s
+
+    _put_ratio(result, "bag_read_rows_per_s", bag_read_rows_per_s(20_000 if quick else 100_000))
+    phase("bag_read")
+
     starts = cli_start_s(3 if quick else 5)
     result["cli_start_s"] = float(statistics.median(starts))
     result["cli_start_s_spread"] = _spread(starts)

@@ -7,7 +7,9 @@ simulates it (each seed its own streams); one with ``tracks`` is recorded data,
 the same for every seed: its files (played back to back), an optional ``map``,
 the ``columns`` mapping, the ``time_unit``, and ``validation`` files (default:
 the last ``val_fraction`` = 20 % of each file), whose windows start every
-``val_stride`` seconds of each track (default 1). ``[study] orders`` gives the
+``val_stride`` seconds of each track (default 1); one with ``bag`` is recorded
+in a ROS bag (optional ``tracks_topic``, ``map_topic``, ``val_fraction``,
+``val_stride``), its map taken from the bag. ``[study] orders`` gives the
 task orders (default: every environment, in the file's order). Paths are
 relative to the file. A bad file is a one-line error naming the file and key.
 """
@@ -30,6 +32,7 @@ from scl_framework.sources.recorded import TIME_UNITS, parse_columns, read_track
 from scl_framework.sources.tasks import TaskSpec, simulated_tasks
 
 RECORDED_KEYS = ("tracks", "map", "columns", "time_unit", "validation", "val_fraction", "val_stride")
+BAG_KEYS = ("bag", "tracks_topic", "map_topic", "val_fraction", "val_stride")
 
 
 @dataclass(frozen=True)
@@ -48,6 +51,10 @@ class StudyEnvironment:
     validation: tuple[str, ...] = ()
     val_fraction: float = 0.2
     val_stride: float = 1.0
+    bag: str | None = None
+    """Recorded in a ROS bag (``bag = "run.mcap"``, docs/recorded-streams.md): its path."""
+    tracks_topic: str | None = None
+    map_topic: str | None = None
     digest: str = ""
     """Recorded: sha256 of the entry and its files' bytes (the example cache's key, the resume check)."""
 
@@ -144,6 +151,46 @@ def _recorded(path: Path, name: str, table: dict[str, Any]) -> StudyEnvironment:
     return dataclasses.replace(entry, digest=digest.hexdigest())
 
 
+def _bagged(path: Path, name: str, table: dict[str, Any]) -> StudyEnvironment:
+    """A recorded environment in one ROS bag (a file, or a ROS 2 bag folder)."""
+    from scl_framework.sources.bag import read_bag
+
+    where = f"environments.{name}"
+    unknown = sorted(set(table) - set(BAG_KEYS))
+    if unknown:
+        raise _fail(path, f"{where}.{unknown[0]}", f"unknown key; an environment from a bag has {', '.join(BAG_KEYS)}")
+    if not isinstance(table["bag"], str):
+        raise _fail(path, f"{where}.bag", f"expected a bag path, got {table['bag']!r}")
+    bag = (path.parent / table["bag"]).resolve()
+    if not bag.exists():
+        raise _fail(path, f"{where}.bag", f"bag not found: {bag}")
+    topics = {}
+    for key in ("tracks_topic", "map_topic"):
+        if key in table and not isinstance(table[key], str):
+            raise _fail(path, f"{where}.{key}", f"expected a topic name, got {table[key]!r}")
+        topics[key] = table.get(key)
+    fraction = _number(path, f"{where}.val_fraction", table.get("val_fraction", 0.2))
+    if not 0 < fraction < 1:
+        raise _fail(path, f"{where}.val_fraction", f"must be in (0, 1), got {fraction}")
+    stride = _number(path, f"{where}.val_stride", table.get("val_stride", 1.0))
+    try:
+        val_stride_steps(stride)
+        recording, _ = read_bag(bag, topics["tracks_topic"], topics["map_topic"])
+        held_out = (recording.end + DT - recording.start) * fraction
+        window = (RunConfig.t_tbptt + RunConfig.t_pred) * DT
+        if held_out < window:
+            raise UserError(f"{bag}: its validation part is {held_out:.1f} s, shorter than one {window:.0f} s "
+                            "example; give a longer recording or a larger val_fraction")
+    except (UserError, OSError, ValueError) as exc:
+        raise _fail(path, where, str(exc)) from None
+    entry = StudyEnvironment(name=name, bag=str(bag), val_fraction=fraction, val_stride=stride, **topics)
+    digest = hashlib.sha256(repr(dataclasses.astuple(entry)).encode())
+    for file in sorted(bag.rglob("*")) if bag.is_dir() else [bag]:
+        if file.is_file():
+            digest.update(file.read_bytes())
+    return dataclasses.replace(entry, digest=digest.hexdigest())
+
+
 def _simulated(path: Path, name: str, table: dict[str, Any]) -> StudyEnvironment:
     where = f"environments.{name}"
     env = table["env"]
@@ -184,9 +231,10 @@ def load_study(file: str | Path) -> Study:
             raise _fail(path, where, "a name may hold only letters, digits, '_', '.' and '-'")
         if not isinstance(table, dict):
             raise _fail(path, where, "expected a table")
-        if ("env" in table) == ("tracks" in table):
-            raise _fail(path, where, "give either env (simulated) or tracks (recorded)")
-        environments[name] = _simulated(path, name, table) if "env" in table else _recorded(path, name, table)
+        if sum(key in table for key in ("env", "tracks", "bag")) != 1:
+            raise _fail(path, where, "give either env (simulated), tracks (recorded) or bag (a ROS bag)")
+        environments[name] = (_simulated(path, name, table) if "env" in table else
+                              _bagged(path, name, table) if "bag" in table else _recorded(path, name, table))
     study = data.get("study", {})
     if not isinstance(study, dict) or set(study) - {"orders"}:
         bad = sorted(set(study) - {"orders"}) if isinstance(study, dict) else ["study"]
@@ -228,6 +276,12 @@ def study_tasks(environments: dict[str, StudyEnvironment], order: Sequence[str],
     val_duration = options.pop("val_duration", None)
     for index, name in enumerate(order):
         entry = environments[name]
+        if entry.bag is not None:
+            from scl_framework.sources.bag import bag_task
+
+            tasks.append(bag_task(name, entry.bag, entry.tracks_topic, entry.map_topic, entry.val_fraction,
+                                  entry.val_stride, key=f"recorded|{entry.digest}"))
+            continue
         if entry.recorded:
             tasks.append(recording_task(name, entry.tracks, entry.map, entry.columns, entry.time_unit,
                                         entry.validation, entry.val_fraction, entry.val_stride,

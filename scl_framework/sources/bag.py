@@ -188,39 +188,45 @@ def _read(path: Path, reader: Any, ros1: bool, tracks_topic: str | None, map_top
     decode = store.deserialize_ros1 if ros1 else store.deserialize_cdr
     fast = bag_types.fast_decoder_fits(store, msgtype, ros1)
     stats: Counter = Counter()
+    # per message (stamp, frame, rows), apart for the messages the fast decoder read (structured records)
     stamps: list[int] = []
     frames: list[str] = []
     counts: list[int] = []
     ids: list[Any] = []
     chunks: list[np.ndarray] = []
+    fast_stamps: list[int] = []
+    fast_frames: list[str] = []
+    fast_counts: list[int] = []
+    records: list[bytes] = []
     maps: list[tuple[int, Any]] = []
     tf = TransformBuffer(str(path))
     zero_topics: set[str] = set()
+    epoch: int | None = None  # transforms are looked up in seconds from here: Unix seconds in float lose the ns
     try:
         for connection, bag_time, raw in reader.messages(connections=connections):
             topic = connection.topic
             if topic == tracks_topic:
                 parsed = bag_types.fast_tracked_persons(raw, ros1) if fast else None
                 if parsed is not None:
-                    sec, nsec, frame, records = parsed
+                    sec, nsec, frame, n, payload = parsed
                     stamp = sec * 1_000_000_000 + nsec
-                    ids.extend(records["id"].tolist())
-                    chunks.append(np.stack([records[k] for k in ("px", "py", "pz", "vx", "vy", "vz")], 1))
-                    n = len(records)
+                    records.append(payload)
+                    into = (fast_stamps, fast_frames, fast_counts)
                 else:
                     msg = decode(raw, connection.msgtype)
                     stamp, frame = _stamp(msg.header), msg.header.frame_id
                     rows = list(tracker.rows(msg))
                     ids.extend(r[0] for r in rows)
                     chunks.append(np.array([r[1:] for r in rows], np.float64).reshape(-1, 6))
+                    into = (stamps, frames, counts)
                     n = len(rows)
                 if stamp == 0:
                     stamp = bag_time
                     zero_topics.add(topic)
                     stats["stamp_from_bag_time"] += 1
-                stamps.append(stamp)
-                frames.append(frame)
-                counts.append(n)
+                into[0].append(stamp)
+                into[1].append(frame)
+                into[2].append(n)
             elif topic == map_topic:
                 msg = decode(raw, connection.msgtype)
                 stamp = _stamp(msg.header) or bag_time
@@ -230,8 +236,10 @@ def _read(path: Path, reader: Any, ros1: bool, tracks_topic: str | None, map_top
                 for transform in msg.transforms:
                     stamp = _stamp(transform.header) or bag_time
                     t, r = transform.transform.translation, transform.transform.rotation
-                    tf.add(transform.header.frame_id, transform.child_frame_id, stamp * 1e-9, (t.x, t.y, t.z),
-                           (r.x, r.y, r.z, r.w), static=TF_TOPICS[topic])
+                    if epoch is None:
+                        epoch = stamp
+                    tf.add(transform.header.frame_id, transform.child_frame_id, (stamp - epoch) * 1e-9,
+                           (t.x, t.y, t.z), (r.x, r.y, r.z, r.w), static=TF_TOPICS[topic])
     except UserError:
         raise
     except Exception as exc:
@@ -239,6 +247,11 @@ def _read(path: Path, reader: Any, ros1: bool, tracks_topic: str | None, map_top
     if zero_topics:
         print(f"{path}: {stats['stamp_from_bag_time']} messages on {', '.join(sorted(zero_topics))} have a zero "
               "header.stamp: the bag's time of those messages is used", file=sys.stderr)
+    if records:  # the fast decoder's rows first, then the generic ones: rows are keyed by their stamps
+        joined = bag_types.tracked_person_records(b"".join(records), ros1)
+        ids = joined["id"].tolist() + ids
+        chunks.insert(0, np.stack([joined[k] for k in ("px", "py", "pz", "vx", "vy", "vz")], 1))
+        stamps, frames, counts = fast_stamps + stamps, fast_frames + frames, fast_counts + counts
     stats["messages"] = len(stamps)
     if map_topic is not None and not maps:
         raise _fail(path, f"map topic {map_topic} has no message")
@@ -248,22 +261,29 @@ def _read(path: Path, reader: Any, ros1: bool, tracks_topic: str | None, map_top
         before = [m for m in maps if m[0] <= start]
         chosen = max(before, key=lambda m: m[0]) if before else min(maps, key=lambda m: m[0])
         occupancy, target = grid_to_map(chosen[1]), chosen[1].header.frame_id.lstrip("/")
-    per_row_time = np.repeat(np.asarray(stamps, np.int64), counts) * 1e-9
+    row_stamps = np.repeat(np.asarray(stamps, np.int64), counts)
+    per_row_time = row_stamps * 1e-9
     values = np.concatenate(chunks, 0) if chunks else np.zeros((0, 6))
-    row_frames = np.repeat(np.asarray([f.lstrip("/") for f in frames], dtype=object), counts)
+    names = {f: f.lstrip("/") for f in set(frames)}
+    row_frames = np.repeat(np.asarray([names[f] for f in frames], dtype=object), counts)
     if target is None:
         target = row_frames[0] if len(row_frames) else ""
     positions, velocities = values[:, :3], values[:, 3:]
     for source in sorted(set(row_frames.tolist()) - {target}):
         rows = np.flatnonzero(row_frames == source)
-        moved, turned = tf.transform_points(target, source, per_row_time[rows], positions[rows],
+        since = (row_stamps[rows] - (epoch or 0)) * 1e-9
+        tf.epoch = (epoch or 0) * 1e-9
+        moved, turned = tf.transform_points(target, source, since, positions[rows],
                                             velocities[rows] if tracker.velocity else None)
         positions[rows] = moved
         if turned is not None:
             velocities[rows] = turned
     labels: dict[str, int] = {}
-    int_ids = np.array([i if isinstance(i, (int, np.integer)) else _track_id(str(i).strip(), labels) for i in ids],
-                       np.int64)
+    if all(type(i) is int for i in ids):
+        int_ids = np.array(ids, np.int64)
+    else:
+        int_ids = np.array([i if isinstance(i, (int, np.integer)) else _track_id(str(i).strip(), labels)
+                            for i in ids], np.int64)
     columns = [positions[:, 0], positions[:, 1]]
     if tracker.velocity:
         columns += [velocities[:, 0], velocities[:, 1]]

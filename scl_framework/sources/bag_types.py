@@ -16,6 +16,7 @@ same numbers (tests/test_bag_roundtrip.py checks both).
 """
 from __future__ import annotations
 
+import struct
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
@@ -112,7 +113,20 @@ def shipped_definitions() -> dict[str, Any]:
 
 def build_typestore(ros1: bool, stored: dict[str, Any]):
     """A rosbags type store: the definitions stored in the bag (``stored``) first, then the shipped
-    tracker types, then the distribution's standard ones (ROS 1 Noetic or ROS 2 Humble)."""
+    tracker types, then the distribution's standard ones (ROS 1 Noetic or ROS 2 Humble). Kept per
+    set of definitions (generating a store's code takes ~0.1 s; bags of one robot share theirs)."""
+    key = (ros1, repr(sorted(stored.items())))
+    if key not in _STORES:
+        if len(_STORES) >= 8:
+            _STORES.pop(next(iter(_STORES)))
+        _STORES[key] = _new_typestore(ros1, stored)
+    return _STORES[key]
+
+
+_STORES: dict[tuple[bool, str], Any] = {}
+
+
+def _new_typestore(ros1: bool, stored: dict[str, Any]):
     from rosbags.typesys import Stores, get_typestore
 
     base = get_typestore(Stores.ROS1_NOETIC if ros1 else Stores.ROS2_HUMBLE)
@@ -166,31 +180,41 @@ _ELEMENTS = {True: _element(True), False: _element(False)}
 
 
 def fast_tracked_persons(raw: bytes | memoryview, ros1: bool
-                         ) -> tuple[int, int, str, np.ndarray] | None:
-    """(stamp sec, stamp nanosec, frame_id, records) of one serialized TrackedPersons, or None where
-    the layout is not the expected one (big-endian CDR): the caller decodes it generically."""
-    buf = memoryview(raw)
-    if ros1:
-        sec, nsec, length = np.frombuffer(buf, "<u4", 3, 4)
-        start = 16
-        frame = bytes(buf[start:start + length]).decode()
-        at = start + int(length)
-        count = int(np.frombuffer(buf, "<u4", 1, at)[0])
-        at += 4
-    else:
-        if bytes(buf[:2]) != b"\x00\x01":
+                         ) -> tuple[int, int, str, int, bytes] | None:
+    """(stamp sec, stamp nanosec, frame_id, number of tracks, their bytes) of one serialized
+    TrackedPersons, or None where the layout is not the expected one (big-endian CDR, a short
+    buffer): the caller decodes it generically. :func:`tracked_person_records` reads the bytes
+    (of one message, or of many joined: one numpy call for a whole bag)."""
+    if ros1:  # seq, stamp (u4 secs, u4 nsecs), frame_id (u4 length + bytes), then the tracks
+        sec, nsec, length = _UNPACK_ROS1(raw, 4)
+        at = 16 + length
+        frame = bytes(raw[16:at]).decode()
+        base = 0
+    else:  # 4 bytes of CDR encapsulation; alignment counts from the end of them
+        if raw[0] != 0 or raw[1] != 1:
             return None
-        body = buf[4:]
-        sec = int(np.frombuffer(body, "<i4", 1, 0)[0])
-        nsec, length = np.frombuffer(body, "<u4", 2, 4)
-        frame = bytes(body[12:12 + length - 1]).decode() if length else ""
-        at = 12 + int(length)
+        sec, nsec, length = _UNPACK_CDR(raw, 4)
+        frame = bytes(raw[16:16 + max(0, length - 1)]).decode()
+        at = 12 + length
         at += -at % 4
-        count = int(np.frombuffer(body, "<u4", 1, at)[0])
-        at += 4
+        base = 4
+    (count,) = _UNPACK_COUNT(raw, base + at)
+    at += 4
+    if not ros1:
         at += -at % 8
-        buf, at = body, at
     dtype = _ELEMENTS[ros1]
-    if at + count * dtype.itemsize > len(buf):
+    if base + at + count * dtype.itemsize > len(raw):
         return None
-    return int(sec), int(nsec), frame, np.frombuffer(buf, dtype, count, at)
+    start = base + at
+    return sec, nsec, frame, count, bytes(raw[start:start + count * dtype.itemsize])
+
+
+def tracked_person_records(payload: bytes, ros1: bool) -> np.ndarray:
+    """TrackedPerson elements (bytes of :func:`fast_tracked_persons`) -> a structured array with the
+    fields ``id``, ``px``, ``py``, ``pz`` (pose position) and ``vx``, ``vy``, ``vz`` (twist linear)."""
+    return np.frombuffer(payload, _ELEMENTS[ros1])
+
+
+_UNPACK_ROS1 = struct.Struct("<III").unpack_from
+_UNPACK_CDR = struct.Struct("<iII").unpack_from
+_UNPACK_COUNT = struct.Struct("<I").unpack_from

@@ -133,8 +133,8 @@ def write_bag(path: str | Path, frames: Iterable[Frame], fmt: str = "mcap", *,
         writer = Writer(path, version=9, storage_plugin=StoragePlugin.MCAP if fmt == "mcap" else StoragePlugin.SQLITE3)
     messages: list[tuple[int, str, Any, str]] = []  # (ns, topic, message, type)
 
-    def ns(t: float) -> int:
-        return int(round((t + time_offset) * 1e9))
+    def ns(t: float) -> int:  # offset apart: Unix seconds in a float resolve only ~0.2 us
+        return int(round(t * 1e9)) + int(round(time_offset * 1e9))
 
     source = "map"
     if odom is not None:

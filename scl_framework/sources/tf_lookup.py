@@ -86,8 +86,11 @@ class _Edge:
 class TransformBuffer:
     """The transforms of one bag (see module docstring); ``name`` is used in error messages."""
 
-    def __init__(self, name: str = "bag") -> None:
+    def __init__(self, name: str = "bag", epoch: float = 0.0) -> None:
         self.name = name
+        self.epoch = epoch
+        """Seconds added to stamps in error messages (stamps are kept relative to it: float
+        Unix seconds resolve only ~0.2 us, too coarse to differentiate a moving transform)."""
         self._edges: dict[tuple[str, str], _Edge] = {}
         self._parent: dict[str, str] = {}
 
@@ -171,8 +174,8 @@ class TransformBuffer:
 
     def _check(self, key: tuple[str, str], stamps: np.ndarray, inside: np.ndarray, names: tuple[str, str]) -> None:
         if not inside.all():
-            stamp = float(stamps[np.flatnonzero(~inside)[0]])
-            times = self._edges[key].arrays()[0]
+            stamp = float(stamps[np.flatnonzero(~inside)[0]]) + self.epoch
+            times = self._edges[key].arrays()[0] + self.epoch
             raise DataError(f"{self.name}: no transform from frame '{names[0]}' to frame '{names[1]}' at stamp "
                             f"{stamp:.9f} (the transform {key[0]} -> {key[1]} is known from {times[0]:.9f} "
                             f"to {times[-1]:.9f})")
