@@ -56,7 +56,9 @@ FRAME_ID = "map"
 
 
 def _ns(seconds: float) -> int:
-    return int(round(seconds * 1e9))
+    """Stream seconds -> ns, to the microsecond: a float of Unix seconds is exact to ~0.2 us only, and
+    the frames lie on the 0.2 s grid."""
+    return int(round(seconds * 1e6)) * 1000
 
 
 class FoxgloveScene:
@@ -69,7 +71,7 @@ class FoxgloveScene:
         self._context = None
         self._writer = None
         self.server = None
-        """The live server while a run plays (``server.port()``: the port it listens on)."""
+        """The live server while a run plays (``server.port``: the port it listens on)."""
         self._channels: dict[str, Any] = {}
         self._pretrained = None
         self._reset_stream()

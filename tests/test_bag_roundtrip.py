@@ -180,3 +180,10 @@ def test_a_study_environment_may_be_a_bag(square_stream, tmp_path):
     frames = list(task.train_frames()) + list(task.val_frames())
     assert len(frames) == len(recording.frames)
     assert frames[0].occupancy is not None and frames[0].occupancy.occupied.any()
+
+
+def test_the_bag_read_benchmark_reads_every_row():
+    from scl_framework.experiments.bench_bag import TRACKS_PER_MESSAGE, bag_read_rows_per_s
+
+    rates = bag_read_rows_per_s(messages=300, repeats=2)
+    assert len(rates) == 2 and all(np.isfinite(r) and r > 0 for r in rates) and TRACKS_PER_MESSAGE == 5
