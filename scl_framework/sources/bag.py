@@ -306,7 +306,7 @@ def read_bag(path: str | Path, tracks_topic: str | None = None, map_topic: str |
 def bag_label(path: str | Path) -> str:
     """A task name from a bag: its file stem, or its folder's name for a ROS 2 bag folder."""
     path = Path(path)
-    return _label(path.with_suffix("") if path.is_file() else path)
+    return _label(Path(path.stem if path.is_file() else path.name))
 
 
 def bag_tasks(bags: Sequence[str | Path], tracks_topic: str | None = None, map_topic: str | None = None,
