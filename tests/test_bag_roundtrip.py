@@ -187,3 +187,55 @@ def test_the_bag_read_benchmark_reads_every_row():
 
     rates = bag_read_rows_per_s(messages=300, repeats=2)
     assert len(rates) == 2 and all(np.isfinite(r) and r > 0 for r in rates) and TRACKS_PER_MESSAGE == 5
+
+
+def message(store, name: str, **given):
+    """A message of type ``name`` with every field zero / empty except ``given`` (nested: dicts)."""
+    from rosbags.interfaces import Nodetype
+
+    def value(desc):
+        kind, detail = desc
+        if kind == Nodetype.BASE:
+            base = detail[0]
+            return "" if base == "string" else False if base == "bool" else 0.0 if base.startswith("float") else 0
+        if kind == Nodetype.NAME:
+            return message(store, detail)
+        inner, length = detail
+        if inner[0] == Nodetype.BASE and inner[1][0] != "string":  # numeric arrays are numpy arrays
+            return np.zeros(length if kind == Nodetype.ARRAY else 0, np.dtype(inner[1][0]))
+        return [value(inner) for _ in range(length if kind == Nodetype.ARRAY else 0)]
+
+    fields = {}
+    for field, desc in store.fielddefs[name][1]:
+        if field in given:
+            v = given[field]
+            fields[field] = message(store, desc[1], **v) if isinstance(v, dict) else v
+        else:
+            fields[field] = value(desc)
+    return store.types[name](**fields)
+
+
+@pytest.mark.parametrize("ros1", [True, False])
+def test_every_shipped_tracker_type_serializes_and_gives_its_rows(ros1):
+    store = bag_types.build_typestore(ros1, {})
+    serialize, decode = ((store.serialize_ros1, store.deserialize_ros1) if ros1 else
+                         (store.serialize_cdr, store.deserialize_cdr))
+    point = {"x": 1.5, "y": -2.0, "z": 0.1}
+    pedestrian = message(store, "derived_object_msgs/msg/Object", id=7, classification=4,
+                         pose={"position": point}, twist={"linear": {"x": 0.5, "y": 0.25, "z": 0.0}})
+    car = message(store, "derived_object_msgs/msg/Object", id=8, classification=6)
+    zed_ok = message(store, "zed_msgs/msg/Object", label="Person", label_id=3, tracking_state=1,
+                     position=np.array([1.5, -2.0, 0.1], np.float32), velocity=np.array([0.5, 0.25, 0], np.float32))
+    zed_lost = message(store, "zed_msgs/msg/Object", label="Person", label_id=4, tracking_state=2)
+    detection = message(store, "vision_msgs/msg/Detection3D", id="person-9", bbox={"center": {"position": point}})
+    cases = {
+        "derived_object_msgs/msg/ObjectArray": ({"objects": [pedestrian, car]}, 7, (0.5, 0.25)),
+        "zed_msgs/msg/ObjectsStamped": ({"objects": [zed_ok, zed_lost]}, 3, (0.5, 0.25)),
+        "vision_msgs/msg/Detection3DArray": ({"detections": [detection]}, "person-9", None),
+    }
+    for name, (fields, track, velocity) in cases.items():
+        decoded = decode(serialize(message(store, name, **fields), name), name)
+        rows = list(bag_types.TRACKER_TYPES[name].rows(decoded))
+        assert len(rows) == 1 and rows[0][0] == track, name
+        assert np.allclose(rows[0][1:3], (1.5, -2.0)), name
+        assert np.allclose(rows[0][4:6], velocity) if velocity else np.isnan(rows[0][4]), name

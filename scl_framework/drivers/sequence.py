@@ -7,7 +7,6 @@ plugin by name.
 """
 from __future__ import annotations
 
-import itertools
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -116,6 +115,12 @@ def validation_sets(config: RunConfig, tasks: Sequence[TaskSpec], labels: Sequen
     return validation, data_stats
 
 
+def _played(task: TaskSpec):
+    """A task's frames, training part then held-out part, read only when iterated (a viewer's)."""
+    yield from task.train_frames()
+    yield from task.val_frames()
+
+
 def run_sequence(config: RunConfig, tasks: Sequence[TaskSpec] | None = None, run_name: str | None = None,
                  extra_plugins: Sequence[Any] = (), cache: ExampleCache | None = None,
                  checkpoint: str | Path | None = None, resume: bool = False,
@@ -189,8 +194,7 @@ def _run_sequence(config: RunConfig, tasks: Sequence[TaskSpec] | None, run_name:
             started, eval_started = time.perf_counter(), trainer.eval_s
             results = trainer.adapt(info, task_data.to(session.device), validation)
             adapt_s.append(time.perf_counter() - started)
-            hooks.scl_stream_frames(task=info, frames=itertools.chain(task.train_frames(), task.val_frames()),
-                                    model=predictor)
+            hooks.scl_stream_frames(task=info, frames=_played(task), model=predictor)
             train_s += adapt_s[-1] - (trainer.eval_s - eval_started)
             after_task.append([results[label_j] for label_j in labels])
             if checkpoint is not None:
