@@ -122,12 +122,17 @@ class FoxgloveScene:
             self._reset_stream()
             self._pretrained = None
             self._context = foxglove.Context()
+            if self.port is not None:  # first: a port in use fails before any file is opened
+                try:
+                    self.server = foxglove.start_server(name="scl stream", host="127.0.0.1", port=self.port,
+                                                        context=self._context)
+                except Exception as exc:
+                    from scl_framework.core.errors import UserError
+
+                    raise UserError(f"--foxglove-port {self.port}: cannot serve on 127.0.0.1 ({exc})") from None
             if self.mcap is not None:
                 self.mcap.parent.mkdir(parents=True, exist_ok=True)
                 self._writer = foxglove.open_mcap(self._partial, allow_overwrite=True, context=self._context)
-            if self.port is not None:
-                self.server = foxglove.start_server(name="scl stream", host="127.0.0.1", port=self.port,
-                                                    context=self._context)
             self._channels = {
                 "map": GridChannel("/map", context=self._context),
                 "pedestrians": SceneUpdateChannel("/pedestrians", context=self._context),

@@ -201,3 +201,17 @@ def test_a_websocket_client_receives_the_scene_while_a_stream_plays(square_strea
     assert process.returncode == 0, err
     assert {"/map", "/pedestrians", "/live_error"} <= set(topics)
     assert received >= 5
+
+
+def test_a_port_in_use_is_a_one_line_error_and_opens_no_file(tmp_path):
+    from scl_framework.core.errors import UserError
+    from scl_framework.plugins.foxglove_scene import FoxgloveScene
+
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        scene = FoxgloveScene()
+        scene.scl_configure({"mcap": str(tmp_path / "s.mcap"), "foxglove_port": taken.getsockname()[1]})
+        with pytest.raises(UserError, match="--foxglove-port .*: cannot serve on 127.0.0.1"):
+            scene.scl_run_start()
+    assert list(tmp_path.iterdir()) == []
