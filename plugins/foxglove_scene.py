@@ -7,7 +7,8 @@ Options (``scl stream``, contributed through ``scl_add_options``; the Python API
 run goes, renamed when it ends, removed if it fails: never a half file);
 ``--foxglove-port P`` serves it live on 127.0.0.1 only (Foxglove app or web:
 *Open connection*, ``ws://127.0.0.1:P``; subprotocol ``foxglove.sdk.v1``).
-Without either option the plugin does nothing.
+Without either option the plugin does nothing. ``scl stream --boundaries DETECTOR`` (task-free)
+replays no frames to viewers: the options are refused there.
 
 Topics, each message stamped with its frame's stream time:
 
@@ -110,6 +111,8 @@ class FoxgloveScene:
         self.port = int(port) if port is not None else None
         if self.mcap is not None and self.mcap.suffix != ".mcap":
             raise UserError(f"--mcap {self.mcap}: the file name must end in .mcap")
+        if self.active and options.get("boundaries") not in (None, "files"):  # that driver replays no frames
+            raise UserError("--mcap and --foxglove-port work with --boundaries files (and the live learner)")
 
     @hookimpl
     def scl_run_start(self) -> None:

@@ -215,3 +215,12 @@ def test_a_port_in_use_is_a_one_line_error_and_opens_no_file(tmp_path):
         with pytest.raises(UserError, match="--foxglove-port .*: cannot serve on 127.0.0.1"):
             scene.scl_run_start()
     assert list(tmp_path.iterdir()) == []
+
+
+def test_the_task_free_stream_refuses_a_scene():
+    from scl_framework.core.errors import UserError
+    from scl_framework.plugins.foxglove_scene import FoxgloveScene
+
+    with pytest.raises(UserError, match="--boundaries files"):
+        FoxgloveScene().scl_configure({"mcap": "s.mcap", "boundaries": "error-drift"})
+    FoxgloveScene().scl_configure({"boundaries": "error-drift"})  # no scene asked for: nothing to refuse
