@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import json
 import sqlite3
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -42,10 +43,12 @@ def by_key(recording, offset: float = 0.0) -> dict:
             for i, p, v in zip(f.ids, f.positions, f.velocities)}
 
 
-def write(path, folder, fmt: str, msgtype: str = TRACKED, **options):
+def write(path, folder, fmt: str, msgtype: str = TRACKED, tracker_in_odom=None, **options):
+    """The stream as a bag: tracks in ``odom`` (or in ``tracker``, fixed in odom by /tf_static),
+    ``map -> odom`` moving in /tf, the map on /map."""
     recording, occupancy = stream(folder)
     return write_bag(path, recording.frames, fmt, msgtype=msgtype, occupancy=occupancy, odom=odom,
-                     tracker_in_odom=TRACKER_IN_ODOM, time_offset=OFFSET, **options)
+                     tracker_in_odom=tracker_in_odom, time_offset=OFFSET, **options)
 
 
 def read_csv(path) -> dict:
@@ -57,6 +60,14 @@ def read_csv(path) -> dict:
 @pytest.mark.parametrize("fmt", ["ros1", "db3", "mcap"])
 def test_convert_gives_back_positions_and_velocities_in_the_map_frame(square_stream, tmp_path, fmt, capsys):
     bag = write(tmp_path / ("square.bag" if fmt == "ros1" else "square"), square_stream, fmt)
+    rows = read_bag_rows(bag)
+    assert rows.frame == "map" and rows.map_topic == "/map"
+    from rosbags.highlevel import AnyReader
+
+    with AnyReader([Path(bag)]) as reader:  # the tracks really are in odom, which moves in /tf
+        tracks = next(c for c in reader.connections if c.topic == "/tracked_persons")
+        first = reader.deserialize(next(reader.messages(connections=[tracks]))[2], tracks.msgtype)
+        assert first.header.frame_id == "odom"
     assert main(["convert", str(bag), "--out", "out"]) == 0
     assert "in frame map, map from /map" in capsys.readouterr().out
     truth = read_csv(square_stream / "tracks.csv")
@@ -87,7 +98,8 @@ def test_the_fast_tracked_persons_decoder_gives_the_generic_decoders_rows(square
 @pytest.mark.parametrize("msgtype, fmt", [("people_msgs/msg/People", "db3"),
                                           ("pedsim_msgs/msg/TrackedPersons", "ros1")])
 def test_people_and_pedsim_bags_round_trip(square_stream, tmp_path, msgtype, fmt):
-    bag = write(tmp_path / ("run.bag" if fmt == "ros1" else "run"), square_stream, fmt, msgtype=msgtype)
+    bag = write(tmp_path / ("run.bag" if fmt == "ros1" else "run"), square_stream, fmt, msgtype=msgtype,
+                tracker_in_odom=TRACKER_IN_ODOM)  # a chain: tracker -> odom (static) -> map (moving)
     recording, _ = stream(square_stream)
     got, truth = by_key(read_bag(bag)[0], OFFSET), by_key(recording)
     assert set(got) == set(truth)
@@ -96,7 +108,8 @@ def test_people_and_pedsim_bags_round_trip(square_stream, tmp_path, msgtype, fmt
 
 
 def test_a_velocity_free_type_gets_backward_differences_as_a_csv_without_velocities(square_stream, tmp_path):
-    bag = write(tmp_path / "legs.bag", square_stream, "ros1", msgtype="leg_tracker/msg/PersonArray")
+    bag = write(tmp_path / "legs.bag", square_stream, "ros1", msgtype="leg_tracker/msg/PersonArray",
+                tracker_in_odom=TRACKER_IN_ODOM)
     with open(square_stream / "tracks.csv", newline="") as src, open(tmp_path / "plain.csv", "w", newline="") as dst:
         out = csv.writer(dst)
         for row in csv.reader(src):
