@@ -252,3 +252,15 @@ def test_every_shipped_tracker_type_serializes_and_gives_its_rows(ros1):
         assert len(rows) == 1 and rows[0][0] == track, name
         assert np.allclose(rows[0][1:3], (1.5, -2.0)), name
         assert np.allclose(rows[0][4:6], velocity) if velocity else np.isnan(rows[0][4]), name
+
+
+def test_convert_without_a_map_writes_the_tracks_in_the_trackers_frame(tmp_path, capsys):
+    from scl_framework.core.frame import DT, Frame
+
+    frames = [Frame(1.0 + k * DT, [4], [[k * 0.2, 1.0]], [[1.0, 0.0]]) for k in range(20)]
+    bag = write_bag(tmp_path / "nomap.bag", frames, "ros1", frame="base_link")
+    assert main(["convert", str(bag), "--out", "out"]) == 0
+    assert "no map" in capsys.readouterr().out
+    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["tracks.csv"]
+    rows = read_csv(tmp_path / "out" / "tracks.csv")
+    assert len(rows) == 20 and np.allclose(rows[(round(1.0 + 5 * DT, 3), 4)], [1.0, 1.0, 1.0, 0.0])

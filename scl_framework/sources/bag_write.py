@@ -112,7 +112,8 @@ def write_bag(path: str | Path, frames: Iterable[Frame], fmt: str = "mcap", *,
               odom: Callable[[float], Pose2D] | None = None, tracker_in_odom: Pose2D | None = None,
               time_offset: float = 0.0, tf_period: float = 0.1) -> Path:
     """Write ``frames`` to a new bag at ``path`` (``fmt``: ros1 -> a ``.bag`` file; db3 or mcap -> a
-    ROS 2 bag folder). ``odom(t)``: the pose of ``odom`` in ``map`` at stream time t; with it the
+    ROS 2 bag folder). ``frame``: the map's frame, and the tracks' without ``odom``.
+    ``odom(t)``: the pose of ``odom`` in ``frame`` at stream time t; with it the
     tracks are written in ``odom`` (or in ``tracker``, placed at ``tracker_in_odom`` on /tf_static),
     /tf samples it every ``tf_period`` s from before the first to after the last frame. Stamps are
     ``time + time_offset`` seconds. Returns the path."""
@@ -136,7 +137,7 @@ def write_bag(path: str | Path, frames: Iterable[Frame], fmt: str = "mcap", *,
     def ns(t: float) -> int:  # offset apart: Unix seconds in a float resolve only ~0.2 us
         return int(round(t * 1e9)) + int(round(time_offset * 1e9))
 
-    source = "map"
+    source = frame
     if odom is not None:
         source = "tracker" if tracker_in_odom is not None else "odom"
         t0, t1 = frames[0].time - 1.0, frames[-1].time + 1.0
