@@ -332,3 +332,14 @@ RECORDED_CONFIG = _toml(_with(TINY, task_length=None, stride=None, val_size=10, 
                               train={"steps": 3, "batch_size": None}))
 """Recorded streams: an 8-unit LSTM, the task length and stride of the recording's command line."""
 
+
+@pytest.fixture(scope="session")
+def square_stream(tmp_path_factory):
+    """A small known stream from `scl simulate` (square, 3 pedestrians, 40 s): its folder with
+    tracks.csv and map.yaml + map.png, shared by the bag and Foxglove tests (read only)."""
+    from scl_framework.cli.main import main
+
+    folder = tmp_path_factory.mktemp("square-stream") / "square"
+    assert main(["simulate", "--env", "square", "--agents", "3", "--duration", "40", "--seed", "1",
+                 "--out", str(folder)]) == 0
+    return folder

@@ -88,7 +88,8 @@ class OnlineLearner:
                  occupancy: OccupancyMap | None = None, checkpoint: str | Path | None = None,
                  serving_threads: int = 1, training_threads: int = 1, training_nice: int = 19,
                  boundaries: str | BoundaryDetector = "fixed", min_task_length: float = 0.0,
-                 max_task_length: float | None = None, adapt_every: float | None = None) -> None:
+                 max_task_length: float | None = None, adapt_every: float | None = None,
+                 mcap: str | Path | None = None) -> None:
         """``config``: what learns and how (predictor, strategy, task length, training budget, windows,
         seed; default: :class:`RunConfig`'s). ``predictor``: a model to serve and adapt instead of
         building ``config.predictor``. ``plugins``: objects registered after the configured plugins
@@ -101,10 +102,13 @@ class OnlineLearner:
         of stream time between adaptations without consolidation inside a task (``scl_interim_adaptation``,
         as ``scl stream --adapt-every``), so that the serving model follows the environment it is in
         (None or 0: adapt only at boundaries). The checkpoint carries the detector's state as it was
-        at the last task boundary."""
+        at the last task boundary. ``mcap``: write what is served as a Foxglove scene to this file
+        (the ``foxglove`` plugin's ``mcap`` option)."""
         if adapt_every is not None and adapt_every < 0:
             raise ValueError(f"adapt_every must be >= 0 seconds, got {adapt_every}")
         config = config if config is not None else RunConfig()
+        if mcap is not None:
+            plugin_options = {**(plugin_options or {}), "mcap": str(mcap)}
         self.config = config
         self.session = Session(config, plugin_options, plugins, predictor)
         model = self.session.predictor
@@ -200,6 +204,8 @@ class OnlineLearner:
         if self._adapt_every and frame.time - self._last_interim >= self._adapt_every - 1e-9 and self._adapt_so_far():
             self._last_interim = frame.time
         self._serve(cleaned)
+        self.session.hooks.scl_stream_frames(task=TaskInfo(index=self.tasks_learned, name=f"task-{self.tasks_learned}",
+                                                           n_tasks=0, steps=0), frames=(cleaned,), model=self.model)
         self._recent.append((frame.time, dict(zip(cleaned.ids.tolist(), cleaned.positions)), self._predictions))
 
     def _boundary(self, frame: Frame, cleaned: Frame) -> bool:

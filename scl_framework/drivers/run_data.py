@@ -39,6 +39,12 @@ def example_source(config: RunConfig, cache: ExampleCache | None):
     return examples, window
 
 
+def played_frames(task: TaskSpec):
+    """A task's frames, training part then held-out part, read only when iterated (a viewer's)."""
+    yield from task.train_frames()
+    yield from task.val_frames()
+
+
 def validation_sets(config: RunConfig, tasks: Sequence[TaskSpec], labels: Sequence[str], extractors, examples,
                     window: dict) -> tuple[dict[str, TensorDict], dict[str, dict]]:
     """Every task's held-out validation examples and their data statistics, through the drivers'

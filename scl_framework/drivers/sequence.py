@@ -15,7 +15,7 @@ from typing import Any, Mapping, Sequence
 from scl_framework.core.config import RunConfig
 from scl_framework.core.types import EvalResult, TaskInfo
 from scl_framework.drivers.outcome import CurveRecorder, RunOutcome, matrix_result
-from scl_framework.drivers.run_data import example_source, validation_sets
+from scl_framework.drivers.run_data import example_source, played_frames, validation_sets
 from scl_framework.drivers.session import Session, fingerprint
 from scl_framework.learning.plugin_set import PluginSet
 from scl_framework.pipeline.example_cache import ExampleCache
@@ -79,6 +79,7 @@ def run_sequence(config: RunConfig, tasks: Sequence[TaskSpec] | None = None, run
             started, eval_started = time.perf_counter(), trainer.eval_s
             results = trainer.adapt(info, task_data.to(session.device), validation)
             adapt_s.append(time.perf_counter() - started)
+            hooks.scl_stream_frames(task=info, frames=played_frames(task), model=predictor)
             train_s += adapt_s[-1] - (trainer.eval_s - eval_started)  # the adaptation less its evaluations
             after_task.append([results[label_j] for label_j in labels])
             session.checkpoint(index + 1, {

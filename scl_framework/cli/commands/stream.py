@@ -11,8 +11,12 @@ from scl_framework.core.errors import UserError
 
 
 def register(subparsers) -> None:
-    parser = subparsers.add_parser("stream", help="continual learning on recorded tracker CSV files")
-    parser.add_argument("--tracks", required=True, help="comma-separated tracker CSV files (one task each)")
+    parser = subparsers.add_parser("stream", help="continual learning on recorded tracker CSV files or ROS bags")
+    parser.add_argument("--tracks", help="comma-separated tracker CSV files (one task each)")
+    parser.add_argument("--bag", help="comma-separated ROS bags in place of --tracks/--maps (one task each; "
+                        ".bag, ROS 2 bag folder, .db3 or .mcap)")
+    parser.add_argument("--tracks-topic", help="with --bag: the tracker topic (default: the one of a supported type)")
+    parser.add_argument("--map-topic", help="with --bag: the OccupancyGrid topic (default: the one, or /map)")
     parser.add_argument("--maps", help="comma-separated ROS map YAML files: one per tracks file, or one for all")
     parser.add_argument("--columns", help="column mapping time=COL,id=COL,x=COL,y=COL[,vx=COL,vy=COL]")
     parser.add_argument("--time-unit", default="s", choices=["s", "ms"], help="unit of the time column")
@@ -52,10 +56,7 @@ def register(subparsers) -> None:
 def run(args) -> int:
     from scl_framework.core import numerics
     from scl_framework.core.frame import DT
-    from scl_framework.sources.recorded import parse_columns, recorded_tasks
-    from scl_framework.drivers.session import fingerprint
     from scl_framework.drivers.sequence import run_sequence
-    from scl_framework.sources.tasks import task_labels
 
     numerics.prepare(args.device, args.precision)  # before anything computes; one-line errors
     if args.boundaries != "files":
@@ -66,32 +67,75 @@ def run(args) -> int:
              args.max_task_length), ("--adapt-every", args.adapt_every), ("--plot", args.plot)) if value is not None]
     if given:
         raise UserError(f"{given[0]} needs a boundary detector (--boundaries fixed, error-drift, ...), not files")
-    tracks = split_names(args.tracks) or []
-    tasks, ingest = recorded_tasks(tracks, split_names(args.maps), parse_columns(args.columns), args.time_unit,
-                                   args.task_length, args.val_fraction, args.val_stride)
-    labels = task_labels(tasks)
+    tasks, ingest = recorded_stream(args, args.task_length)
     spans = [sum(1 for _ in task.train_frames()) * DT / (1 - args.val_fraction) for task in tasks]
+    config = stream_config(args, tasks, args.task_length or round(sum(spans) / len(spans), 3),
+                           "task {}", "a longer --task-length or --val-fraction")
+    checkpoint = checkpoint_path(args, config)
+    outcome = run_sequence(config, tasks, checkpoint=checkpoint, resume=args.resume,
+                           plugins=command_plugins(args))
+    result = with_ingest(outcome.result, ingest)
+    write_json(args.json_out, result)
+    extra = [line for line in (compute_line(result), f"checkpoint {checkpoint}") if line]
+    print_run_summary(result, outcome.report, "\n".join(extra))
+    return 0
+
+
+def recorded_stream(args, task_length: float | None):
+    """(tasks, ingestion counts) of ``--tracks`` CSV files or ``--bag`` bags (exactly one of them)."""
+    from scl_framework.sources.recorded import parse_columns, recorded_tasks
+
+    if bool(args.bag) == bool(args.tracks):
+        raise UserError("give --tracks (CSV files) or --bag (ROS bags), one of them")
+    if args.bag:
+        given = [f for f, v in (("--maps", args.maps), ("--columns", args.columns)) if v]
+        if given or args.time_unit != "s":
+            raise UserError(f"{(given or ['--time-unit'])[0]} is for --tracks; a bag carries its map and stamps")
+        from scl_framework.sources.bag import bag_tasks
+
+        return bag_tasks(split_names(args.bag), args.tracks_topic, args.map_topic, task_length, args.val_fraction,
+                         args.val_stride)
+    if args.tracks_topic or args.map_topic:
+        raise UserError("--tracks-topic and --map-topic are for --bag")
+    return recorded_tasks(split_names(args.tracks), split_names(args.maps), parse_columns(args.columns),
+                          args.time_unit, task_length, args.val_fraction, args.val_stride)
+
+
+def checkpoint_path(args, config, *extra) -> Path:
+    """The run's checkpoint file, named by what the run is (configuration, input files and how they
+    are read, and ``extra``), so that ``--resume`` finds the right one."""
+    from scl_framework.drivers.session import fingerprint
+
+    files = split_names(args.bag if args.bag else args.tracks) or []
+    identity = [[str(Path(t).resolve()) for t in files], args.maps, args.columns, args.time_unit, args.val_fraction,
+                args.val_stride] + ([args.tracks_topic, args.map_topic] if args.bag else []) + list(extra)
+    return Path(args.checkpoint_dir) / f"stream-{fingerprint(config.flat(), identity)}.pt"
+
+
+def stream_config(args, tasks, task_length: float, name: str, longer: str) -> RunConfig:
+    """The run's configuration for ``tasks`` (the file and the flags), with a one-line error for a task
+    whose held-out part is shorter than one example (``name``: how the error names it; ``longer``:
+    what to change)."""
+    from scl_framework.core.frame import DT
+    from scl_framework.sources.tasks import task_labels
+
+    labels = task_labels(tasks)
     config = RunConfig.resolve(
         args.config, predictor=args.predictor, strategy=args.strategy, tasks=labels, seed=args.seed,
         budget=args.budget, device=args.device, precision=args.precision,
-        train={"eval_every": args.eval_every, "eval_sets": args.eval_sets},
-        task_length=args.task_length or round(sum(spans) / len(spans), 3),
+        train={"eval_every": args.eval_every, "eval_sets": args.eval_sets}, task_length=task_length,
     )
     window_s = (config.t_tbptt + config.t_pred) * DT
     for label, task in zip(labels, tasks):
         held_out = sum(1 for _ in task.val_frames()) * DT
         if held_out < window_s:
-            raise UserError(f"task {label}: its validation part is {held_out:.1f} s, shorter than one "
-                            f"{window_s:.0f} s example; use a longer --task-length or --val-fraction")
-    # the checkpoint file is named by what the run is, so --resume finds the right one
-    identity = [[str(Path(t).resolve()) for t in tracks], args.maps, args.columns, args.time_unit, args.val_fraction,
-                args.val_stride]
-    checkpoint = Path(args.checkpoint_dir) / f"stream-{fingerprint(config.flat(), identity)}.pt"
-    outcome = run_sequence(config, tasks, checkpoint=checkpoint, resume=args.resume,
-                           plugins=command_plugins(args))
-    result = outcome.result
+            raise UserError(f"{name.format(label)}: its validation part is {held_out:.1f} s, shorter than one "
+                            f"{window_s:.0f} s example; use {longer}")
+    return config
+
+
+def with_ingest(result: dict, ingest: dict) -> dict:
+    """``result`` with the input files' ingestion counts in its ``data_stats`` (``<file>/ingest``)."""
     result["data_stats"] = {**result.get("data_stats", {}), **{f"{k}/ingest": v for k, v in ingest.items()}}
-    write_json(args.json_out, result)
-    extra = [line for line in (compute_line(result), f"checkpoint {checkpoint}") if line]
-    print_run_summary(result, outcome.report, "\n".join(extra))
-    return 0
+    return result
+
