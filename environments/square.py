@@ -1,10 +1,13 @@
-"""``square``: a ring corridor about 4 m wide around a square block; half the crowd walks each way round.
+"""``square``: the paper's square: pedestrians walk round a 16 m square, waypoint to waypoint, both ways.
 
-As in the paper: a block 11.7 m across inside an outer wall 20 m across, three
-pedestrians clockwise and three anticlockwise by default, lap after lap, at
-preferred speeds of 1.3-1.8 m/s, moved by the social force model. Each
-pedestrian keeps its own lane (a distance from the block) and walks along the
-block's tangent, rounding the corners.
+As in the paper's data: six pedestrians by default, three clockwise and three
+anticlockwise, walk from corner to corner of a 16 m x 16 m square in open
+space, lap after lap, moved by the social force model with cooperative evasion
+(two approaching pedestrians both veer to their right). A pedestrian heads
+straight for its next corner and switches to the one after when it comes
+within ``SWITCH`` of it, so the edges are straight and the corners are cut on
+a diagonal. Preferred speeds are stratified over their range, so that even a
+small crowd has the intended mean speed.
 """
 from __future__ import annotations
 
@@ -15,72 +18,78 @@ import numpy as np
 
 from scl_framework.core.frame import DT
 from scl_framework.sources.simulation.base import SimulatedEnvironment
-from scl_framework.sources.simulation.geometry import clearance, exposed_edges, rasterise, rectangle
+from scl_framework.sources.simulation.geometry import rasterise
 from scl_framework.sources.simulation.placement import place
-from scl_framework.sources.simulation.social_force import SocialForce
+from scl_framework.sources.simulation.social_force import SocialForce, SocialForceParameters
 
-BLOCK = 5.85  # half-width of the central block (11.7 m across)
-OUTER = 10.0  # half-width inside the outer wall (20 m across)
-WALL = 0.5  # wall thickness
+HALF = 8.0  # m: the corners are at (+-HALF, +-HALF)
+CORNERS = np.array([(HALF, -HALF), (HALF, HALF), (-HALF, HALF), (-HALF, -HALF)])  # anticlockwise order
+EXTENT = (-HALF - 3.0, HALF + 3.0, -HALF - 3.0, HALF + 3.0)
 RADIUS = 0.25  # body radius
-LANE_GAIN = 0.6  # 1/m: how strongly a pedestrian steers back to its lane
-
-
-@cache
-def geometry() -> tuple[list[np.ndarray], np.ndarray]:
-    """The solid polygons (block and four outer walls) and their edges."""
-    o, w = OUTER, OUTER + WALL
-    polygons = [rectangle(-BLOCK, -BLOCK, BLOCK, BLOCK),
-                rectangle(-w, -w, w, -o), rectangle(-w, o, w, w),
-                rectangle(-w, -o, -o, o), rectangle(o, -o, w, o)]
-    return polygons, exposed_edges(polygons, (-OUTER - WALL, OUTER + WALL, -OUTER - WALL, OUTER + WALL))
+SPEEDS = (1.2, 1.9)  # preferred speeds (m/s), stratified
+SWITCH = 1.0  # m: a corner this close counts as reached
+LANE = 1.0  # m: anticlockwise walkers aim this far outside the corners, clockwise ones this far inside (both keep right)
+LANE_JITTER = 0.3  # m: each pedestrian's own offset on top, uniform +-
+WOBBLE = 0.04  # rad: the std of the slow sway of a pedestrian's heading
+WOBBLE_TIME = 2.0  # s: its correlation time
+START_BAND = 1.0  # m: pedestrians start within this distance of the square's edges
+PARAMETERS = SocialForceParameters(relaxation_time=0.6, cooperation=1.0)
 
 
 @cache
 def occupancy():
-    w = OUTER + WALL
-    return rasterise(geometry()[0], (-w, w, -w, w))
+    return rasterise([], EXTENT)
 
+
+def stratified(rng: np.random.Generator, low: float, high: float, n: int) -> np.ndarray:
+    """``n`` values, one uniform in each of ``n`` equal slices of [low, high], in random order."""
+    return rng.permutation(low + (high - low) * (np.arange(n) + rng.uniform(0.0, 1.0, n)) / n)
 
 
 class Square(SimulatedEnvironment):
-    """The square ring corridor (social force)."""
+    """The paper's square walked corner to corner both ways (social force, cooperative)."""
 
     name = "square"
     default_agents = 6
 
     def __init__(self, agents: int | None = None, seed: int = 0, **options: float):
         super().__init__(agents, seed, **options)
-        self.polygons = geometry()[0]
+        self.polygons = []
         self.occupancy = occupancy()
 
-    @staticmethod
-    def desired_directions(pos: np.ndarray, turn: np.ndarray, lane: np.ndarray) -> np.ndarray:
-        """Unit directions: along the block's tangent (``turn`` +1 anticlockwise, -1 clockwise), back to ``lane``."""
-        outward = pos - np.minimum(np.maximum(pos, -BLOCK), BLOCK)
-        distance = np.sqrt((outward**2).sum(axis=1, keepdims=True))
-        outward /= distance + 1e-9
-        tangent = turn[:, None] * outward[:, ::-1] * (-1.0, 1.0)
-        direction = tangent + np.minimum(np.maximum(LANE_GAIN * (lane[:, None] - distance), -1.0), 1.0) * outward
-        return direction / np.sqrt((direction**2).sum(axis=1, keepdims=True))
-
     def _simulate(self, steps: int, rng: np.random.Generator) -> Iterator[tuple[np.ndarray, np.ndarray, np.ndarray]]:
-        polygons, segments = geometry()
         n = self.agents
 
         def sample(k: int) -> np.ndarray:
-            points = rng.uniform(-OUTER, OUTER, (k, 2))
-            return points[clearance(points, polygons) > RADIUS + 0.1]
+            side = rng.integers(0, 4, k)
+            start, end = CORNERS[side], CORNERS[(side + 1) % 4]
+            along = rng.uniform(0.0, 1.0, (k, 1))
+            normal = (end - start)[:, ::-1] * (1.0, -1.0) / (2 * HALF)  # outward
+            return start + along * (end - start) + rng.uniform(-START_BAND, START_BAND, (k, 1)) * normal
 
-        pos = place(n, sample, 2 * RADIUS + 0.2, "the square corridor")
-        turn = np.where(np.arange(n) % 2 == 0, -1.0, 1.0)  # alternate clockwise / anticlockwise
-        lane = rng.uniform(0.7, OUTER - BLOCK - 0.7, n)
-        speed = rng.uniform(1.3, 1.8, n)
+        pos = place(n, sample, 2 * RADIUS + 0.2, "the square")
+        turn = np.where(np.arange(n) % 2 == 0, -1, 1)  # alternate clockwise / anticlockwise
+        # the next corner: the first one past the pedestrian's bearing, in its direction of travel
+        bearing = np.arctan2(pos[:, 1], pos[:, 0])
+        corner_bearing = np.arctan2(CORNERS[:, 1], CORNERS[:, 0])
+        ahead = np.mod(turn[:, None] * (corner_bearing[None] - bearing[:, None]), 2 * np.pi)
+        target = np.argmin(ahead, axis=1)
+        speed = stratified(rng, *SPEEDS, n)
         radius = np.full(n, RADIUS)
         ids = np.arange(n)
-        engine = SocialForce(segments)
-        vel = speed[:, None] * self.desired_directions(pos, turn, lane)
+        engine = SocialForce(np.zeros((0, 2, 2)), PARAMETERS)
+        scale = (HALF + turn * LANE + rng.uniform(-LANE_JITTER, LANE_JITTER, n)) / HALF  # own corners
+        sway = rng.normal(0.0, WOBBLE, n)
+        decay = np.exp(-DT / WOBBLE_TIME)
+
+        def desired(pos: np.ndarray) -> np.ndarray:
+            offset = (CORNERS[target] * scale[:, None] - pos).view(np.complex128)[:, 0] * np.exp(1j * sway)
+            return (speed * offset / (np.abs(offset) + 1e-9)).view(np.float64).reshape(-1, 2)
+
+        vel = desired(pos)
         for _ in range(steps):
             yield ids, pos, vel
-            desired = speed[:, None] * self.desired_directions(pos, turn, lane)
-            pos, vel = engine.step(pos, vel, desired, radius, DT)
+            pos, vel = engine.step(pos, vel, desired(pos), radius, DT)
+            reached = np.hypot(*(CORNERS[target] * scale[:, None] - pos).T) < SWITCH
+            target = np.where(reached, (target + turn) % 4, target)
+            sway = sway * decay + rng.normal(0.0, WOBBLE * np.sqrt(1.0 - decay**2), n)

@@ -19,7 +19,7 @@ from scl_framework.core.errors import UserError
 from scl_framework.core.frame import DT
 from scl_framework.sources.simulation.geometry import clearance
 
-ENVIRONMENTS = ("square", "obstacle", "hall")
+ENVIRONMENTS = ("square", "obstacle", "hall", "square-ring", "obstacle-walled", "hall-lanes")
 AGENTS = (6, 10, 20)
 DURATION = 200.0
 BODY = 0.25
@@ -109,9 +109,10 @@ def test_same_seed_same_stream_other_seed_other_stream(env):
     assert not np.array_equal(a[0].positions, c[0].positions)
 
 
+@pytest.mark.parametrize("env", ["square", "square-ring"])
 @pytest.mark.parametrize("n", AGENTS)
-def test_square_pedestrians_lap_both_ways(streams, n):
-    _, frames = streams["square", n]
+def test_square_pedestrians_lap_both_ways(streams, env, n):
+    _, frames = streams[env, n]
     positions = np.stack([f.positions for f in frames])  # fixed population
     angle = np.unwrap(np.arctan2(positions[..., 1], positions[..., 0]), axis=0)
     laps = (angle[-1] - angle[0]) / (2 * np.pi)
@@ -120,9 +121,9 @@ def test_square_pedestrians_lap_both_ways(streams, n):
 
 
 @pytest.mark.parametrize("n", AGENTS)
-def test_hall_flows_both_ways_with_arrivals_and_departures(streams, n):
-    _, frames = streams["hall", n]
-    from scl_framework.environments.hall import LENGTH
+def test_hall_lanes_flow_both_ways_with_arrivals_and_departures(streams, n):
+    _, frames = streams["hall-lanes", n]
+    from scl_framework.environments.hall_lanes import LENGTH
 
     paths = tracks(frames)
     counts = np.array([len(f) for f in frames])
@@ -136,10 +137,11 @@ def test_hall_flows_both_ways_with_arrivals_and_departures(streams, n):
     assert any(p[-1][0] > p[0][0] for p in crossed) and any(p[-1][0] < p[0][0] for p in crossed)
 
 
+@pytest.mark.parametrize("env", ["obstacle", "obstacle-walled"])
 @pytest.mark.parametrize("n", AGENTS)
-def test_obstacle_pedestrians_cross_the_pillar_field(streams, n):
-    _, frames = streams["obstacle", n]
-    from scl_framework.environments.obstacle import GOAL, WIDTH
+def test_obstacle_pedestrians_cross_the_pillar_field(streams, env, n):
+    _, frames = streams[env, n]
+    from scl_framework.environments.obstacle_walled import GOAL, WIDTH
 
     for track_id, path in tracks(frames).items():
         assert path[:, 0].min() <= GOAL + 0.5 and path[:, 0].max() >= WIDTH - GOAL - 0.5, track_id
@@ -168,3 +170,41 @@ def test_too_many_pedestrians_is_a_clear_error_not_a_hang(env):
 def test_unknown_option_is_a_user_error():
     with pytest.raises(UserError, match="unknown option.*known: position_noise"):
         registry.get("environments", "square")(position_nois=0.1)
+
+
+@pytest.mark.parametrize("n", AGENTS)
+def test_hall_spawns_pairs_that_walk_towards_each_other_and_leave_early(streams, n):
+    _, frames = streams["hall", n]
+    from scl_framework.environments.hall import AXIS, LEAVE, SPAWN_X
+
+    paths = tracks(frames)
+    newcomers = set(paths) - set(frames[0].ids.tolist())
+    assert len(newcomers) >= 2 * int(190 // (5.0 * 5 / n))  # one every interval at each end, nearly always
+    births = {}
+    for frame in frames[1:]:
+        for i in set(frame.ids.tolist()) & newcomers - set(births):
+            births[i] = frame.time
+    starts = {i: paths[i][0] for i in newcomers}
+    assert all(min(abs(p[0] - x) for x in SPAWN_X) < 1e-6 and abs(p[1] - AXIS) <= 0.6 for p in starts.values())
+    for i in newcomers - set(frames[-1].ids.tolist()):  # gone: walked most of the way to the other spawn point
+        start, end = starts[i][0], paths[i][-1][0]
+        other = SPAWN_X[1] if start == SPAWN_X[0] else SPAWN_X[0]
+        assert abs(other - end) <= LEAVE + 0.5 and abs(end - start) >= abs(other - start) - LEAVE - 0.5
+    everybody = np.concatenate(list(paths.values()))
+    if n <= 6:  # the default crowd; denser ones spread wider
+        assert np.percentile(np.abs(everybody[:, 1] - AXIS), 90) < 1.5  # a band about 2.5 m wide
+
+
+def test_paper_obstacle_has_eight_pillars_in_rows_of_3_2_3_and_no_walls():
+    from scl_framework.environments.obstacle import Obstacle
+
+    environment = Obstacle()
+    assert len(environment.polygons) == 8
+    centres = np.array([p.mean(axis=0) for p in environment.polygons])
+    assert sorted(np.unique(centres[:, 0], return_counts=True)[1].tolist()) == [2, 3, 3]
+    across = [p[:, 0].max() - p[:, 0].min() for p in environment.polygons]
+    assert np.allclose(across, 2.0)
+    occupancy = environment.occupancy
+    x_min, x_max, y_min, y_max = occupancy.extent
+    border = np.array([[x, y] for x in np.linspace(x_min + 0.05, x_max - 0.05, 50) for y in (y_min + 0.05, y_max - 0.05)])
+    assert not occupancy.is_occupied(border).any()  # open space all round: no walls

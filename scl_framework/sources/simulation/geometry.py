@@ -25,7 +25,9 @@ def regular_polygon(center: tuple[float, float], across: float, sides: int = 8) 
 
 
 def edges(polygons: list[np.ndarray]) -> np.ndarray:
-    """All polygon edges as segments, shape [m, 2 (start, end), 2 (x, y)]."""
+    """All polygon edges as segments, shape [m, 2 (start, end), 2 (x, y)] (m = 0 for open space)."""
+    if not polygons:
+        return np.zeros((0, 2, 2))
     return np.concatenate([np.stack([p, np.roll(p, -1, axis=0)], axis=1) for p in polygons])
 
 
@@ -52,8 +54,10 @@ def inside(points: np.ndarray, polygons: list[np.ndarray]) -> np.ndarray:
 
 
 def clearance(points: np.ndarray, polygons: list[np.ndarray]) -> np.ndarray:
-    """Signed distance of each point to the nearest polygon: negative inside an obstacle."""
+    """Signed distance of each point to the nearest polygon: negative inside an obstacle, inf without any."""
     points = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+    if not polygons:
+        return np.full(len(points), np.inf)
     distance = np.linalg.norm(offsets_to_segments(points, edges(polygons)), axis=-1).min(axis=1)
     return np.where(inside(points, polygons), -distance, distance)
 
