@@ -30,6 +30,7 @@ def test_tiny_reproduction_writes_every_output(tiny):
     for name in OUTPUTS:
         assert (out / name).is_file() and (out / name).stat().st_size > 0, name
     assert json.loads((out / "reproduction.json").read_text())["rows"] == json.loads(json.dumps(data["rows"]))
+    assert data["environments"]["synthetic"]["class"] == "scl_framework.environments.synthetic:SyntheticCrossing"
 
 
 @pytest.mark.slow

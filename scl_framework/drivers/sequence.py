@@ -85,6 +85,13 @@ def matrix_result(config: RunConfig, labels: Sequence[str], rows: Sequence[Seque
     }
 
 
+def environments_record(labels: Sequence[str], tasks: Sequence[TaskSpec]) -> dict[str, Any]:
+    """The run result's ``environments``: per task label, where its frames came from (the
+    registered environment, its class and options, or the recorded files; None if the source
+    does not say)."""
+    return {label: task.environment for label, task in zip(labels, tasks)}
+
+
 def example_source(config: RunConfig, cache: ExampleCache | None):
     """``(examples, window)``: ``examples(task, split, index, make)`` returns ``make()``'s examples
     through ``cache`` (keyed by task, split, predictor and window; uncached tasks and no cache: made
@@ -147,7 +154,8 @@ def _run_sequence(config: RunConfig, tasks: Sequence[TaskSpec] | None, run_name:
     session = Session(config, plugin_options, [*extra_plugins, recorder])
     predictor, hooks, trainer = session.predictor, session.hooks, session.trainer
 
-    stamp = fingerprint(config.flat(), labels)
+    environments = [task.environment for task in tasks]
+    stamp = fingerprint(config.flat(), [labels, environments] if any(environments) else labels)
     saved = session.read_checkpoint(checkpoint, "sequence", stamp) if checkpoint is not None and resume else None
     session.run.start(config.flat(), run_name or session.default_run_name(), session.run_tags(tags), parent,
                       resumed=saved["run_info"] if saved else None)
@@ -199,6 +207,7 @@ def _run_sequence(config: RunConfig, tasks: Sequence[TaskSpec] | None, run_name:
 
         result: dict[str, Any] = {
             **matrix_result(config, labels, after_task, before, n_train, sizes),
+            "environments": environments_record(labels, tasks),
             "timing": {"adapt_s": adapt_s, "task_s": config.task_length, "eval_s": trainer.eval_s,
                        "train_s": train_s},
             "data_stats": data_stats,

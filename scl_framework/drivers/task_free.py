@@ -46,8 +46,8 @@ from scl_framework.core.errors import UserError
 from scl_framework.core.frame import DT
 from scl_framework.core.map_change import map_change
 from scl_framework.core.types import EvalResult, TaskInfo
-from scl_framework.drivers.sequence import (RunOutcome, _CurveRecorder, example_source, matrix_result,
-                                            validation_sets)
+from scl_framework.drivers.sequence import (RunOutcome, _CurveRecorder, environments_record, example_source,
+                                            matrix_result, validation_sets)
 from scl_framework.drivers.session import Session
 from scl_framework.learning.boundary import BoundaryDetector, Observation
 from scl_framework.learning.boundary_scores import boundary_scores
@@ -212,6 +212,7 @@ def _run(config: RunConfig, segments: Sequence[TaskSpec], detector: BoundaryDete
         stream_s = round(stream.n_windows * DT, 6)
         result: dict[str, Any] = {
             **matrix_result(config, labels, rows, before, stream.n_train, sizes),
+            "environments": environments_record(labels, segments),
             "boundaries": boundaries,
             "true_boundaries": true_boundaries,
             "boundary_detector": detector_name,

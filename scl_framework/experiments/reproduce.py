@@ -38,7 +38,7 @@ from scl_framework.experiments.store import CellStore
 from scl_framework.experiments.study import Study, check_orders
 from scl_framework.drivers.session import plugin_hooks
 from scl_framework.learning.factories import build_plugins, strategy_parts
-from scl_framework.sources.environment import build_environment
+from scl_framework.sources.environment import build_environment, describe_environment
 
 OUTPUTS = ("table.md", "story.md", "table.tex", "paper_comparison.md", "significance.md", "square_curve.png", "trajectories.png",
            "reproduction.json")
@@ -208,7 +208,8 @@ def _write_outputs(job: Reproduction, out: Path, results: list, extra: dict[str,
               file=sys.stderr)
     rows = summary.rows(results, agents, job.predictor)
     tests = summary.significance(results)
-    data = {"rows": rows, "significance": tests, "profile": job.profile, "seeds": job.seeds, **extra,
+    data = {"rows": rows, "significance": tests, "profile": job.profile, "seeds": job.seeds,
+            "environments": environments_used(job), **extra,
             "cells_wall_s_sum": sum(c.wall_s for c in results),
             "cells": [{"cell": c.cell.name, "wall_s": c.wall_s, "adapt_s": c.result["timing"]["adapt_s"],
                        "n_train": c.result["n_train"], "n_val": c.result["n_val"]} for c in results]}
@@ -242,6 +243,26 @@ def _report(job: Reproduction, out: Path, results: list, total: int, started: fl
                                               "cells_finished": len(results), "cells_total": total}, note)
 
 
+def environments_used(job: Reproduction) -> dict[str, Any]:
+    """The reproduction's ``environments``: per task name of the orders, the registered environment
+    with its class and options (:func:`describe_environment`), or a study's recorded files."""
+    used: dict[str, Any] = {}
+    for name in dict.fromkeys(env for order in job.orders for env in order):
+        if job.study is None:
+            used[name] = describe_environment(name, **({"agents": job.agents} if job.agents is not None else {}))
+            continue
+        entry = job.study.environments[name]
+        if entry.recorded:
+            used[name] = {"tracks": list(entry.tracks), "map": entry.map, "validation": list(entry.validation),
+                          "digest": entry.digest}
+        else:
+            options = dict(entry.options)
+            if job.agents is not None:
+                options.setdefault("agents", job.agents)
+            used[name] = describe_environment(entry.env, **options)
+    return used
+
+
 def fingerprint(job: Reproduction, run_options: dict[str, Any]) -> dict[str, Any]:
     """What a finished cell's result depends on beyond its (order, method, seed, agents)."""
     from scl_framework import __version__
@@ -252,7 +273,7 @@ def fingerprint(job: Reproduction, run_options: dict[str, Any]) -> dict[str, Any
     if job.study is not None:
         extra["study"] = job.study.fingerprint()
     return {"profile": job.profile, "predictor": job.predictor, "threads": job.threads,
-            "run_options": run_options, "version": __version__, **extra}
+            "run_options": run_options, "version": __version__, "environments": environments_used(job), **extra}
 
 
 def _start_study(hooks, job: Reproduction, store: CellStore, run_options: dict[str, Any], workers: int

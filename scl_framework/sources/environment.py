@@ -32,3 +32,15 @@ class Environment(Protocol):
 def build_environment(name: str, **options: Any) -> Environment:
     """The registered environment ``name`` built with ``options`` (e.g. ``agents``, ``seed``)."""
     return registry.create("environments", name, options)
+
+
+def describe_environment(name: str, **options: Any) -> dict[str, Any]:
+    """What a simulation of ``name`` with ``options`` is: ``{"env", "class", "agents", "options"}``.
+
+    The class (``module:qualname``) tells apart two environments that carried the same name in
+    different versions (``square`` before and after it became the paper's square); ``agents`` is
+    the crowd actually simulated (the environment's default where ``options`` give none)."""
+    factory = registry.get("environments", name)
+    environment = build_environment(name, seed=0, **options)
+    return {"env": name, "class": f"{factory.__module__}:{factory.__qualname__}",
+            "agents": getattr(environment, "agents", None), "options": dict(sorted(options.items()))}

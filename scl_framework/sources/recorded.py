@@ -279,7 +279,8 @@ def recorded_tasks(tracks: Sequence[str | Path], maps: Sequence[str | Path] | No
         raise UserError(f"validation fraction must be in (0, 1), got {val_fraction}")
     tasks, stats = [], {}
     for index, path in enumerate(map(Path, tracks)):
-        occupancy = load_ros_map(maps[index if len(maps) > 1 else 0]) if maps else None
+        map_path = maps[index if len(maps) > 1 else 0] if maps else None
+        occupancy = load_ros_map(map_path) if map_path else None
         recording = read_tracks(path, columns, time_unit, occupancy)
         if not recording.frames:
             raise DataError(f"{path}: no usable rows")
@@ -297,6 +298,8 @@ def recorded_tasks(tracks: Sequence[str | Path], maps: Sequence[str | Path] | No
                 train_frames=lambda r=recording, a=start, b=cut: r.between(a, b),
                 val_frames=lambda r=recording, a=cut, b=stop: r.between(a, b),
                 val_stride=stride,
+                environment={"tracks": [str(path.resolve())], "map": str(Path(map_path).resolve()) if map_path else None,
+                             **({"span_s": [round(start, 6), round(stop, 6)]} if count > 1 else {})},
             ))
     return tasks, stats
 
@@ -358,4 +361,8 @@ def recording_task(name: str, tracks: Sequence[str | Path], map_path: str | Path
             return back_to_back([r.frames for r in read(validation)])
         return back_to_back([r.between(cut(r), r.end + DT) for r in read(tracks)])
 
-    return TaskSpec(name=name, train_frames=train, val_frames=held_out, key=key, val_stride=stride)
+    environment = {"tracks": [str(Path(p).resolve()) for p in tracks],
+                   "map": str(Path(map_path).resolve()) if map_path else None,
+                   **({"validation": [str(Path(p).resolve()) for p in validation]} if validation else {})}
+    return TaskSpec(name=name, train_frames=train, val_frames=held_out, key=key, val_stride=stride,
+                    environment=environment)

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 from typing import Any, Callable, Iterable, Sequence
 
 from scl_framework.core.frame import Frame
-from scl_framework.sources.environment import build_environment
+from scl_framework.sources.environment import build_environment, describe_environment
 
 
 @dataclass(frozen=True)
@@ -30,6 +30,10 @@ class TaskSpec:
     """Steps between validation window starts, every window kept (recorded data: a finite held-out
     segment, where every window counts); None: non-overlapping windows drawn down to
     ``RunConfig.val_size`` (simulated data: another simulation is always at hand)."""
+    environment: dict[str, Any] | None = None
+    """Where the frames come from, for the run result's ``environments``: a simulated task's
+    registered environment, the class behind the name and its options
+    (:func:`~scl_framework.sources.environment.describe_environment`), a recorded one's files."""
 
 
 def stream_seed(*parts: Any) -> int:
@@ -45,7 +49,7 @@ def simulated_tasks(names: Sequence[str], seed: int, duration: float, agents: in
     for index, name in enumerate(names):
         occurrence = list(names[:index]).count(name)
         kwargs = dict(env_options, agents=agents) if agents is not None else dict(env_options)
-        build_environment(name, seed=0, **kwargs)  # fail early on an unknown name or bad option
+        described = describe_environment(name, **kwargs)  # fails early on an unknown name or bad option
 
         def frames(split: str, length: float, name=name, occurrence=occurrence, kwargs=kwargs):
             env = build_environment(name, seed=stream_seed(name, seed, occurrence, split), **kwargs)
@@ -55,7 +59,9 @@ def simulated_tasks(names: Sequence[str], seed: int, duration: float, agents: in
             name=name,
             train_frames=lambda f=frames: f("train", duration),
             val_frames=lambda f=frames: f("val", val_duration),
-            key=f"{name}|{sorted(kwargs.items())}|seed={seed}|occurrence={occurrence}|T={duration}|Tv={val_duration}",
+            key=f"{name}|{described['class']}|{sorted(kwargs.items())}|seed={seed}|occurrence={occurrence}"
+                f"|T={duration}|Tv={val_duration}",
+            environment=described,
         ))
     return tasks
 
