@@ -14,7 +14,7 @@ from functools import cache
 
 import numpy as np
 
-from scl_framework.environments.obstacle_walled import GOAL, GOAL_Y, HEIGHT, ORCA_RADIUS, WIDTH, ObstacleWalled
+from scl_framework.environments.obstacle_walled import GOAL, HEIGHT, ORCA_RADIUS, WIDTH, ObstacleWalled
 from scl_framework.sources.simulation.geometry import rasterise, regular_polygon
 from scl_framework.sources.simulation.navigation import NavigationField
 
@@ -24,6 +24,9 @@ PILLARS = (  # (x, y) of the rows of 3, 2 and 3
     (12.0, 5.25), (12.0, 9.75),
     (16.0, 3.0), (16.0, 7.5), (16.0, 12.0),
 )
+GOAL_Y = (4.5, 6.0, 7.5, 9.0, 10.5)  # goal spots on each side, level with the field's gaps: routes lead through it
+START_Y = (3.0, 12.0)  # pedestrians start across the field's height, not beside it
+COMFORT = 0.5  # routes pay less extra near pillars than obstacle-walled's (2.0): the gaps, not the way round, are the short way
 MARGIN = 5.0  # m of open space the map shows round the walking area
 EXTENT = (-MARGIN, WIDTH + MARGIN, -MARGIN, HEIGHT + MARGIN)
 
@@ -44,13 +47,15 @@ def routes() -> NavigationField:
     """Routes to every goal spot: goals 0..K-1 on the left side, K..2K-1 on the right."""
     spots = [np.array((x, y)) for x in (GOAL / 2, WIDTH - GOAL / 2) for y in GOAL_Y]
     goals = [lambda p, s=s: np.hypot(*(p - s).T) < 1.0 for s in spots]
-    return NavigationField(occupancy(), goals, ORCA_RADIUS + 0.2)
+    return NavigationField(occupancy(), goals, ORCA_RADIUS + 0.2, comfort=COMFORT)
 
 
 class Obstacle(ObstacleWalled):
     """The paper's pillar field in open space, crossed both ways (ORCA with shortest-route guidance)."""
 
     name = "obstacle"
+    start_y = START_Y
+    goal_spots = len(GOAL_Y)
 
     def __init__(self, agents: int | None = None, seed: int = 0, **options: float):
         super().__init__(agents, seed, **options)

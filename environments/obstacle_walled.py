@@ -70,6 +70,8 @@ class ObstacleWalled(SimulatedEnvironment):
 
     name = "obstacle-walled"
     default_agents = 6
+    start_y = (0.0, HEIGHT)  # where across the field pedestrians start
+    goal_spots = len(GOAL_Y)  # per side (the routes' goals)
 
     def __init__(self, agents: int | None = None, seed: int = 0, **options: float):
         super().__init__(agents, seed, **options)
@@ -85,7 +87,7 @@ class ObstacleWalled(SimulatedEnvironment):
         rightward = np.arange(n) % 2 == 0
 
         def sample(k: int) -> np.ndarray:
-            points = rng.uniform((0.0, 0.0), (START, HEIGHT), (k, 2))
+            points = rng.uniform((0.0, self.start_y[0]), (START, self.start_y[1]), (k, 2))
             return points[clearance(points, self.polygons) > ORCA_RADIUS + 0.1]
 
         # left starters and right starters are placed apart from each other, so together they cannot overlap
@@ -96,7 +98,7 @@ class ObstacleWalled(SimulatedEnvironment):
             pos[~rightward] = np.stack([WIDTH - mirrored[:, 0], mirrored[:, 1]], axis=1)
         speed = rng.uniform(*SPEEDS, n)
         field = self.routes()
-        goals = len(GOAL_Y)
+        goals = self.goal_spots
         goal = rng.integers(0, goals, n) + np.where(rightward, goals, 0)
         crowd = OrcaCrowd(self.polygons, ORCA_RADIUS, float(SPEEDS[1]), DT / SUBSTEPS, time_horizon=2.0)
         crowd.add(pos, speed * 1.2)
