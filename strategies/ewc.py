@@ -28,6 +28,12 @@ Modes:
   the number of tasks;
 - ``"online"`` (Schwarz et al. 2018): one running importance
   F <- decay * F + F_k and the latest weights as the only anchor; constant memory.
+
+The per-task penalty's kept pairs are folded into one quadratic once per task,
+sum_l F_l (theta - theta_l*)^2 = F (theta - theta_bar)^2 + C with F = sum_l F_l and
+theta_bar = sum_l F_l theta_l* / F, so a step costs the same after any number of tasks; the
+penalty itself is a :class:`~scl_framework.learning.quadratic_penalty.QuadraticPenalty` (fused,
+allocation-free passes over the parameters).
 """
 from __future__ import annotations
 
@@ -38,7 +44,8 @@ from tensordict import TensorDictBase
 
 from scl_framework.core.errors import UserError
 from scl_framework.learning.hookspecs import LossFn, hookimpl
-from scl_framework.learning.per_example import Method, mean_gradient_statistic, trainable_parameters, weighted_squared_distance
+from scl_framework.learning.per_example import Method, mean_gradient_statistic, trainable_parameters
+from scl_framework.learning.quadratic_penalty import QuadraticPenalty
 
 
 class EWC:
@@ -54,6 +61,8 @@ class EWC:
         self.generator = torch.Generator().manual_seed(seed)
         self.entries: list[dict[str, dict[str, torch.Tensor]]] = []
         """Kept pairs: ``[{"importance": {name: F}, "anchor": {name: theta*}}, ...]``."""
+        self._penalty = QuadraticPenalty()
+        self._folded: tuple[dict[str, torch.Tensor], dict[str, torch.Tensor], float] | None = None
 
     @hookimpl
     def scl_after_task(self, model: torch.nn.Module, task_data: TensorDictBase, loss_fn: LossFn) -> None:
@@ -67,13 +76,36 @@ class EWC:
             fisher = {name: self.decay * previous[name] + f for name, f in fisher.items()}
             self.entries = []
         self.entries.append({"importance": fisher, "anchor": anchor})
+        self._folded = None
+
+    def folded(self) -> tuple[dict[str, torch.Tensor], dict[str, torch.Tensor], float]:
+        """(F, theta_bar, C) of the kept pairs (module docstring); one pair: itself, C = 0."""
+        if self._folded is None:
+            if len(self.entries) == 1:
+                self._folded = (self.entries[0]["importance"], self.entries[0]["anchor"], 0.0)
+            else:
+                importance, anchor, constant = {}, {}, 0.0
+                for name in self.entries[0]["importance"]:
+                    weights = [e["importance"][name] for e in self.entries]
+                    anchors = [e["anchor"][name] for e in self.entries]
+                    total = torch.stack(weights).sum(0)
+                    moment = torch.stack([w * a for w, a in zip(weights, anchors)]).sum(0)
+                    importance[name] = total
+                    anchor[name] = torch.where(total > 0, moment / total.clamp_min(torch.finfo(total.dtype).tiny),
+                                               anchors[-1])
+                    constant += float(sum((w.double() * a.double() ** 2).sum() for w, a in zip(weights, anchors))
+                                      - (total.double() * anchor[name].double() ** 2).sum())
+                self._folded = (importance, anchor, constant)
+        return self._folded
 
     @hookimpl
     def scl_loss_penalty(self, model: torch.nn.Module) -> torch.Tensor | None:
         if not self.entries:
             return None
-        total = sum(weighted_squared_distance(model, e["importance"], e["anchor"]) for e in self.entries)
-        return 0.5 * self.lam * total
+        importance, anchor, constant = self.folded()
+        params = trainable_parameters(model)
+        value = self._penalty(list(params.values()), [importance[n] for n in params], [anchor[n] for n in params])
+        return 0.5 * self.lam * (value + constant if constant else value)
 
     def state_dict(self) -> dict[str, Any]:
         return {"mode": self.mode, "entries": self.entries, "generator": self.generator.get_state()}
@@ -82,4 +114,5 @@ class EWC:
         if state["mode"] != self.mode:
             raise ValueError(f"state of EWC mode {state['mode']!r} loaded into mode {self.mode!r}")
         self.entries = [{kind: dict(values) for kind, values in entry.items()} for entry in state["entries"]]
+        self._folded = None
         self.generator.set_state(state["generator"])

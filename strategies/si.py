@@ -15,7 +15,10 @@ integral becomes an importance, normalised by how far the parameter moved,
 and later tasks pay c * sum omega * (theta - theta*)^2 towards the weights
 theta* at the end of the last task. Everything lives on the parameters'
 device and is updated in place: no copy to the CPU per step (Avalanche's SI
-keeps ``.cpu()`` views of the live CPU parameters and is silently a no-op).
+keeps ``.cpu()`` views of the live CPU parameters and is silently a no-op). The per-step work
+is four fused ``torch._foreach_*`` passes over the parameters (copy the gradient, copy theta;
+then -delta_theta and the product into w), and the penalty a
+:class:`~scl_framework.learning.quadratic_penalty.QuadraticPenalty`.
 """
 from __future__ import annotations
 
@@ -24,7 +27,8 @@ from typing import Any
 import torch
 
 from scl_framework.learning.hookspecs import hookimpl
-from scl_framework.learning.per_example import trainable_parameters, weighted_squared_distance
+from scl_framework.learning.per_example import trainable_parameters
+from scl_framework.learning.quadratic_penalty import QuadraticPenalty
 
 
 class SI:
@@ -42,6 +46,7 @@ class SI:
         """theta at the start of the task being learned."""
         self._grad: dict[str, torch.Tensor] = {}
         self._before: dict[str, torch.Tensor] = {}
+        self._penalty = QuadraticPenalty()
 
     @hookimpl
     def scl_before_task(self, model: torch.nn.Module) -> None:
@@ -53,18 +58,23 @@ class SI:
 
     @hookimpl
     def scl_after_backward(self, model: torch.nn.Module) -> None:
-        for name, p in trainable_parameters(model).items():
-            if p.grad is None:
-                self._grad[name].zero_()
-            else:
-                self._grad[name].copy_(p.grad)
-            self._before[name].copy_(p.detach())
+        params = trainable_parameters(model)
+        with torch.no_grad():
+            grads = [(self._grad[n], p.grad) for n, p in params.items() if p.grad is not None]
+            if grads:
+                torch._foreach_copy_([g for g, _ in grads], [src for _, src in grads])
+            for name, p in params.items():
+                if p.grad is None:
+                    self._grad[name].zero_()
+            torch._foreach_copy_([self._before[n] for n in params], [p.detach() for p in params.values()])
 
     @hookimpl
     def scl_after_step(self, model: torch.nn.Module) -> None:
-        for name, p in trainable_parameters(model).items():
-            before = self._before[name].sub_(p.detach())  # now -delta_theta
-            self.path[name].addcmul_(self._grad[name], before)
+        params = trainable_parameters(model)
+        with torch.no_grad():
+            before = [self._before[n] for n in params]
+            torch._foreach_sub_(before, [p.detach() for p in params.values()])  # now -delta_theta
+            torch._foreach_addcmul_([self.path[n] for n in params], [self._grad[n] for n in params], before)
 
     @hookimpl
     def scl_after_task(self, model: torch.nn.Module) -> None:
@@ -79,7 +89,9 @@ class SI:
     def scl_loss_penalty(self, model: torch.nn.Module) -> torch.Tensor | None:
         if not self.omega:
             return None
-        return self.c * weighted_squared_distance(model, self.omega, self.anchor)
+        params = trainable_parameters(model)
+        return self.c * self._penalty(list(params.values()), [self.omega[n] for n in params],
+                                      [self.anchor[n] for n in params])
 
     def state_dict(self) -> dict[str, Any]:
         return {"omega": self.omega, "anchor": self.anchor, "path": self.path, "start": self.start}

@@ -1,0 +1,65 @@
+"""The fused, allocation-free quadratic penalty gives what the allocating one gives; EWC's folded pairs
+give the sum of its pairs' penalties."""
+from __future__ import annotations
+
+import torch
+
+from scl_framework.learning.per_example import weighted_squared_distance
+from scl_framework.learning.quadratic_penalty import QuadraticPenalty
+from scl_framework.strategies.ewc import EWC
+
+
+def _model(seed: int = 0) -> torch.nn.Module:
+    torch.manual_seed(seed)
+    return torch.nn.Sequential(torch.nn.Linear(7, 5), torch.nn.Tanh(), torch.nn.Linear(5, 3))
+
+
+def _pair(model: torch.nn.Module, seed: int) -> tuple[dict, dict]:
+    g = torch.Generator().manual_seed(seed)
+    named = dict(model.named_parameters())
+    return ({n: torch.rand(p.shape, generator=g) for n, p in named.items()},
+            {n: p.detach() + 0.1 * torch.randn(p.shape, generator=g) for n, p in named.items()})
+
+
+def _value_and_grads(model, make):
+    model.zero_grad(set_to_none=True)
+    value = make()
+    value.backward()
+    return value.detach().clone(), [p.grad.clone() for p in model.parameters()]
+
+
+def test_same_value_and_gradient_bit_for_bit_step_after_step():
+    model = _model()
+    importance, anchor = _pair(model, 1)
+    penalty = QuadraticPenalty()
+    for step in range(3):  # the buffers are reused: later steps must not see earlier ones
+        with torch.no_grad():
+            for p in model.parameters():
+                p.add_(0.05 * (step + 1))
+        fused = _value_and_grads(model, lambda: penalty(list(model.parameters()), list(importance.values()),
+                                                        list(anchor.values())))
+        plain = _value_and_grads(model, lambda: weighted_squared_distance(model, importance, anchor))
+        assert torch.equal(fused[0], plain[0])
+        assert all(torch.equal(a, b) for a, b in zip(fused[1], plain[1]))
+
+
+def test_the_gradient_adds_to_an_existing_gradient():
+    model = _model()
+    importance, anchor = _pair(model, 2)
+    for p in model.parameters():
+        p.grad = torch.ones_like(p)
+    QuadraticPenalty()(list(model.parameters()), list(importance.values()), list(anchor.values())).backward()
+    for (name, p) in model.named_parameters():
+        assert torch.allclose(p.grad, 1 + 2 * importance[name] * (p.detach() - anchor[name]))
+
+
+def test_ewc_folds_its_pairs_into_one_quadratic_with_the_same_value_and_gradient():
+    model = _model()
+    ewc = EWC(lam=3.0)
+    pairs = [_pair(model, seed) for seed in (3, 4, 5)]
+    ewc.entries = [{"importance": f, "anchor": a} for f, a in pairs]
+    pairs[1][0]["0.bias"].zero_()  # a parameter no pair finds important in one task
+    folded = _value_and_grads(model, lambda: ewc.scl_loss_penalty(model))
+    summed = _value_and_grads(model, lambda: 0.5 * 3.0 * sum(weighted_squared_distance(model, f, a) for f, a in pairs))
+    assert torch.allclose(folded[0], summed[0], rtol=1e-5)
+    assert all(torch.allclose(a, b, rtol=1e-4, atol=1e-6) for a, b in zip(folded[1], summed[1]))
