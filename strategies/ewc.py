@@ -20,7 +20,9 @@ gradients of the predictor's linear maps (its vmappable twin; other models use
 ``torch.func.vmap``, see :mod:`scl_framework.learning.per_example`). They cost about 1.4
 training epochs of the task (``scl bench``'s ``fisher_vs_epoch``);
 ``fisher_examples`` estimates the mean on that many examples drawn at random
-(seeded) instead of all of them.
+(seeded) instead of all of them. ``last_task=False`` skips the importances after
+the last task of a sequence (``TaskInfo.n_tasks``), which no later task of it
+uses (the reproduction's cells: the model and state end with the sequence).
 
 Modes:
 
@@ -43,6 +45,7 @@ import torch
 from tensordict import TensorDictBase
 
 from scl_framework.core.errors import UserError
+from scl_framework.core.types import TaskInfo
 from scl_framework.learning.hookspecs import LossFn, hookimpl
 from scl_framework.learning.per_example import Method, mean_gradient_statistic, trainable_parameters
 from scl_framework.learning.quadratic_penalty import QuadraticPenalty
@@ -53,11 +56,12 @@ class EWC:
 
     def __init__(self, lam: float = 1e6, mode: Literal["per_task", "online"] = "per_task",
                  decay: float = 1.0, per_example: Method = "auto", fisher_examples: int | None = None,
-                 seed: int = 0) -> None:
+                 seed: int = 0, last_task: bool = True) -> None:
         if mode not in ("per_task", "online"):
             raise UserError(f"EWC mode must be 'per_task' or 'online', got {mode!r}")
         self.lam, self.mode, self.decay, self.per_example = float(lam), mode, float(decay), per_example
         self.fisher_examples = fisher_examples
+        self.last_task = bool(last_task)
         self.generator = torch.Generator().manual_seed(seed)
         self.entries: list[dict[str, dict[str, torch.Tensor]]] = []
         """Kept pairs: ``[{"importance": {name: F}, "anchor": {name: theta*}}, ...]``."""
@@ -65,7 +69,9 @@ class EWC:
         self._folded: tuple[dict[str, torch.Tensor], dict[str, torch.Tensor], float] | None = None
 
     @hookimpl
-    def scl_after_task(self, model: torch.nn.Module, task_data: TensorDictBase, loss_fn: LossFn) -> None:
+    def scl_after_task(self, task: TaskInfo, model: torch.nn.Module, task_data: TensorDictBase, loss_fn: LossFn) -> None:
+        if not self.last_task and task.n_tasks >= 1 and task.index == task.n_tasks - 1:
+            return  # the sequence ends here: no later task would pay this penalty
         if self.fisher_examples is not None and len(task_data) > self.fisher_examples:
             chosen = torch.randperm(len(task_data), generator=self.generator)[:self.fisher_examples]
             task_data = task_data[chosen.to(task_data.device)]

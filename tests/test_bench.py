@@ -13,7 +13,9 @@ from scl_framework.experiments.bench import run_bench
 RATIOS = ("trainer_vs_bare_loop", "ewc_step_vs_vanilla", "si_step_vs_vanilla", "coreset_step_vs_vanilla",
           "fisher_vs_epoch", "adapt_realtime_factor", "train_flops_fraction_of_peak",
           # added in the second round
-          "aggregate_realtime_factor", "eval_fraction")
+          "aggregate_realtime_factor", "eval_fraction",
+          # added in the third round
+          "paper_cell_non_training_fraction")
 CONTRACT = (*RATIOS, "sim_realtime_factor", "predict_latency_ms",
             "cli_start_s", "bf16_step_vs_fp32", "demo_cold_s")
 
@@ -58,6 +60,12 @@ def test_bench_reports_every_contract_key_with_a_measured_value(monkeypatch):
     assert absolute["step_ms_shipped"] is None and result["shipped_step_vs_random"] is None  # lstm: no checkpoint
     assert set(result["machine"]["flush_denormal"]) == {"main_thread", "all_threads", "supported"}
     assert isinstance(result["machine"]["bf16"], bool)
+    parts = absolute["paper_cell"]["grid_cell"]
+    assert all(parts[k] > 0 for k in ("aggregation_s", "training_steps_s", "ewc_importances_s", "evaluation_s",
+                                      "writing_s"))
+    assert result["paper_cell_non_training_fraction"] == pytest.approx(
+        1 - parts["training_steps_s"] / parts["total_s"])
+    assert isinstance(result["unstable"], list)
     tasks = absolute["eval_fraction_tasks"]
     assert tasks and all(t["evaluations"] >= 2 and t["steps"] > 0 and t["eval_s"] > 0 for t in tasks)
 

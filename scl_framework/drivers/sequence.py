@@ -95,14 +95,22 @@ def environments_record(labels: Sequence[str], tasks: Sequence[TaskSpec]) -> dic
 def example_source(config: RunConfig, cache: ExampleCache | None):
     """``(examples, window)``: ``examples(task, split, index, make)`` returns ``make()``'s examples
     through ``cache`` (keyed by task, split, predictor and window; uncached tasks and no cache: made
-    anew), and the window sizes ``make`` takes. Both drivers build their examples through it."""
+    anew), and the window sizes ``make`` takes. Both drivers build their examples through it;
+    ``examples.seconds`` adds up the wall time spent in it (making or loading: the run result's
+    ``timing.aggregate_s``)."""
     window = dict(t_tbptt=config.t_tbptt, t_pred=config.t_pred)
     features = f"{config.predictor}|{sorted(config.predictor_options.items())}|{sorted(window.items())}"
 
     def examples(task: TaskSpec, split: str, index: int, make):
-        if cache is None or task.key is None:
-            return make()
-        return cache.get(f"{task.key}|{split}|{features}", index, make)
+        started = time.perf_counter()
+        try:
+            if cache is None or task.key is None:
+                return make()
+            return cache.get(f"{task.key}|{split}|{features}", index, make)
+        finally:
+            examples.seconds += time.perf_counter() - started
+
+    examples.seconds = 0.0
 
     return examples, window
 
@@ -209,7 +217,7 @@ def _run_sequence(config: RunConfig, tasks: Sequence[TaskSpec] | None, run_name:
             **matrix_result(config, labels, after_task, before, n_train, sizes),
             "environments": environments_record(labels, tasks),
             "timing": {"adapt_s": adapt_s, "task_s": config.task_length, "eval_s": trainer.eval_s,
-                       "train_s": train_s},
+                       "train_s": train_s, "aggregate_s": examples.seconds},
             "data_stats": data_stats,
             "curve": recorder.curve,
         }

@@ -61,6 +61,34 @@ def _alternate(a: Callable[[], float], b: Callable[[], float], repeats: int) -> 
     return ta, tb
 
 
+STABLE = 0.05
+"""A ratio is stable when every repeat lies within this fraction of the median (``KEY_spread``)."""
+
+
+def _within(values: Sequence[float], tolerance: float = STABLE) -> bool:
+    median = statistics.median(values)
+    return max(values) <= (1 + tolerance) * median and min(values) >= (1 - tolerance) * median
+
+
+def _rotate_until_stable(measures: Sequence[Callable[[], float]], ratios: Callable[[list[list[float]]], list[list[float]]],
+                         min_rounds: int, max_rounds: int, budget_s: float) -> tuple[list[list[float]], bool]:
+    """:func:`_rotate`'s rounds, continued past ``min_rounds`` until every ratio series that
+    ``ratios(times)`` gives is within ±5 % of its median, or ``max_rounds`` / ``budget_s`` seconds
+    are spent; returns the times and whether they ended stable."""
+    times: list[list[float]] = [[] for _ in measures]
+    started = time.perf_counter()
+    for round_ in range(max_rounds):
+        order = range(len(measures)) if round_ % 2 == 0 else reversed(range(len(measures)))
+        for index in order:
+            times[index].append(measures[index]())
+        if round_ + 1 >= min_rounds:
+            if all(_within(series) for series in ratios(times)):
+                return times, True
+            if time.perf_counter() - started > budget_s:
+                break
+    return times, False
+
+
 def _spread(values: Sequence[float]) -> dict[str, float]:
     return {"min": float(min(values)), "median": float(statistics.median(values)), "max": float(max(values))}
 
@@ -475,6 +503,8 @@ def measure(quick: bool = False, predictor: str | None = None, steps: int | None
     """
     started = time.perf_counter()
     default_steps, repeats = (20, 2) if quick else (100, 3)
+    min_rounds, max_rounds, ratio_budget_s = (3, 10, 40.0) if quick else (3, 12, 240.0)
+    unstable: list[str] = []
     steps = steps or default_steps
     demo = (not quick) if demo is None else demo
     flush_supported = numerics.flushing()  # run_bench flushes, as every model computes
@@ -517,7 +547,11 @@ def measure(quick: bool = False, predictor: str | None = None, steps: int | None
     if shipped is not None:
         shipped_weights = {k: v.detach().clone() for k, v in shipped.state_dict().items()}
         measures.append(lambda: trainer_run(shipped_weights))
-    trainer_s, bare_s, *shipped_s = _rotate(measures, repeats)
+    (trainer_s, bare_s, *shipped_s), stable = _rotate_until_stable(
+        measures, lambda t: [_pairwise(t[0], t[1])] + ([_pairwise(t[2], t[0])] if len(t) > 2 else []),
+        min_rounds, max_rounds, ratio_budget_s)
+    if not stable:
+        unstable.append("trainer_vs_bare_loop")
     _put_ratio(result, "trainer_vs_bare_loop", _pairwise(trainer_s, bare_s))
     absolute |= {"trainer_step_ms": 1e3 * statistics.median(trainer_s),
                  "bare_loop_step_ms": 1e3 * statistics.median(bare_s),
@@ -543,8 +577,11 @@ def measure(quick: bool = False, predictor: str | None = None, steps: int | None
             result[key] = None
             continue
         side = _Side(model, name, config, data, initial, first_steps)
-        strategy_s, vanilla_s = _alternate(lambda: side.step_s(timed, steps), lambda: vanilla.step_s(timed, steps),
-                                           repeats)
+        (strategy_s, vanilla_s), stable = _rotate_until_stable(
+            [lambda: side.step_s(timed, steps), lambda: vanilla.step_s(timed, steps)],
+            lambda t: [_pairwise(t[0], t[1])], min_rounds, max_rounds, ratio_budget_s)
+        if not stable:
+            unstable.append(key)
         vanilla_steps += vanilla_s
         _put_ratio(result, key, _pairwise(strategy_s, vanilla_s))
         absolute[f"{name}_step_ms"] = 1e3 * statistics.median(strategy_s)
@@ -605,6 +642,17 @@ def measure(quick: bool = False, predictor: str | None = None, steps: int | None
     model.load_state_dict(initial)
     phase("eval_fraction")
 
+    # one paper-budget cell of the grid, in parts (quick: 25 steps a task, training scaled to 250)
+    from scl_framework.experiments.bench_cell import PAPER_STEPS, paper_cell_parts
+
+    cell = paper_cell_parts(predictor_name, steps=min(steps, 25) if quick else PAPER_STEPS)
+    result["paper_cell_non_training_fraction"] = cell["non_training_fraction"]
+    result["paper_cell_non_training_fraction_spread"] = _spread(cell["non_training_fraction_per_task"])
+    if not _within(cell["non_training_fraction_per_task"]):
+        unstable.append("paper_cell_non_training_fraction")
+    absolute["paper_cell"] = cell
+    phase("paper_cell")
+
     try:
         from scl_framework.experiments.bench_simulation import aggregate_realtime_factors, sim_realtime_factors
     except ImportError:
@@ -641,6 +689,7 @@ def measure(quick: bool = False, predictor: str | None = None, steps: int | None
         if error:
             absolute["demo_error"] = error
         phase("demo")
+    result["unstable"] = unstable
     result["machine"]["load_average_end"] = machine().get("load_average")
     result["bench_s"] = time.perf_counter() - started
     return result

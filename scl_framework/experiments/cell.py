@@ -118,14 +118,15 @@ def cell_config(cell: Cell, spec: CellSpec) -> RunConfig:
                              agents=cell.agents, plugins=plugins)
 
 
-def run_cell(cell: Cell, spec: CellSpec, index: int = 0, queue: Any = None) -> CellResult:
-    """Run one cell (see module docstring); ``queue`` receives ``(index, steps)`` progress messages."""
+def run_cell(cell: Cell, spec: CellSpec, index: int = 0, queue: Any = None, extra_plugins: tuple = ()) -> CellResult:
+    """Run one cell (see module docstring); ``queue`` receives ``(index, steps)`` progress messages;
+    ``extra_plugins`` join the run (``scl bench`` times a cell's parts with one)."""
     from scl_framework.drivers.sequence import run_sequence
 
     torch.set_num_threads(spec.threads)
     started = time.perf_counter()
     start_model = _StartModel()
-    plugins: list[Any] = [start_model]
+    plugins: list[Any] = [start_model, *extra_plugins]
     if queue is not None:
         plugins.append(_StepReporter(queue, index))
     tags = {"order": ",".join(cell.order), "method": cell.method, "agents": str(cell.agents or ""),

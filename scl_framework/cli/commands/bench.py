@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import sys
 
 from scl_framework.cli.commands._common import write_json
 
@@ -19,4 +20,7 @@ def run(args) -> int:
     result = run_bench(quick=args.quick)
     write_json(args.json_out, result)
     print(json.dumps(result, indent=2))
+    if result.get("unstable"):
+        print(f"note: not stable: {', '.join(result['unstable'])} varied by more than ±5 % across their repeats "
+              f"(load average {result['machine'].get('load_average')}); read them as rough", file=sys.stderr)
     return 0
