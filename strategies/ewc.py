@@ -62,6 +62,7 @@ class EWC:
         self.lam, self.mode, self.decay, self.per_example = float(lam), mode, float(decay), per_example
         self.fisher_examples = fisher_examples
         self.last_task = bool(last_task)
+        self._task: TaskInfo | None = None
         self.generator = torch.Generator().manual_seed(seed)
         self.entries: list[dict[str, dict[str, torch.Tensor]]] = []
         """Kept pairs: ``[{"importance": {name: F}, "anchor": {name: theta*}}, ...]``."""
@@ -69,8 +70,13 @@ class EWC:
         self._folded: tuple[dict[str, torch.Tensor], dict[str, torch.Tensor], float] | None = None
 
     @hookimpl
-    def scl_after_task(self, task: TaskInfo, model: torch.nn.Module, task_data: TensorDictBase, loss_fn: LossFn) -> None:
-        if not self.last_task and task.n_tasks >= 1 and task.index == task.n_tasks - 1:
+    def scl_before_task(self, task: TaskInfo) -> None:
+        self._task = task
+
+    @hookimpl
+    def scl_after_task(self, model: torch.nn.Module, task_data: TensorDictBase, loss_fn: LossFn) -> None:
+        task = self._task
+        if not self.last_task and task is not None and task.n_tasks >= 1 and task.index == task.n_tasks - 1:
             return  # the sequence ends here: no later task would pay this penalty
         if self.fisher_examples is not None and len(task_data) > self.fisher_examples:
             chosen = torch.randperm(len(task_data), generator=self.generator)[:self.fisher_examples]

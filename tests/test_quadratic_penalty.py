@@ -63,3 +63,18 @@ def test_ewc_folds_its_pairs_into_one_quadratic_with_the_same_value_and_gradient
     summed = _value_and_grads(model, lambda: 0.5 * 3.0 * sum(weighted_squared_distance(model, f, a) for f, a in pairs))
     assert torch.allclose(folded[0], summed[0], rtol=1e-5)
     assert all(torch.allclose(a, b, rtol=1e-4, atol=1e-6) for a, b in zip(folded[1], summed[1]))
+
+
+def test_ewc_can_skip_the_importances_after_a_sequences_last_task():
+    from scl_framework.core.types import TaskInfo
+
+    model = _model()
+    data = None  # never read when skipped
+
+    def loss(m, batch):
+        raise AssertionError("importances computed after the last task")
+
+    ewc = EWC(last_task=False)
+    ewc.scl_before_task(task=TaskInfo(2, "hall", 3))
+    ewc.scl_after_task(model=model, task_data=data, loss_fn=loss)
+    assert ewc.entries == []
