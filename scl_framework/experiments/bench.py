@@ -110,6 +110,11 @@ def _timed(fn: Callable[[], Any]) -> float:
     return time.perf_counter() - start
 
 
+STEP_CLOCK: Callable[[], float] = time.perf_counter
+"""What :class:`_LoopTimer` reads: wall time; :mod:`scl_framework.experiments.bench_cpu` sets this
+thread's CPU time instead."""
+
+
 class _LoopTimer:
     """Wall time of each task's training loop: its first epoch's start to the task boundary.
 
@@ -125,11 +130,11 @@ class _LoopTimer:
     @hookimpl(trylast=True)
     def scl_before_epoch(self, epoch: int) -> None:
         if epoch == 0:
-            self._start = time.perf_counter()
+            self._start = STEP_CLOCK()
 
     @hookimpl(tryfirst=True)
     def scl_after_task(self) -> None:
-        self.boundary_at = time.perf_counter()
+        self.boundary_at = STEP_CLOCK()
         if self._start is not None:
             self.loop_s.append(self.boundary_at - self._start)
             self._start = None
@@ -154,7 +159,7 @@ class _Side:
                                generator=torch.Generator().manual_seed(0))
         model.load_state_dict(weights)
         self.trainer.adapt(TaskInfo(0, "first", 2, steps=first_steps), data)
-        self.consolidation_s = time.perf_counter() - self.timer.boundary_at
+        self.consolidation_s = STEP_CLOCK() - self.timer.boundary_at
         self.weights = {k: v.detach().clone() for k, v in model.state_dict().items()}
         self.state = [copy.deepcopy(s.state_dict()) if hasattr(s, "state_dict") else None for s in self.strategies]
 
