@@ -58,7 +58,7 @@ def shipped_extractors():
     return LSTMGrid().feature_extractors()
 
 
-@pytest.mark.parametrize("environment", ["square", "obstacle", "hall"])
+@pytest.mark.parametrize("environment", ["square-ring", "obstacle", "hall"])  # with walls in the patches
 @pytest.mark.parametrize("weights", ["random", "shipped"])
 def test_batched_examples_equal_the_per_frame_ones(environment, weights, shipped_extractors):
     frames = list(build_environment(environment, agents=10, seed=2).frames(16.0))
