@@ -17,8 +17,9 @@ from pathlib import Path
 from typing import Sequence
 
 from scl_framework.core import registry
-from scl_framework.drivers.pretraining import (PRETRAIN, EpochProgress, PretrainSpec, evaluate_scenes,
-                                               run_pretraining, save_pretrained)
+from scl_framework.drivers.pretraining import (EpochProgress, WeightAverage, evaluate_scenes, run_pretraining,
+                                               save_pretrained)
+from scl_framework.experiments.recipe import fold_spec, recipe_of
 from scl_framework.drivers.session import plugin_hooks
 
 FOLDS: dict[str, tuple[str, ...]] = {
@@ -36,12 +37,14 @@ def fold_scenes(held_out: str) -> tuple[str, ...]:
     return tuple(s for name, scenes in FOLDS.items() if name != held_out for s in scenes)
 
 
-def run_loo(predictors: Sequence[str], data: str, out: str | Path, epochs: int, seed: int = 0,
-            stride: int = 5, eval_stride: int = 5, resume: bool = False, plugins: Sequence = (),
+def run_loo(predictors: Sequence[str], data: str, out: str | Path, epochs: int | None = None, seed: int = 0,
+            stride: int | None = None, eval_stride: int = 5, resume: bool = False, plugins: Sequence = (),
             plugin_options: dict | None = None, folds: Sequence[str] = tuple(FOLDS),
-            encoder_steps: int = 300, device: str = "cpu") -> list[dict]:
+            encoder_steps: int = 300, device: str = "cpu", recipe: dict | None = None) -> list[dict]:
     """One row per (fold, predictor): ADE/FDE on the fold's test files; writes ``out/loo.json``
-    (rows so far, after every fold: a partial table survives a kill) and per-fold checkpoints."""
+    (rows so far, after every fold: a partial table survives a kill) and per-fold checkpoints.
+    Learned predictors train with the shipped recipe (:mod:`~scl_framework.experiments.recipe`),
+    ``recipe`` (and ``epochs``/``stride`` when given) replacing its parts; each row names its recipe."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     rows = []
@@ -49,21 +52,25 @@ def run_loo(predictors: Sequence[str], data: str, out: str | Path, epochs: int, 
         for name in predictors:
             if _learned(name):
                 state = out / f"{fold.lower()}-{name}.state.pt"
-                spec = PretrainSpec(name, data, fold_scenes(fold), VALIDATION, epochs, seed, stride,
-                                    encoder_steps=encoder_steps, train=PRETRAIN)
-                progress = EpochProgress(epochs)
-                hooks = plugin_hooks([*plugins, progress], plugin_options)
+                given = {**(recipe or {}), **{k: v for k, v in (("epochs", epochs), ("stride", stride))
+                                              if v is not None}}
+                spec = fold_spec(name, data, fold_scenes(fold), VALIDATION, given, seed, encoder_steps)
+                progress = EpochProgress(spec.epochs)
+                average = WeightAverage(spec.average) if spec.average else None
+                hooks = plugin_hooks([*plugins, progress, *([average] if average else [])], plugin_options)
                 model, outcome, _ = run_pretraining(spec, hooks, device, state_path=state,
-                                                    resume=resume and state.is_file(), progress=progress)
+                                                    resume=resume and state.is_file(), progress=progress,
+                                                    average=average)
                 progress.close()
                 save_pretrained(model, out / f"{fold.lower()}-{name}.pt", fold=fold, best_epoch=outcome.best_epoch)
                 model.to(device)
                 best = outcome.best
             else:
-                model, best = registry.create("predictors", name).to(device), None
+                model, best, spec = registry.create("predictors", name).to(device), None, None
             result, counts = evaluate_scenes(model, data, FOLDS[fold], eval_stride)
             rows.append({"fold": fold, "predictor": name, **result.summary(), "counts": counts,
-                         "val_ade": best.val_ade if best else None, "best_epoch": best.epoch if best else None})
+                         "val_ade": best.val_ade if best else None, "best_epoch": best.epoch if best else None,
+                         "recipe": recipe_of(spec) if spec else None})
             (out / "loo.json").write_text(json.dumps(rows, indent=1))
     (out / "loo.md").write_text(loo_markdown(rows))
     return rows

@@ -17,7 +17,12 @@ Besides ``forward`` a predictor provides:
   activations path of :mod:`scl_framework.learning.per_example`;
 - ``step(obs, state)``: one step of streaming inference for n tracked
   pedestrians (obs [n]), returning ([n, H, 2] velocities, new state [n] or None);
-  the per-track bookkeeping of states lives in :mod:`scl_framework.drivers.serving`.
+  the per-track bookkeeping of states lives in :mod:`scl_framework.drivers.serving`;
+- ``sample(td, k, generator)``: k samples of the predicted futures [k, B, T, H, 2] for
+  best-of-K metrics (minADE/minFDE). A deterministic predictor (``stochastic`` False, the
+  default) returns its one prediction (k = 1), whatever k is asked for. Losses (training, EWC's
+  Fisher, the coreset's scores) always use ``forward``: for a stochastic predictor that is its
+  most likely future.
 
 Predictors are registered under the ``scl_framework.predictors`` entry-point
 group and constructed by name with keyword options.
@@ -40,6 +45,8 @@ class Predictor(TensorDictModuleBase):
     in_keys: list = [schema.OBS_VEL]
     out_keys: list = [schema.PRED_VEL]
     horizon: int = 15
+    stochastic: bool = False
+    """Whether :meth:`sample` draws several different futures (False: it returns one)."""
 
     def feature_extractors(self) -> Sequence[FeatureExtractor]:
         return ()
@@ -65,3 +72,7 @@ class Predictor(TensorDictModuleBase):
         """Streaming inference default: run ``forward`` on a window of one step."""
         window = obs.unsqueeze(1)  # [n, 1]
         return self.forward(window).get(schema.PRED_VEL)[:, -1], None
+
+    def sample(self, td: TensorDictBase, k: int, generator: torch.Generator | None = None) -> torch.Tensor:
+        """[k, B, T, H, 2] sampled future velocities; a deterministic predictor's one prediction [1, ...]."""
+        return self.forward(td.exclude(schema.PRED)).get(schema.PRED_VEL).unsqueeze(0)

@@ -7,7 +7,11 @@ standard deviation are over these windows.
 
 ``--protocol loo`` runs the leave-one-scene-out benchmark instead
 (:mod:`scl_framework.experiments.loo`): it pre-trains every learned predictor of
-``--predictors`` once per fold and writes ``loo.md`` / ``loo.json`` to ``--out``.
+``--predictors`` once per fold and writes ``loo.md`` / ``loo.json`` to ``--out``. ``--protocol eth-ucy`` runs the field's standard
+benchmark (:mod:`scl_framework.experiments.eth_ucy_protocol`: 8 observed / 12 predicted
+positions at 0.4 s, five folds, ``--samples K`` for best-of-K) and writes ``eth_ucy.md`` /
+``eth_ucy.json``. Both protocols pre-train with the shipped recipe of each learned predictor,
+which ``scl pretrain``'s recipe options given here replace (:mod:`scl_framework.experiments.recipe`).
 """
 from __future__ import annotations
 
@@ -28,11 +32,32 @@ def register(subparsers) -> None:
                         "ETH/UCY copy)")
     parser.add_argument("--scenes", help="comma-separated scene names, e.g. biwi_eth,students003")
     loo = parser.add_argument_group("leave-one-scene-out (--protocol loo)")
-    loo.add_argument("--protocol", choices=("scenes", "loo"), default="scenes",
+    loo.add_argument("--protocol", choices=("scenes", "loo", "eth-ucy"), default="scenes",
                      help="scenes (default): one predictor on --scenes; loo: train on four ETH/UCY scenes, test on "
-                     "the fifth, for each of the five")
+                     "the fifth, for each of the five (3 s at 0.2 s); eth-ucy: the field's standard benchmark "
+                     "(8 observed / 12 predicted positions at 0.4 s)")
     loo.add_argument("--predictors", default="cv,lstm_grid", help="predictors compared (default %(default)s)")
-    loo.add_argument("--epochs", type=int, default=6, help="pre-training epochs per fold (default %(default)s)")
+    loo.add_argument("--samples", type=int, default=1, help="eth-ucy: K samples of a stochastic predictor, "
+                     "minADE/minFDE (default 1; deterministic predictors always give one)")
+    loo.add_argument("--windows", choices=("strict", "sequences"), default="strict",
+                     help="eth-ucy: strict (every 20 consecutive annotations of a pedestrian, default) or "
+                     "sequences (the Social-GAN loader's cut that the constant-velocity paper's code uses)")
+    loo.add_argument("--epochs", type=int, help="pre-training epochs per fold (default: the shipped recipe's, else 6)")
+    loo.add_argument("--train-stride", type=int, help="steps between two training windows (default: the recipe's)")
+    loo.add_argument("--no-mirror", dest="mirror", action="store_const", const=False,
+                     help="pre-train without the mirrored scenes")
+    loo.add_argument("--scales", help="also every training scene scaled by these factors (as scl pretrain)")
+    loo.add_argument("--reverse", action="store_const", const=True, help="also every training scene played backwards")
+    loo.add_argument("--average", type=float, help="ship an exponential moving average of the weights with this "
+                     "decay per step (as scl pretrain; default: the recipe's)")
+    loo.add_argument("--option", action="append", default=[], metavar="NAME=VALUE",
+                     help="a constructor option of the learned predictors (JSON value); repeatable")
+    loo.add_argument("--lr", type=float, help="pre-training learning rate (default: the recipe's)")
+    loo.add_argument("--weight-decay", type=float, help="pre-training decoupled weight decay (default: the recipe's)")
+    loo.add_argument("--loss", choices=("ade", "mse"), help="pre-training loss (default: the recipe's)")
+    loo.add_argument("--schedule", choices=("cosine", "constant"), help="learning rate per epoch (default: the "
+                     "recipe's)")
+    loo.add_argument("--encoder-steps", type=int, default=300, help="grid autoencoder training steps")
     loo.add_argument("--out", default="loo", help="folder for the table, rows and per-fold checkpoints")
     loo.add_argument("--resume", action="store_true", help="continue the per-fold state files in --out")
     loo.add_argument("--folds", help="only these folds (default: ETH,HOTEL,UNIV,ZARA1,ZARA2)")
@@ -68,6 +93,8 @@ def _run(args) -> int:
     device, precision = numerics.prepare(args.device, args.precision)
     if args.protocol == "loo":
         return _run_loo(args, device)
+    if args.protocol == "eth-ucy":
+        return _run_eth_ucy(args, device)
     scenes = split_names(args.scenes or "")
     if not args.predictor or not scenes or args.stride < 1:
         raise UserError("--predictor and --scenes (at least one name) are needed, and --stride must be >= 1")
@@ -102,12 +129,56 @@ def _run_loo(args, device) -> int:
     unknown = [p for p in predictors if p not in registry.names("predictors")]
     folds = split_names(args.folds) if args.folds else list(FOLDS)
     bad = [f for f in folds if f not in FOLDS]
-    if unknown or bad or args.epochs < 1:
+    if unknown or bad or (args.epochs is not None and args.epochs < 1):
         raise UserError(f"unknown predictor(s) {', '.join(unknown) or '-'} or fold(s) {', '.join(bad) or '-'} "
                         f"(folds: {', '.join(FOLDS)}), or --epochs < 1")
     plugins = build.build_plugins([name for name in registry.names("plugins") if name != "progress"])
+    recipe = recipe_overrides(args)
     rows = run_loo(predictors, args.data, args.out, args.epochs, eval_stride=args.stride, resume=args.resume,
-                   plugins=plugins, plugin_options=plugin_options(args), folds=folds, device=device)
+                   plugins=plugins, plugin_options=plugin_options(args), folds=folds, device=device,
+                   recipe=recipe, encoder_steps=args.encoder_steps)
     write_json(args.json_out, rows)
     print((Path(args.out) / "loo.md").read_text(), end="")
+    return 0
+
+
+def recipe_overrides(args) -> dict:
+    """The ``scl pretrain`` recipe options given on the command line (the rest: the shipped recipe's)."""
+    from scl_framework.cli.commands.pretrain import _options, _scales
+    from scl_framework.core.errors import UserError
+
+    given = {"epochs": args.epochs, "stride": args.train_stride, "mirror": args.mirror, "reverse": args.reverse,
+             "average": args.average, "lr": args.lr, "weight_decay": args.weight_decay, "loss": args.loss,
+             "schedule": args.schedule}
+    recipe = {k: v for k, v in given.items() if v is not None}
+    if args.average is not None and not 0 <= args.average < 1:
+        raise UserError(f"--average must be in [0, 1), got {args.average}")
+    if args.train_stride is not None and args.train_stride < 1:
+        raise UserError(f"--train-stride must be >= 1, got {args.train_stride}")
+    if args.scales is not None:
+        recipe["scales"] = _scales(args.scales)
+    if args.option:
+        recipe["options"] = dict(_options(args.option))
+    return recipe
+
+
+def _run_eth_ucy(args, device) -> int:
+    from scl_framework.core import registry
+    from scl_framework.core.errors import UserError
+    from scl_framework.experiments.eth_ucy_protocol import FOLDS, run_eth_ucy
+    from scl_framework.learning import factories as build
+
+    predictors = split_names(args.predictors)
+    unknown = [p for p in predictors if p not in registry.names("predictors")]
+    folds = [f.lower() for f in split_names(args.folds)] if args.folds else list(FOLDS)
+    bad = [f for f in folds if f not in FOLDS]
+    if unknown or bad or args.samples < 1 or (args.epochs is not None and args.epochs < 1):
+        raise UserError(f"unknown predictor(s) {', '.join(unknown) or '-'} or fold(s) {', '.join(bad) or '-'} "
+                        f"(folds: {', '.join(FOLDS)}), or --samples / --epochs < 1")
+    plugins = build.build_plugins([name for name in registry.names("plugins") if name != "progress"])
+    result = run_eth_ucy(predictors, args.data, args.out, args.samples, recipe_overrides(args), args.resume, folds,
+                         args.windows, encoder_steps=args.encoder_steps, plugins=plugins,
+                         plugin_options=plugin_options(args), device=device)
+    write_json(args.json_out, result)
+    print((Path(args.out) / "eth_ucy.md").read_text(), end="")
     return 0
