@@ -85,6 +85,19 @@ DEAD_LIMIT = 0.5
 dead: ``scl pretrain`` refuses to write it and loading warns."""
 
 
+DEAD_WARN = 0.01
+"""A run whose adapted model ends with more than this share of zero or subnormal parameters says
+so (a pre-trained model here has none: its weights are decaying away under the online optimiser)."""
+
+
+def dead_share_warning(share: float) -> str | None:
+    """The one-line warning for a model that ends a run with ``share`` dead parameters (None: healthy)."""
+    if share <= DEAD_WARN:
+        return None
+    return (f"warning: {share:.1%} of the model's parameters are zero or subnormal after adaptation (above "
+            f"{DEAD_WARN:.0%}): they decayed away; use decoupled weight decay (train.decoupled_weight_decay = true)")
+
+
 def dead_share(state_dict: dict[str, torch.Tensor]) -> float:
     """The share of floating-point values in ``state_dict`` that are zero or subnormal (|x| below
     the smallest normal float): a network that learned nothing, or decayed to nothing."""

@@ -30,11 +30,13 @@ class TrainConfig:
     batch_size: int = 20
     lr: float = 2e-3
     weight_decay: float = 5e-4
-    decoupled_weight_decay: bool = False
+    decoupled_weight_decay: bool | None = None
     """False: the paper's L2 term, added to the gradient (``torch.optim.Adam``). True: AdamW's
-    decoupled decay. Under Adam a coupled L2 pulls every weight whose loss gradient is weak
-    towards zero at the full learning rate (Adam normalises the summed gradient): pre-training
-    from a CV start with it collapsed the whole network (docs/pretraining.md)."""
+    decoupled decay. None: the predictor's default (its ``decoupled_weight_decay`` attribute,
+    resolved by :class:`RunConfig`; the paper's coupled L2 elsewhere). Under Adam a coupled L2
+    pulls every weight whose loss gradient is weak towards zero at the full learning rate (Adam
+    normalises the summed gradient): pre-training from a CV start with it collapsed the whole
+    network, and online it shrinks the attention model's weights (docs/predictors.md)."""
     grad_clip: float = 0.5
     eval_every: int = 50
     """Evaluate during a task every this many steps (0: only after the task)."""
@@ -106,6 +108,8 @@ class RunConfig:
             raise UserError(f"unknown budget '{self.budget}'; known: {', '.join(BUDGETS)}")
         if isinstance(self.train, dict):
             self.train = TrainConfig(**self.train)
+        if self.train.decoupled_weight_decay is None:
+            self.train = dataclasses.replace(self.train, decoupled_weight_decay=predictor_decay(self.predictor))
         if not self.tasks:
             raise UserError("at least one task is needed")
         if self.agents is not None and self.agents < 1:
@@ -152,6 +156,17 @@ class RunConfig:
 
         walk("", self.to_dict())
         return out
+
+
+def predictor_decay(name: str) -> bool:
+    """Whether predictor ``name`` adapts with decoupled weight decay by default (its class's
+    ``decoupled_weight_decay``; False, the paper's coupled L2, for a name not registered)."""
+    from scl_framework.core import registry
+
+    try:
+        return bool(getattr(registry.get("predictors", name), "decoupled_weight_decay", False))
+    except UserError:
+        return False
 
 
 def load_config_file(path: str | Path) -> dict[str, Any]:

@@ -15,7 +15,7 @@ from typing import Any, Mapping, Sequence
 import torch
 from tensordict import TensorDict
 
-from scl_framework.core import numerics
+from scl_framework.core import checkpoint_io, numerics
 from scl_framework.core.config import RunConfig
 from scl_framework.pipeline.example_cache import ExampleCache
 from scl_framework.learning.hookspecs import hookimpl
@@ -203,6 +203,7 @@ def _run_sequence(config: RunConfig, tasks: Sequence[TaskSpec] | None, run_name:
                        "train_s": train_s},
             "data_stats": data_stats,
             "curve": recorder.curve,
+            "dead_share": checkpoint_io.dead_share(predictor.state_dict()),
         }
         result = session.run.end(result)
     return RunOutcome(result, after_task, before, recorder.curve, predictor, validation,

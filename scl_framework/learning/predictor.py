@@ -45,6 +45,9 @@ class Predictor(TensorDictModuleBase):
     in_keys: list = [schema.OBS_VEL]
     out_keys: list = [schema.PRED_VEL]
     horizon: int = 15
+    decoupled_weight_decay: bool = False
+    """The default of ``TrainConfig.decoupled_weight_decay`` for adapting this predictor online
+    (False: the paper's coupled L2)."""
     stochastic: bool = False
     """Whether :meth:`sample` draws several different futures (False: it returns one)."""
 

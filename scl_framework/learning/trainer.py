@@ -278,8 +278,8 @@ def all_finite(parameters) -> bool:
 
 
 def adam(parameters: list[torch.nn.Parameter], config: TrainConfig) -> torch.optim.Adam:
-    """The paper's optimiser (AdamW with ``config.decoupled_weight_decay``), fused where torch has
-    the kernel (float CPU/CUDA parameters)."""
+    """The paper's optimiser (AdamW with ``config.decoupled_weight_decay``; None counts as False, the
+    paper's coupled L2), fused where torch has the kernel (float CPU/CUDA parameters)."""
     fused = all(p.is_floating_point() and p.device.type in ("cpu", "cuda") for p in parameters)
     kind = torch.optim.AdamW if config.decoupled_weight_decay else torch.optim.Adam
     return kind(parameters, lr=config.lr, weight_decay=config.weight_decay, fused=fused or None)

@@ -1,0 +1,51 @@
+"""Adaptation that keeps a model alive: per-predictor weight-decay defaults and the dead-share warning."""
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+
+from scl_framework.cli.main import main
+from scl_framework.core import checkpoint_io
+from scl_framework.core.config import RunConfig, TrainConfig
+from scl_framework.learning.trainer import adam
+
+
+def test_the_decay_default_is_the_predictors_and_an_explicit_choice_wins():
+    assert RunConfig(predictor="attention").train.decoupled_weight_decay is True
+    assert RunConfig(predictor="lstm_grid").train.decoupled_weight_decay is False
+    assert RunConfig(predictor="cv").train.decoupled_weight_decay is False
+    chosen = RunConfig.resolve(None, predictor="attention", train={"decoupled_weight_decay": False})
+    assert chosen.train.decoupled_weight_decay is False and chosen.flat()["train.decoupled_weight_decay"] is False
+    params = [torch.nn.Parameter(torch.ones(3))]
+    assert type(adam(params, TrainConfig(decoupled_weight_decay=True))) is torch.optim.AdamW
+    assert type(adam(params, TrainConfig())) is torch.optim.Adam  # unresolved: the paper's coupled L2
+
+
+def test_warning_only_above_the_threshold():
+    assert checkpoint_io.dead_share_warning(0.0) is None
+    assert checkpoint_io.dead_share_warning(checkpoint_io.DEAD_WARN) is None
+    line = checkpoint_io.dead_share_warning(0.5)
+    assert line.startswith("warning: 50.0%") and "\n" not in line
+
+
+@pytest.mark.slow
+def test_a_run_whose_model_has_zeroed_weights_says_so(tmp_path, tiny_config, tracking_uri, capsys):
+    from scl_framework.predictors.attention import AttentionPredictor
+
+    model = AttentionPredictor(checkpoint=None)
+    with torch.no_grad():
+        for p in model.parameters():
+            p.zero_()
+    model.save(tmp_path / "zero.pt")
+    config = tmp_path / "zero.toml"
+    config.write_text(tiny_config.read_text().replace("[train]", f'[predictor_options]\ncheckpoint = "{tmp_path / "zero.pt"}"\n'
+                                                                   "[train]"))
+    with pytest.warns(UserWarning, match="dead network"):  # loading says so too
+        assert main(["run", "--predictor", "attention", "--tasks", "synthetic", "--config", str(config),
+                     "--tracking-uri", tracking_uri, "--json", str(tmp_path / "r.json")]) == 0
+    result = json.loads((tmp_path / "r.json").read_text())
+    assert result["dead_share"] > checkpoint_io.DEAD_WARN
+    warnings = [line for line in capsys.readouterr().out.splitlines() if "zero or subnormal after adaptation" in line]
+    assert len(warnings) == 1 and warnings[0].startswith("warning: ")
