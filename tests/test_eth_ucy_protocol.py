@@ -169,3 +169,13 @@ def test_loo_passes_the_recipe_to_its_folds(tmp_path):
     recipe = next(r for r in rows if r["predictor"] == "lstm_grid")["recipe"]
     assert recipe["reverse"] is True and recipe["average"] == 0.999 and recipe["options.social_extras"] is True
     assert next(r for r in rows if r["predictor"] == "cv")["recipe"] is None
+
+
+@pytest.mark.slow
+def test_the_continual_learning_loop_runs_with_the_stochastic_predictor(tmp_path, tiny_config, tracking_uri):
+    """EWC + coreset with cvm-s: its losses use forward (plain CV), there is nothing to train."""
+    assert main(["run", "--predictor", "cvm-s", "--strategy", "ewc+coreset", "--tasks", "synthetic,synthetic",
+                 "--config", str(tiny_config), "--tracking-uri", tracking_uri, "--json", str(tmp_path / "r.json")]) == 0
+    result = json.loads((tmp_path / "r.json").read_text())
+    assert result["forgotten_ade"] == pytest.approx(0.0, abs=1e-9)
+    assert result["ade"][-1] == pytest.approx(result["before_ade"], rel=1e-6)
