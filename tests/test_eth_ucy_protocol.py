@@ -179,3 +179,11 @@ def test_the_continual_learning_loop_runs_with_the_stochastic_predictor(tmp_path
     result = json.loads((tmp_path / "r.json").read_text())
     assert result["forgotten_ade"] == pytest.approx(0.0, abs=1e-9)
     assert result["ade"][-1] == pytest.approx(result["before_ade"], rel=1e-6)
+
+
+def test_shipped_checkpoints_name_the_folds_they_saw():
+    from scl_framework.experiments.eth_ucy_protocol import _shipped_extra
+
+    assert _shipped_extra("lstm_grid", "eth") == {"checkpoint": "shipped", "seen": []}
+    assert _shipped_extra("lstm_grid", "univ")["seen"] == ["students001"]
+    assert _shipped_extra("attention", "zara2")["seen"] == ["crowds_zara02"]  # validated on

@@ -240,10 +240,12 @@ def learned(name: str) -> bool:
 def run_eth_ucy(predictors: Sequence[str], data: str | Path, out: str | Path, samples: int = 1,
                 recipe: Mapping[str, Any] | None = None, resume: bool = False, folds: Sequence[str] = tuple(FOLDS),
                 mode: str = "strict", seed: int = 0, encoder_steps: int = 300, plugins: Sequence = (),
-                plugin_options: dict | None = None, device: str = "cpu") -> dict[str, Any]:
+                plugin_options: dict | None = None, device: str = "cpu", shipped: bool = False) -> dict[str, Any]:
     """The benchmark table; writes ``out/eth_ucy.json`` and ``out/eth_ucy.md`` after every row (a
     killed run keeps its rows; ``resume`` continues the per-fold pre-training state files and
-    reuses finished per-fold checkpoints)."""
+    reuses finished per-fold checkpoints). ``shipped``: learned predictors are evaluated with their
+    shipped checkpoints instead of per-fold models (no pre-training; each row says whether the
+    checkpoint was trained or validated on the fold's test files, ``seen``)."""
     if mode not in MODES:
         raise ValueError(f"mode must be one of {MODES}")
     out = Path(out)
@@ -259,7 +261,9 @@ def run_eth_ucy(predictors: Sequence[str], data: str | Path, out: str | Path, sa
     order = sorted(predictors, key=learned)  # the quick rows first
     for name in order:
         for index, fold in enumerate(folds):
-            if learned(name):
+            if learned(name) and shipped:
+                model, extra = registry.create("predictors", name).to(device), _shipped_extra(name, fold)
+            elif learned(name):
                 model, extra = _fold_model(name, data, fold, out, split, recipe, resume, seed, encoder_steps,
                                            plugins, plugin_options, device, recipes)
             else:
@@ -268,14 +272,27 @@ def run_eth_ucy(predictors: Sequence[str], data: str | Path, out: str | Path, sa
             k = samples if getattr(model, "stochastic", False) else 1
             ade, fde = errors(predicted_positions(model, windows, k, seed), windows)
             row, *fold_reps = summarise(name, fold, k, ade, fde, windows.clusters, seed + index)
+            if shipped and learned(name):
+                row["predictor"] = f"{name} (shipped)"
             rows.append({**row, **extra})
             reps[name, fold] = tuple(fold_reps)
             if len(folds) == len(FOLDS) and fold == folds[-1]:
-                rows.append(mean_row(name, k, [r for r in rows if r["predictor"] == name and r["fold"] != "mean"],
+                label = row["predictor"]
+                rows.append(mean_row(label, k, [r for r in rows if r["predictor"] == label and r["fold"] != "mean"],
                                      [reps[name, f] for f in folds]))
             (out / "eth_ucy.json").write_text(json.dumps(result, indent=1))
             (out / "eth_ucy.md").write_text(markdown(result))
     return result
+
+
+def _shipped_extra(name: str, fold: str) -> dict[str, Any]:
+    """What the shipped checkpoint of ``name`` saw of ``fold``'s test files."""
+    from scl_framework.experiments.recipe import CHECKPOINTS
+
+    path = CHECKPOINTS / f"{name}.json"
+    recorded = json.loads(path.read_text()) if path.is_file() else {}
+    scenes = set(str(recorded.get("scenes", "")).split(",")) | set(str(recorded.get("val_scenes", "")).split(","))
+    return {"checkpoint": "shipped", "seen": sorted(scenes & set(FOLDS[fold]))}
 
 
 def _fold_model(name, data, fold, out, split, recipe, resume, seed, encoder_steps, plugins, plugin_options, device,
@@ -324,6 +341,10 @@ def markdown(result: Mapping[str, Any]) -> str:
         n = next((cell[fold, p, k]["n_windows"] for p, k in columns if (fold, p, k) in cell), 0)
         lines.append(f"| {fold} | {n} | " + " | ".join(_cell(cell[fold, p, k]) if (fold, p, k) in cell else "–"
                                                       for p, k in columns) + " |")
+    seen = sorted({f"{r['predictor']} on {r['fold']}" for r in rows if r.get("seen")})
+    if seen:
+        lines += ["", "Not held out (the shipped checkpoint trained or validated on these test files): "
+                  + ", ".join(seen) + "."]
     lines += ["", "Literature (five-fold averages, their own data loading):", "",
               "| method | K | ADE | FDE | source |", "|---|---:|---:|---:|---|"]
     lines += [f"| {m['method']} | {m['samples']} | {m['ade']:.2f} | {m['fde']:.2f} | {m['source']} |"

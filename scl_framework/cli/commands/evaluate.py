@@ -42,6 +42,8 @@ def register(subparsers) -> None:
     loo.add_argument("--windows", choices=("strict", "sequences"), default="strict",
                      help="eth-ucy: strict (every 20 consecutive annotations of a pedestrian, default) or "
                      "sequences (the Social-GAN loader's cut that the constant-velocity paper's code uses)")
+    loo.add_argument("--shipped", action="store_true", help="eth-ucy: evaluate the learned predictors' shipped "
+                     "checkpoints instead of pre-training one per fold (folds they saw are marked)")
     loo.add_argument("--epochs", type=int, help="pre-training epochs per fold (default: the shipped recipe's, else 6)")
     loo.add_argument("--train-stride", type=int, help="steps between two training windows (default: the recipe's)")
     loo.add_argument("--no-mirror", dest="mirror", action="store_const", const=False,
@@ -178,7 +180,7 @@ def _run_eth_ucy(args, device) -> int:
     plugins = build.build_plugins([name for name in registry.names("plugins") if name != "progress"])
     result = run_eth_ucy(predictors, args.data, args.out, args.samples, recipe_overrides(args), args.resume, folds,
                          args.windows, encoder_steps=args.encoder_steps, plugins=plugins,
-                         plugin_options=plugin_options(args), device=device)
+                         plugin_options=plugin_options(args), device=device, shipped=args.shipped)
     write_json(args.json_out, result)
     print((Path(args.out) / "eth_ucy.md").read_text(), end="")
     return 0
