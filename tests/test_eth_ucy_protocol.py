@@ -12,7 +12,6 @@ import torch
 from scl_framework.cli.main import main
 from scl_framework.core import registry
 from scl_framework.experiments import eth_ucy_protocol as bench
-from scl_framework.sources.eth_ucy import DATA_DIR
 
 
 def write_walkers(path: Path, walkers, frames: int = 30, offset: int = 0) -> Path:

@@ -49,7 +49,7 @@ from scl_framework.core import registry, schema
 from scl_framework.core.frame import DT
 from scl_framework.drivers.pretraining import EpochProgress, WeightAverage, run_pretraining, save_pretrained
 from scl_framework.drivers.session import plugin_hooks
-from scl_framework.experiments.bootstrap import RESAMPLES, cluster_bootstrap_means, _percentiles
+from scl_framework.experiments.bootstrap import CONFIDENCE, RESAMPLES, cluster_bootstrap_means
 from scl_framework.experiments.recipe import fold_spec, recipe_of
 from scl_framework.pipeline.aggregation import TaskAggregator
 from scl_framework.sources.eth_ucy import FRAME_IDS_PER_STEP, frames_from_rows, read_rows, resample, scene_path
@@ -207,14 +207,20 @@ def errors(predicted: torch.Tensor, windows: Windows) -> tuple[np.ndarray, np.nd
     return distance.mean(-1).min(0).values.numpy(), distance[..., -1].min(0).values.numpy()
 
 
+def _interval(replicates: np.ndarray) -> list[float]:
+    """The 95 % percentile interval of bootstrap replicates."""
+    tail = (1 - CONFIDENCE) / 2
+    return [float(x) for x in np.quantile(replicates, [tail, 1 - tail])]
+
+
 def summarise(predictor: str, fold: str, samples: int, ade: np.ndarray, fde: np.ndarray,
               clusters: np.ndarray, seed: int = 0) -> tuple[dict[str, Any], np.ndarray, np.ndarray]:
     """A row (contract keys) and the bootstrap replicates of its ADE and FDE."""
     reps = [cluster_bootstrap_means([(v, clusters)], RESAMPLES, seed) for v in (ade, fde)]
     row = {"predictor": predictor, "fold": fold, "samples": samples, "n_windows": int(len(ade)),
            "n_pedestrians": int(len(np.unique(clusters, axis=0))), "ade": float(ade.mean()),
-           "fde": float(fde.mean()), "ade_ci": list(_percentiles(reps[0], 0.95)),
-           "fde_ci": list(_percentiles(reps[1], 0.95))}
+           "fde": float(fde.mean()), "ade_ci": list(_interval(reps[0])),
+           "fde_ci": list(_interval(reps[1]))}
     return row, reps[0], reps[1]
 
 
@@ -228,7 +234,7 @@ def mean_row(predictor: str, samples: int, folds: Sequence[dict], reps: Sequence
             "n_windows": int(sum(r["n_windows"] for r in folds)),
             "n_pedestrians": int(sum(r["n_pedestrians"] for r in folds)),
             "ade": float(np.mean([r["ade"] for r in folds])), "fde": float(np.mean([r["fde"] for r in folds])),
-            "ade_ci": list(_percentiles(ade_reps, 0.95)), "fde_ci": list(_percentiles(fde_reps, 0.95))}
+            "ade_ci": list(_interval(ade_reps)), "fde_ci": list(_interval(fde_reps))}
 
 
 def learned(name: str) -> bool:
