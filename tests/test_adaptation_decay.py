@@ -49,3 +49,11 @@ def test_a_run_whose_model_has_zeroed_weights_says_so(tmp_path, tiny_config, tra
     assert result["dead_share"] > checkpoint_io.DEAD_WARN
     warnings = [line for line in capsys.readouterr().out.splitlines() if "zero or subnormal after adaptation" in line]
     assert len(warnings) == 1 and warnings[0].startswith("warning: ")
+
+
+def test_shrunk_share_counts_weights_that_lost_nine_tenths():
+    start = {"w": torch.ones(10, 2), "bias": torch.ones(4)}
+    end = {"w": torch.cat([torch.full((3, 2), 0.05), torch.full((7, 2), -0.5)]), "bias": torch.zeros(4)}
+    assert checkpoint_io.shrunk_share(start, end) == 0.3  # biases are not weight matrices
+    assert checkpoint_io.shrunk_share_warning(0.3).startswith("warning: 30% of the model's weights shrank")
+    assert checkpoint_io.shrunk_share_warning(checkpoint_io.SHRUNK_WARN) is None

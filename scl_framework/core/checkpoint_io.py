@@ -90,12 +90,50 @@ DEAD_WARN = 0.01
 so (a pre-trained model here has none: its weights are decaying away under the online optimiser)."""
 
 
+SHRUNK_FACTOR = 0.1
+"""A parameter has *shrunk* when its magnitude ends a run below this fraction of its magnitude at the start."""
+
+
 def dead_share_warning(share: float) -> str | None:
     """The one-line warning for a model that ends a run with ``share`` dead parameters (None: healthy)."""
     if share <= DEAD_WARN:
         return None
     return (f"warning: {share:.1%} of the model's parameters are zero or subnormal after adaptation (above "
             f"{DEAD_WARN:.0%}): they decayed away; use decoupled weight decay (train.decoupled_weight_decay = true)")
+
+
+SHRUNK_WARN = 0.25
+"""A run in which more than this share of the weights shrank (:func:`shrunk_share`) says so."""
+
+
+def shrunk_share_warning(share: float) -> str | None:
+    """The one-line warning for a run in which ``share`` of the weights shrank (None: below the threshold)."""
+    if share <= SHRUNK_WARN:
+        return None
+    return (f"warning: {share:.0%} of the model's weights shrank below {SHRUNK_FACTOR:g} of their starting magnitude "
+            "during adaptation (weight decay is erasing the pre-trained model; train.decoupled_weight_decay = true "
+            "keeps it)")
+
+
+def float_weights(state_dict: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    """A copy of the floating-point tensors of ``state_dict`` (the start of a run, for :func:`shrunk_share`)."""
+    return {k: v.detach().clone() for k, v in state_dict.items() if torch.is_tensor(v) and v.is_floating_point()}
+
+
+def shrunk_share(start: dict[str, torch.Tensor], end: dict[str, torch.Tensor]) -> float:
+    """The share of the weight matrices' values (tensors of 2 or more dimensions) that ended below
+    :data:`SHRUNK_FACTOR` of their starting magnitude: what a coupled L2 under Adam does to weights
+    whose loss gradient is weak (they oscillate around zero at the step size, so :func:`dead_share`
+    does not count them)."""
+    shrunk = total = 0
+    for key, before in start.items():
+        after = end.get(key)
+        if before.dim() < 2 or after is None or after.shape != before.shape:
+            continue
+        alive = before.abs() > 0
+        shrunk += int((after.abs()[alive] < SHRUNK_FACTOR * before.abs()[alive]).sum())
+        total += int(alive.sum())
+    return shrunk / total if total else 0.0
 
 
 def dead_share(state_dict: dict[str, torch.Tensor]) -> float:

@@ -146,6 +146,7 @@ def _run_sequence(config: RunConfig, tasks: Sequence[TaskSpec] | None, run_name:
     recorder = _CurveRecorder(labels)
     session = Session(config, plugin_options, [*extra_plugins, recorder])
     predictor, hooks, trainer = session.predictor, session.hooks, session.trainer
+    start_weights = checkpoint_io.float_weights(predictor.state_dict())
 
     stamp = fingerprint(config.flat(), labels)
     saved = session.read_checkpoint(checkpoint, "sequence", stamp) if checkpoint is not None and resume else None
@@ -204,6 +205,7 @@ def _run_sequence(config: RunConfig, tasks: Sequence[TaskSpec] | None, run_name:
             "data_stats": data_stats,
             "curve": recorder.curve,
             "dead_share": checkpoint_io.dead_share(predictor.state_dict()),
+            "shrunk_share": checkpoint_io.shrunk_share(start_weights, predictor.state_dict()),
         }
         result = session.run.end(result)
     return RunOutcome(result, after_task, before, recorder.curve, predictor, validation,
