@@ -60,7 +60,7 @@ def register(subparsers) -> None:
     loo.add_argument("--schedule", choices=("cosine", "constant"), help="learning rate per epoch (default: the "
                      "recipe's)")
     loo.add_argument("--encoder-steps", type=int, default=300, help="grid autoencoder training steps")
-    loo.add_argument("--out", default="loo", help="folder for the table, rows and per-fold checkpoints")
+    loo.add_argument("--out", help="folder for the table, rows and per-fold checkpoints (default: loo or eth-ucy)")
     loo.add_argument("--resume", action="store_true", help="continue the per-fold state files in --out")
     loo.add_argument("--folds", help="only these folds (default: ETH,HOTEL,UNIV,ZARA1,ZARA2)")
     parser.add_argument("--json", dest="json_out", help="write {ade, fde, ade_std, fde_std, n} here")
@@ -93,6 +93,8 @@ def _run(args) -> int:
 
         torch.set_num_threads(args.threads)
     device, precision = numerics.prepare(args.device, args.precision)
+    if args.protocol in ("loo", "eth-ucy"):
+        args.out = args.out or args.protocol
     if args.protocol == "loo":
         return _run_loo(args, device)
     if args.protocol == "eth-ucy":
