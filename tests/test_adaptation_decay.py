@@ -13,14 +13,27 @@ from scl_framework.learning.trainer import adam
 
 
 def test_the_decay_default_is_the_predictors_and_an_explicit_choice_wins():
-    assert RunConfig(predictor="attention").train.decoupled_weight_decay is True
-    assert RunConfig(predictor="lstm_grid").train.decoupled_weight_decay is False
-    assert RunConfig(predictor="cv").train.decoupled_weight_decay is False
-    chosen = RunConfig.resolve(None, predictor="attention", train={"decoupled_weight_decay": False})
-    assert chosen.train.decoupled_weight_decay is False and chosen.flat()["train.decoupled_weight_decay"] is False
+    from scl_framework.core.config import resolve_decay
+    from scl_framework.core import registry
+
+    for name in ("attention", "lstm_grid", "cv"):
+        default = bool(getattr(registry.get("predictors", name), "decoupled_weight_decay", False))
+        model = registry.create("predictors", name)
+        assert resolve_decay(RunConfig(predictor=name).train, model).decoupled_weight_decay is default
+        chosen = RunConfig.resolve(None, predictor=name, train={"decoupled_weight_decay": not default})
+        assert resolve_decay(chosen.train, model).decoupled_weight_decay is (not default)
+    assert RunConfig().train.decoupled_weight_decay is None  # building a configuration loads no model
     params = [torch.nn.Parameter(torch.ones(3))]
     assert type(adam(params, TrainConfig(decoupled_weight_decay=True))) is torch.optim.AdamW
     assert type(adam(params, TrainConfig())) is torch.optim.Adam  # unresolved: the paper's coupled L2
+
+
+def test_the_session_resolves_the_default_before_anything_records_the_configuration(tracking_uri):
+    from scl_framework.drivers.session import Session
+
+    config = RunConfig(predictor="cv", tasks=["synthetic"])
+    Session(config, {"tracking_uri": tracking_uri})
+    assert config.flat()["train.decoupled_weight_decay"] is False
 
 
 def test_warning_only_above_the_threshold():

@@ -33,10 +33,11 @@ class TrainConfig:
     decoupled_weight_decay: bool | None = None
     """False: the paper's L2 term, added to the gradient (``torch.optim.Adam``). True: AdamW's
     decoupled decay. None: the predictor's default (its ``decoupled_weight_decay`` attribute,
-    resolved by :class:`RunConfig`; the paper's coupled L2 elsewhere). Under Adam a coupled L2
-    pulls every weight whose loss gradient is weak towards zero at the full learning rate (Adam
-    normalises the summed gradient): pre-training from a CV start with it collapsed the whole
-    network, and online it shrinks the attention model's weights (docs/predictors.md)."""
+    resolved by the session that builds the predictor, :func:`resolve_decay`; elsewhere the
+    paper's coupled L2). Under Adam a coupled L2 pulls every weight whose loss gradient is weak
+    towards zero at the full learning rate (Adam normalises the summed gradient): pre-training
+    from a CV start with it collapsed the whole network, and online it shrinks most of a
+    pre-trained model's weights within one paper-budget run (docs/predictors.md)."""
     grad_clip: float = 0.5
     eval_every: int = 50
     """Evaluate during a task every this many steps (0: only after the task)."""
@@ -108,8 +109,6 @@ class RunConfig:
             raise UserError(f"unknown budget '{self.budget}'; known: {', '.join(BUDGETS)}")
         if isinstance(self.train, dict):
             self.train = TrainConfig(**self.train)
-        if self.train.decoupled_weight_decay is None:
-            self.train = dataclasses.replace(self.train, decoupled_weight_decay=predictor_decay(self.predictor))
         if not self.tasks:
             raise UserError("at least one task is needed")
         if self.agents is not None and self.agents < 1:
@@ -158,15 +157,13 @@ class RunConfig:
         return out
 
 
-def predictor_decay(name: str) -> bool:
-    """Whether predictor ``name`` adapts with decoupled weight decay by default (its class's
-    ``decoupled_weight_decay``; False, the paper's coupled L2, for a name not registered)."""
-    from scl_framework.core import registry
-
-    try:
-        return bool(getattr(registry.get("predictors", name), "decoupled_weight_decay", False))
-    except UserError:
-        return False
+def resolve_decay(train: TrainConfig, predictor: Any) -> TrainConfig:
+    """``train`` with an unset ``decoupled_weight_decay`` replaced by the predictor's default (its
+    ``decoupled_weight_decay`` attribute; False, the paper's coupled L2, without one). Resolved where
+    the predictor is built (the session), so that building a configuration imports no model."""
+    if train.decoupled_weight_decay is not None:
+        return train
+    return dataclasses.replace(train, decoupled_weight_decay=bool(getattr(predictor, "decoupled_weight_decay", False)))
 
 
 def load_config_file(path: str | Path) -> dict[str, Any]:

@@ -39,7 +39,7 @@ import numpy as np
 import torch
 
 from scl_framework.core import checkpoint_io, numerics
-from scl_framework.core.config import RunConfig
+from scl_framework.core.config import RunConfig, resolve_decay
 from scl_framework.core.errors import UserError
 from scl_framework.learning import factories
 from scl_framework.learning.trainer import Trainer
@@ -153,6 +153,7 @@ class Session:
         self.predictor = (predictor if predictor is not None
                           else factories.build_predictor(config.predictor, config.predictor_options))
         self.predictor = self.predictor.to(self.device)
+        config.train = resolve_decay(config.train, self.predictor)  # the predictor's default weight decay
         self.strategies = factories.build_strategies(config.strategy, config.strategy_options, config.seed)
         self.plugins = [*factories.build_plugins(config.plugins), *extra_plugins]
         self.hooks = plugin_hooks([*self.strategies, *self.plugins], plugin_options)
