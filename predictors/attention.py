@@ -179,7 +179,8 @@ class AttentionPredictor(Predictor):
     in_keys = [schema.OBS_VEL, SOCIAL, GRID]
     out_keys = [schema.PRED_VEL]
     decoupled_weight_decay = True
-    """Online, coupled L2 shrinks the feed-forward weights (docs/predictors.md): AdamW by default."""
+    """Online, the paper's coupled L2 shrinks half or more of the pre-trained weights below a tenth within
+    one paper-budget run (docs/predictors.md#online-weight-decay): AdamW by default."""
 
     def __init__(self, checkpoint: str | Path | None = "default", encoder: GridEncoder | None = None, *,
                  history: int | None = None, neighbours: int | None = None, dim: int | None = None,

@@ -142,6 +142,9 @@ class LSTMGrid(Predictor):
 
     in_keys = [schema.OBS_VEL, GRID, SOCIAL]
     out_keys = [schema.PRED_VEL]
+    decoupled_weight_decay = True
+    """Online, the paper's coupled L2 shrinks ~93 % of the pre-trained weights below a tenth within one
+    paper-budget run (docs/predictors.md#online-weight-decay): AdamW by default."""
 
     def __init__(self, checkpoint: str | Path | None = "default", encoder: GridEncoder | None = None,
                  **options: Any) -> None:
