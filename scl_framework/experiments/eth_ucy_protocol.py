@@ -50,7 +50,7 @@ from scl_framework.core.frame import DT
 from scl_framework.drivers.pretraining import EpochProgress, WeightAverage, run_pretraining, save_pretrained
 from scl_framework.drivers.session import plugin_hooks
 from scl_framework.experiments.bootstrap import CONFIDENCE, RESAMPLES, cluster_bootstrap_means
-from scl_framework.experiments.recipe import fold_spec, recipe_of
+from scl_framework.experiments.recipe import CHECKPOINTS, fold_spec, recipe_of
 from scl_framework.pipeline.aggregation import TaskAggregator
 from scl_framework.sources.eth_ucy import FRAME_IDS_PER_STEP, frames_from_rows, read_rows, resample, scene_path
 
@@ -286,15 +286,20 @@ def run_eth_ucy(predictors: Sequence[str], data: str | Path, out: str | Path, sa
                 label = row["predictor"]
                 rows.append(mean_row(label, k, [r for r in rows if r["predictor"] == label and r["fold"] != "mean"],
                                      [reps[name, f] for f in folds]))
-            (out / "eth_ucy.json").write_text(json.dumps(result, indent=1))
-            (out / "eth_ucy.md").write_text(markdown(result))
+            _write(out / "eth_ucy.json", json.dumps(result, indent=1))
+            _write(out / "eth_ucy.md", markdown(result))
     return result
+
+
+def _write(path: Path, text: str) -> None:
+    """Replace ``path`` whole (a kill mid-write leaves the previous table)."""
+    temporary = path.with_name(f".{path.name}.tmp")
+    temporary.write_text(text)
+    temporary.replace(path)
 
 
 def _shipped_extra(name: str, fold: str) -> dict[str, Any]:
     """What the shipped checkpoint of ``name`` saw of ``fold``'s test files."""
-    from scl_framework.experiments.recipe import CHECKPOINTS
-
     path = CHECKPOINTS / f"{name}.json"
     recorded = json.loads(path.read_text()) if path.is_file() else {}
     scenes = set(str(recorded.get("scenes", "")).split(",")) | set(str(recorded.get("val_scenes", "")).split(","))
