@@ -15,7 +15,7 @@ from typing import Any, Mapping, Sequence
 import torch
 from tensordict import TensorDict
 
-from scl_framework.core import numerics
+from scl_framework.core import checkpoint_io, numerics
 from scl_framework.core.config import RunConfig
 from scl_framework.pipeline.example_cache import ExampleCache
 from scl_framework.learning.hookspecs import hookimpl
@@ -167,6 +167,7 @@ def _run_sequence(config: RunConfig, tasks: Sequence[TaskSpec] | None, run_name:
     recorder = _CurveRecorder(labels)
     session = Session(config, plugin_options, [*extra_plugins, recorder])
     predictor, hooks, trainer = session.predictor, session.hooks, session.trainer
+    start_weights = checkpoint_io.float_weights(predictor.state_dict())
 
     environments = [task.environment for task in tasks]
     stamp = fingerprint(config.flat(), [labels, environments] if any(environments) else labels)
@@ -227,6 +228,8 @@ def _run_sequence(config: RunConfig, tasks: Sequence[TaskSpec] | None, run_name:
                        "train_s": train_s, "aggregate_s": examples.seconds},
             "data_stats": data_stats,
             "curve": recorder.curve,
+            "dead_share": checkpoint_io.dead_share(predictor.state_dict()),
+            "shrunk_share": checkpoint_io.shrunk_share(start_weights, predictor.state_dict()),
         }
         result = session.run.end(result)
     return RunOutcome(result, after_task, before, recorder.curve, predictor, validation,
