@@ -46,6 +46,7 @@ from scl_framework.core.errors import UserError
 from scl_framework.core.frame import DT
 from scl_framework.core.map_change import map_change
 from scl_framework.core.types import EvalResult, TaskInfo
+from scl_framework.features.input_summary import input_summary
 from scl_framework.drivers.sequence import (RunOutcome, _CurveRecorder, example_source, matrix_result,
                                             validation_sets)
 from scl_framework.drivers.session import Session
@@ -70,6 +71,8 @@ class Signal:
     boundary: list[bool] = field(default_factory=list)
     adaptations: list[float] = field(default_factory=list)
     """Times of the adaptations without consolidation."""
+    statistics: dict[str, list[float]] = field(default_factory=dict)
+    """The detector's own statistics per window (``statistics()``, e.g. ``input_shift``), if it has any."""
 
 
 @dataclass
@@ -128,6 +131,8 @@ def _run(config: RunConfig, segments: Sequence[TaskSpec], detector: BoundaryDete
         sizes = [validation_size(validation[label]) for label in labels]
         validation = {k: v.to(session.device) for k, v in validation.items()}
         stream = _play_back_to_back(segments, labels, examples, extractors, config, data_stats)
+        inputs = input_summary(stream.examples)  # what input-shift compares; known t_pred before the label
+        inputs_known = stream.known - config.t_pred
         stream.examples = stream.examples.to(session.device)
 
         before_results = trainer.evaluate(validation)
@@ -183,10 +188,15 @@ def _run(config: RunConfig, segments: Sequence[TaskSpec], detector: BoundaryDete
             error = float(errors[lo:hi].mean()) if hi > lo else math.nan
             change = map_change(task_map, stream.maps[segment])
             task_time = round((k - state["start"]) * DT, 6)
-            observation = Observation(time=t, task_time=task_time, error=error, map_change=change, n_errors=int(hi - lo))
+            ilo, ihi = np.searchsorted(inputs_known, [k, k + 1], side="left")
+            observation = Observation(time=t, task_time=task_time, error=error, map_change=change, n_errors=int(hi - lo),
+                                      inputs=inputs[ilo:ihi])
             boundary = bool(detector.observe(observation)) and bool(hi > state["first"])
-            hooks.scl_boundary_signal(time=t, signal={"error": error, "map_change": change, "task_time": task_time},
-                                      boundary=boundary)
+            statistics = detector.statistics() if hasattr(detector, "statistics") else {}
+            for name, value in statistics.items():
+                signal.statistics.setdefault(name, []).append(value)
+            hooks.scl_boundary_signal(time=t, signal={"error": error, "map_change": change, "task_time": task_time,
+                                                      **statistics}, boundary=boundary)
             signal.time.append(t), signal.error.append(error), signal.map_change.append(change)
             signal.boundary.append(boundary)
             if boundary:

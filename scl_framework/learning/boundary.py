@@ -28,6 +28,7 @@ class Observation:
     scored in hindsight against what the pedestrians then did (NaN: no prediction completed
     here). ``map_change`` is the fraction of occupancy cells that differ from the map at the
     current task's start (1.0 for a map of another size or place; 0.0 without maps).
+    ``inputs`` summarise what the predictor sees (``input-shift``), known ``t_pred`` before the error.
     """
 
     time: float
@@ -38,6 +39,9 @@ class Observation:
     map_change: float = 0.0
     n_errors: int = 0
     """How many predictions ``error`` averages."""
+    inputs: Any = None
+    """[n, d] float array: one row per example whose input window ended in this window
+    (:func:`scl_framework.features.input_summary.input_summary`), None where the driver gives none."""
 
 
 @runtime_checkable

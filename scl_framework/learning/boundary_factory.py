@@ -37,6 +37,10 @@ class AnyOf:
         decisions = [part.observe(observation) for part in self.parts]  # every part, no short circuit
         return any(decisions)
 
+    def statistics(self) -> dict[str, float]:
+        """Every part's ``statistics()`` (a detector may expose named numbers for the run's signal)."""
+        return {k: v for part in self.parts if hasattr(part, "statistics") for k, v in part.statistics().items()}
+
     def reset(self) -> None:
         for part in self.parts:
             part.reset()
@@ -71,6 +75,10 @@ class Bounded:
             self.forced += not said
             return True
         return said and observation.task_time >= self.min_task_s - 1e-9
+
+    def statistics(self) -> dict[str, float]:
+        """The inner detector's ``statistics()``, if it has any."""
+        return self.detector.statistics() if hasattr(self.detector, "statistics") else {}
 
     def reset(self) -> None:
         self.detector.reset()
