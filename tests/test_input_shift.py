@@ -116,3 +116,24 @@ def test_input_shift_composes_and_respects_the_task_length_bounds():
     assert [obs.time for obs in stationary if capped.observe(obs)] == [50.0] and capped.forced == 1
     with pytest.raises(ValueError, match="threshold"):
         InputShift(threshold=0.0)
+
+
+def test_the_ks_statistics_are_scipys_also_with_ties():
+    from scipy import stats
+
+    from scl_framework.detectors.input_shift import ks_statistics
+
+    rng = np.random.default_rng(4)
+    a, b = rng.normal(size=(300, 3)), rng.normal(0.3, 1.0, size=(40, 3))
+    a[:, 2], b[:, 2] = np.round(a[:, 2]), np.round(b[:, 2])  # ties within and across the samples
+    expected = stats.ks_2samp(a, b, axis=0).statistic
+    assert np.allclose(ks_statistics(a, b), expected, atol=1e-12)
+
+
+@pytest.mark.slow
+def test_the_bench_figure_is_measured_per_window_on_a_stream_with_a_move():
+    from scl_framework.experiments.bench_input_shift import input_shift_window_ms
+
+    figure = input_shift_window_ms(quick=True)
+    assert len(figure["ms"]) == 3 and all(ms > 0 for ms in figure["ms"])
+    assert figure["windows"] == 600 and figure["detected"] >= 1  # the square -> hall move is found

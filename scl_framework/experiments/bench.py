@@ -630,6 +630,13 @@ def measure(quick: bool = False, predictor: str | None = None, steps: int | None
             absolute["predict_latency_ms_idle"] = predict_latency_ms(adapting=False)
         phase("latency")
 
+    from scl_framework.experiments.bench_input_shift import input_shift_window_ms
+
+    shift = input_shift_window_ms(quick=quick)
+    _put_ratio(result, "input_shift_window_ms", shift["ms"])
+    absolute |= {"window_ms": 200.0, "input_shift_window_fraction": result["input_shift_window_ms"] / 200.0}
+    phase("input_shift")
+
     starts = cli_start_s(3 if quick else 5)
     result["cli_start_s"] = float(statistics.median(starts))
     result["cli_start_s_spread"] = _spread(starts)

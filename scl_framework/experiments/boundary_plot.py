@@ -22,10 +22,11 @@ def _smoothed(values: np.ndarray, width: int) -> np.ndarray:
 
 
 def plot_boundaries(signal: Any, true_boundaries: Sequence[float], path: str | Path, title: str = "",
-                    labels: Sequence[str] = (), smooth_s: float = 2.0) -> Path:
+                    labels: Sequence[str] = (), smooth_s: float = 2.0, threshold: float | None = None) -> Path:
     """Draw ``signal`` (a :class:`~scl_framework.drivers.task_free.Signal`): the live error per window
     (light) and its ``smooth_s`` running mean, adaptations without consolidation (ticks), detected
-    boundaries (red) and true ones (black, dashed; ``labels``: the environments' names)."""
+    boundaries (red) and true ones (black, dashed; ``labels``: the environments' names); a detector's own
+    statistics (``signal.statistics``, e.g. input-shift's score) on a second axis, with ``threshold``."""
     time = np.asarray(signal.time, float)
     error = np.asarray(signal.error, float)
     fig, ax = plt.subplots(figsize=(9, 4.0))
@@ -41,6 +42,16 @@ def plot_boundaries(signal: Any, true_boundaries: Sequence[float], path: str | P
     if len(signal.adaptations):
         ax.plot(signal.adaptations, [top * 0.97] * len(signal.adaptations), "v", color="tab:green", markersize=4,
                 label="adapted, not consolidated")
+    statistics = getattr(signal, "statistics", None) or {}
+    if statistics:  # a detector's own statistic (input-shift's score) on a second axis
+        other = ax.twinx()
+        for (name, values), color in zip(statistics.items(), ("tab:purple", "tab:orange", "tab:olive")):
+            other.plot(time, np.asarray(values, float), color=color, linewidth=1.1, label=f"{name} statistic")
+        if threshold is not None:
+            other.axhline(threshold, color="tab:purple", linestyle=":", linewidth=1.0, label="its threshold")
+        other.set_ylim(0, 1.02)
+        other.set_ylabel("input-shift statistic (KS D)")
+        handles, names = other.get_legend_handles_labels()
     starts = [0.0, *true_boundaries]
     for name, start in zip(labels, starts):
         ax.text(start + 1.0, top * 0.9, name, fontsize=9)
@@ -48,7 +59,11 @@ def plot_boundaries(signal: Any, true_boundaries: Sequence[float], path: str | P
     ax.set_ylabel("ADE (m)")
     ax.set_ylim(0, top * 1.02)
     ax.set_title(title, fontsize=10)
-    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.2), fontsize=7, ncol=5, frameon=False)
+    first_handles, first_names = ax.get_legend_handles_labels()
+    if statistics:
+        first_handles, first_names = first_handles + handles, first_names + names
+    ax.legend(first_handles, first_names, loc="upper center", bbox_to_anchor=(0.5, -0.2), fontsize=7, ncol=4,
+              frameon=False)
     fig.tight_layout()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -55,6 +55,7 @@ from scl_framework.core import registry, schema
 from scl_framework.core.config import RunConfig
 from scl_framework.core.frame import DT
 from scl_framework.core.maps import OccupancyMap, load_ros_map, save_ros_map
+from scl_framework.detectors.input_shift import InputShift
 from scl_framework.drivers.task_free import run_task_free
 from scl_framework.experiments.boundary_plot import plot_boundaries
 from scl_framework.experiments.bootstrap import cluster_bootstrap_ci
@@ -254,7 +255,7 @@ def run_study(out: Path, seeds: Sequence[int], orders: Sequence[Sequence[str]], 
                     if mode == "detected" and not figure_done and strategy == strategies[-1]:
                         plot_boundaries(outcome.signal, result["true_boundaries"], out / "boundary_signal.png",
                                         title=f"{detector}: {strategy}, {predictor}, seed {seed}, maps: {map_mode}",
-                                        labels=order)
+                                        labels=order, threshold=_input_shift_threshold(boundary))
                         figure_done = True
     (out / "boundary_study.json").write_text(json.dumps(rows, indent=1))
     (out / "boundary_table.md").write_text(table(rows))
@@ -327,6 +328,15 @@ def replay(signal: dict[str, Any], spec: str, options: dict[str, dict[str, Any]]
             start = t
             detector.reset()
     return found
+
+
+def _input_shift_threshold(detector: Any) -> float | None:
+    """The alarm level of the ``input-shift`` inside a built detector (for the figure), if there is one."""
+    inner = getattr(detector, "detector", detector)
+    for part in getattr(inner, "parts", [inner]):
+        if isinstance(part, InputShift):
+            return part.threshold
+    return None
 
 
 def _train_span(task) -> float:

@@ -52,6 +52,8 @@ def input_columns(examples: Any, grid_dims: int = 8) -> list[str]:
 
 def input_summary(examples: Any, grid_dims: int = 8) -> np.ndarray:
     """[N, len(input_columns)] float64: the columns above, one row per example of ``examples`` [N]."""
+    if not len(examples):
+        return np.zeros((0, len(input_columns(examples, grid_dims))))
     keys = set(examples.keys(include_nested=True))
     vel = examples.get(schema.OBS_VEL).double()  # [N, T, 2]
     speed = torch.linalg.vector_norm(vel, dim=-1)
@@ -68,6 +70,4 @@ def input_summary(examples: Any, grid_dims: int = 8) -> np.ndarray:
     if GRID in keys:
         grid = examples.get(GRID)[:, -1].double()
         columns += [torch.linalg.vector_norm(grid, dim=-1), *grid[:, :grid_dims].unbind(-1)]
-    if not len(vel):
-        return np.zeros((0, len(columns)))
     return torch.stack(columns, 1).numpy()
