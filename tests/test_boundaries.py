@@ -134,7 +134,7 @@ def test_scl_stream_with_a_bad_boundaries_value_fails_in_one_line_before_reading
                  "--strategy", "vanilla"])
     err = capsys.readouterr().err.strip()
     assert code == 2 and len(err.splitlines()) == 1
-    assert "'nope'" in err and "'error-drift|nope'" in err and "known: files, error-drift, fixed, map-change" in err
+    assert "'nope'" in err and "'error-drift|nope'" in err and "known: files, error-drift, fixed, input-shift, map-change" in err
 
 
 def test_detector_flags_need_a_detector(capsys):
