@@ -42,15 +42,15 @@ def stream(tmp_path, boundaries: str, out: str):
 def test_input_shift_finds_a_move_that_leaves_the_error_unchanged_and_error_drift_does_not(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     rng = np.random.default_rng(0)
-    straight_walkers(tmp_path / "slow.csv", rng.uniform(0.7, 1.0, 8), 60.0, seed=1)
-    straight_walkers(tmp_path / "fast.csv", rng.uniform(1.5, 1.9, 8), 60.0, seed=2)
+    straight_walkers(tmp_path / "slow.csv", rng.uniform(0.7, 1.0, 6), 90.0, seed=1)
+    straight_walkers(tmp_path / "fast.csv", rng.uniform(1.5, 1.9, 6), 90.0, seed=2)
     drift = stream(tmp_path, "error-drift", "drift.json")
     shift = stream(tmp_path, "error-drift|input-shift", "shift.json")
     # the inputs differ, the constant-velocity error does not: exact in both environments
     assert max(drift["before_ade"]) < 1e-3 and max(max(row) for row in drift["ade"]) < 1e-3
-    assert drift["true_boundaries"] == [48.0] and drift["boundaries"] == []
+    assert drift["true_boundaries"] == [72.0] and drift["boundaries"] == []
     assert drift["boundary_scores"]["missed"] == 1
-    assert len(shift["boundaries"]) == 1 and 48.0 < shift["boundaries"][0] <= 48.0 + 20.0
+    assert len(shift["boundaries"]) == 1 and 72.0 < shift["boundaries"][0] <= 72.0 + 30.0
     assert shift["boundary_scores"]["missed"] == 0 and shift["boundary_scores"]["false_alarms"] == 0
     from mlflow.tracking import MlflowClient
 
@@ -72,8 +72,8 @@ def observations(columns: np.ndarray, seconds: float, per_window: int, shift_at:
 def test_a_shift_in_every_column_is_found_and_a_stationary_stream_gives_none():
     rng = np.random.default_rng(0)
     detector = InputShift()
-    alarm = next(obs.time for obs in observations(np.zeros(4), 120.0, 5, 60.0, rng) if detector.observe(obs))
-    assert 60.0 < alarm < 60.0 + 15.0
+    alarm = next(obs.time for obs in observations(np.zeros(4), 200.0, 5, 100.0, rng) if detector.observe(obs))
+    assert 100.0 < alarm < 100.0 + detector.recent_s
     assert detector.statistics()["input_shift"] > 0.5
     detector.reset()
     assert math.isnan(detector.statistics()["input_shift"])
@@ -93,13 +93,13 @@ def test_constant_columns_never_count_and_no_inputs_never_alarm():
 
 def test_state_dict_continues_exactly_and_state_stays_bounded():
     rng = np.random.default_rng(2)
-    stream = list(observations(np.zeros(3), 200.0, 5, 120.0, rng))
+    stream = list(observations(np.zeros(3), 300.0, 5, 200.0, rng))
     whole, first = InputShift(), InputShift()
     expected = [whole.observe(obs) for obs in stream]
-    got = [first.observe(obs) for obs in stream[:500]]
+    got = [first.observe(obs) for obs in stream[:1010]]
     second = InputShift()
     second.load_state_dict(pickle.loads(pickle.dumps(first.state_dict())))
-    got += [second.observe(obs) for obs in stream[500:]]
+    got += [second.observe(obs) for obs in stream[1010:]]
     assert got == expected and any(expected)
     kept = sum(len(t) for t in second.state_dict()["times"])
     assert kept <= (second.recent_s + second.reference_s + 1) / DT * 5  # older rows are forgotten
@@ -107,7 +107,8 @@ def test_state_dict_continues_exactly_and_state_stays_bounded():
 
 def test_input_shift_composes_and_respects_the_task_length_bounds():
     rng = np.random.default_rng(3)
-    detector = build_detector("error-drift|input-shift", min_task_s=45.0, max_task_s=None)
+    quick = {"input-shift": {"recent_s": 10.0, "min_reference_s": 10.0}}
+    detector = build_detector("error-drift|input-shift", options=quick, min_task_s=45.0, max_task_s=None)
     times = [obs.time for obs in observations(np.zeros(3), 120.0, 5, 25.0, rng) if detector.observe(obs)]
     assert times and 45.0 <= times[0] < 50.0  # found at ~30 s, held back by the minimum task length
     assert "input_shift" in detector.statistics()
