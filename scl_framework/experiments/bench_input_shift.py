@@ -31,7 +31,8 @@ def _stream(seconds: float, seed: int):
         frames = list(build_environment(env, seed=seed).frames(seconds))
         data, _ = aggregate_task(frames, model.feature_extractors(), index, t_tbptt=15, t_pred=15, stride=1)
         parts.append(data)
-        ends.append(np.round(data.get(schema.META_TIME).numpy() / DT).astype(np.int64) + 14 + index * round(seconds / DT))
+        first_step = np.round(data.get(schema.META_TIME).numpy() / DT).astype(np.int64)
+        ends.append(first_step + 14 + index * round(seconds / DT))  # the input window's last step
     end = np.concatenate(ends)
     order = np.argsort(end, kind="stable")
     return torch.cat(parts)[torch.as_tensor(order)], end[order]
