@@ -19,7 +19,8 @@ def register(subparsers) -> None:
                         "(with --boundaries fixed: cut the one stream)")
     parser.add_argument("--boundaries", default="files",
                         help="who ends a task: files (default: each file is a task), fixed (every --task-length s), "
-                             "error-drift, map-change, any NAME|NAME, or another installed detector; with anything "
+                             "error-drift, map-change, input-shift, any NAME|NAME (e.g. error-drift|input-shift), or another "
+                             "installed detector; with anything "
                              "but files the files play back to back as one stream (docs/boundaries.md)")
     parser.add_argument("--min-task-length", type=float, help="seconds a detected task lasts at least (default 20)")
     parser.add_argument("--max-task-length", type=float, help="seconds after which a task ends whatever the "
