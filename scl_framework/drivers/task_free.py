@@ -151,6 +151,7 @@ def _run(config: RunConfig, segments: Sequence[TaskSpec], detector: BoundaryDete
         state = {"first": 0, "start": 0, "started": False, "last_adapt": 0, "task": 0}
         segment = 0
         task_map = stream.maps[0]
+        changed: tuple[Any, Any, float] = (None, None, 0.0)
         window_adapt = round(adapt_every / DT) if adapt_every else 0
         chunk = round(SCORE_CHUNK_S / DT)
 
@@ -186,7 +187,9 @@ def _run(config: RunConfig, segments: Sequence[TaskSpec], detector: BoundaryDete
                 score_s += time.perf_counter() - began
                 scored[lo:stop] = version
             error = float(errors[lo:hi].mean()) if hi > lo else math.nan
-            change = map_change(task_map, stream.maps[segment])
+            if changed[0] is not task_map or changed[1] is not stream.maps[segment]:  # maps change only at a move
+                changed = (task_map, stream.maps[segment], map_change(task_map, stream.maps[segment]))
+            change = changed[2]
             task_time = round((k - state["start"]) * DT, 6)
             ilo, ihi = np.searchsorted(inputs_known, [k, k + 1], side="left")
             observation = Observation(time=t, task_time=task_time, error=error, map_change=change, n_errors=int(hi - lo),
