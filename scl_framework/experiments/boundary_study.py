@@ -7,7 +7,7 @@ back to back (``scl stream --boundaries ...``'s driver,
 :func:`scl_framework.drivers.task_free.run_task_free`) under three boundary
 modes:
 
-- ``detected``: the detector (default ``error-drift``) ends the tasks;
+- ``detected``: the detector (default ``error-drift|input-shift``) ends the tasks;
 - ``true``: an oracle ends them exactly where each environment begins;
 - ``fixed``: a cut every ``--fixed-length`` seconds (default 200, the paper's T).
 
