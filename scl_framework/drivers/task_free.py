@@ -48,6 +48,7 @@ from scl_framework.core.map_change import map_change
 from scl_framework.core.types import EvalResult, TaskInfo
 from scl_framework.drivers.sequence import (RunOutcome, _CurveRecorder, environments_record, example_source,
                                             matrix_result, validation_sets)
+from scl_framework.features.input_summary import input_summary
 from scl_framework.drivers.session import Session
 from scl_framework.learning.boundary import BoundaryDetector, Observation
 from scl_framework.learning.boundary_scores import boundary_scores
@@ -70,6 +71,8 @@ class Signal:
     boundary: list[bool] = field(default_factory=list)
     adaptations: list[float] = field(default_factory=list)
     """Times of the adaptations without consolidation."""
+    statistics: dict[str, list[float]] = field(default_factory=dict)
+    """The detector's own statistics per window (``statistics()``, e.g. ``input_shift``), if it has any."""
 
 
 @dataclass
@@ -128,6 +131,8 @@ def _run(config: RunConfig, segments: Sequence[TaskSpec], detector: BoundaryDete
         sizes = [validation_size(validation[label]) for label in labels]
         validation = {k: v.to(session.device) for k, v in validation.items()}
         stream = _play_back_to_back(segments, labels, examples, extractors, config, data_stats)
+        inputs = input_summary(stream.examples)  # what input-shift compares; known t_pred before the label
+        inputs_known = stream.known - config.t_pred
         stream.examples = stream.examples.to(session.device)
 
         before_results = trainer.evaluate(validation)
@@ -146,6 +151,7 @@ def _run(config: RunConfig, segments: Sequence[TaskSpec], detector: BoundaryDete
         state = {"first": 0, "start": 0, "started": False, "last_adapt": 0, "task": 0}
         segment = 0
         task_map = stream.maps[0]
+        changed: tuple[Any, Any, float] = (None, None, 0.0)
         window_adapt = round(adapt_every / DT) if adapt_every else 0
         chunk = round(SCORE_CHUNK_S / DT)
 
@@ -181,12 +187,19 @@ def _run(config: RunConfig, segments: Sequence[TaskSpec], detector: BoundaryDete
                 score_s += time.perf_counter() - began
                 scored[lo:stop] = version
             error = float(errors[lo:hi].mean()) if hi > lo else math.nan
-            change = map_change(task_map, stream.maps[segment])
+            if changed[0] is not task_map or changed[1] is not stream.maps[segment]:  # maps change only at a move
+                changed = (task_map, stream.maps[segment], map_change(task_map, stream.maps[segment]))
+            change = changed[2]
             task_time = round((k - state["start"]) * DT, 6)
-            observation = Observation(time=t, task_time=task_time, error=error, map_change=change, n_errors=int(hi - lo))
+            ilo, ihi = np.searchsorted(inputs_known, [k, k + 1], side="left")
+            observation = Observation(time=t, task_time=task_time, error=error, map_change=change, n_errors=int(hi - lo),
+                                      inputs=inputs[ilo:ihi])
             boundary = bool(detector.observe(observation)) and bool(hi > state["first"])
-            hooks.scl_boundary_signal(time=t, signal={"error": error, "map_change": change, "task_time": task_time},
-                                      boundary=boundary)
+            statistics = detector.statistics() if hasattr(detector, "statistics") else {}
+            for name, value in statistics.items():
+                signal.statistics.setdefault(name, []).append(value)
+            hooks.scl_boundary_signal(time=t, signal={"error": error, "map_change": change, "task_time": task_time,
+                                                      **statistics}, boundary=boundary)
             signal.time.append(t), signal.error.append(error), signal.map_change.append(change)
             signal.boundary.append(boundary)
             if boundary:
