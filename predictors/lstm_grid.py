@@ -142,6 +142,10 @@ class LSTMGrid(Predictor):
 
     in_keys = [schema.OBS_VEL, GRID, SOCIAL]
     out_keys = [schema.PRED_VEL]
+    decoupled_weight_decay = False
+    """Online, the paper's coupled L2 (Adam + L2), so that ``scl reproduce`` runs the paper's method;
+    it shrinks most pre-trained weights within one paper-budget run, and ``[train]
+    decoupled_weight_decay = true`` (AdamW) keeps them (docs/predictors.md#online-weight-decay)."""
 
     def __init__(self, checkpoint: str | Path | None = "default", encoder: GridEncoder | None = None,
                  **options: Any) -> None:

@@ -335,11 +335,12 @@ RECORDED_CONFIG = _toml(_with(TINY, task_length=None, stride=None, val_size=10, 
 
 @pytest.fixture(scope="session")
 def square_stream(tmp_path_factory):
-    """A small known stream from `scl simulate` (square, 3 pedestrians, 40 s): its folder with
-    tracks.csv and map.yaml + map.png, shared by the bag and Foxglove tests (read only)."""
+    """A small known stream from `scl simulate` (square-ring, 3 pedestrians, 40 s): its folder with
+    tracks.csv and map.yaml + map.png, shared by the bag and Foxglove tests (read only). The ring,
+    not the paper's open square, so that the map has walls to carry through a bag."""
     from scl_framework.cli.main import main
 
     folder = tmp_path_factory.mktemp("square-stream") / "square"
-    assert main(["simulate", "--env", "square", "--agents", "3", "--duration", "40", "--seed", "1",
+    assert main(["simulate", "--env", "square-ring", "--agents", "3", "--duration", "40", "--seed", "1",
                  "--out", str(folder)]) == 0
     return folder

@@ -30,11 +30,14 @@ class TrainConfig:
     batch_size: int = 20
     lr: float = 2e-3
     weight_decay: float = 5e-4
-    decoupled_weight_decay: bool = False
+    decoupled_weight_decay: bool | None = None
     """False: the paper's L2 term, added to the gradient (``torch.optim.Adam``). True: AdamW's
-    decoupled decay. Under Adam a coupled L2 pulls every weight whose loss gradient is weak
+    decoupled decay. None: the predictor's default (its ``decoupled_weight_decay`` attribute,
+    resolved by the session that builds the predictor, :func:`resolve_decay`; elsewhere the
+    paper's coupled L2). Under Adam a coupled L2 pulls every weight whose loss gradient is weak
     towards zero at the full learning rate (Adam normalises the summed gradient): pre-training
-    from a CV start with it collapsed the whole network (docs/pretraining.md)."""
+    from a CV start with it collapsed the whole network, and online it shrinks most of a
+    pre-trained model's weights within one paper-budget run (docs/predictors.md)."""
     grad_clip: float = 0.5
     eval_every: int = 50
     """Evaluate during a task every this many steps (0: only after the task)."""
@@ -152,6 +155,15 @@ class RunConfig:
 
         walk("", self.to_dict())
         return out
+
+
+def resolve_decay(train: TrainConfig, predictor: Any) -> TrainConfig:
+    """``train`` with an unset ``decoupled_weight_decay`` replaced by the predictor's default (its
+    ``decoupled_weight_decay`` attribute; False, the paper's coupled L2, without one). Resolved where
+    the predictor is built (the session), so that building a configuration imports no model."""
+    if train.decoupled_weight_decay is not None:
+        return train
+    return dataclasses.replace(train, decoupled_weight_decay=bool(getattr(predictor, "decoupled_weight_decay", False)))
 
 
 def load_config_file(path: str | Path) -> dict[str, Any]:

@@ -17,6 +17,7 @@ from scl_framework.core.types import EvalResult, TaskInfo
 from scl_framework.learning.hookspecs import hookimpl
 from scl_framework.learning.metrics import sequence_summary
 from scl_framework.learning.transfer import transfer
+from scl_framework.sources.tasks import TaskSpec
 
 
 @dataclass
@@ -75,3 +76,10 @@ def matrix_result(config: RunConfig, labels: Sequence[str], rows: Sequence[Seque
         "n_val_tracks": [tracks for _, tracks, _ in sizes],
         "small_validation": [small for _, _, small in sizes],
     }
+
+
+def environments_record(labels: Sequence[str], tasks: Sequence[TaskSpec]) -> dict[str, Any]:
+    """The run result's ``environments``: per task label, where its frames came from (the
+    registered environment, its class and options, or the recorded files; None if the source
+    does not say)."""
+    return {label: task.environment for label, task in zip(labels, tasks)}

@@ -8,6 +8,7 @@ clock, as a task-free stream plays them.
 """
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 from typing import Any, Sequence
 
@@ -27,14 +28,22 @@ from scl_framework.sources.tasks import TaskSpec, stream_seed
 def example_source(config: RunConfig, cache: ExampleCache | None):
     """``(examples, window)``: ``examples(task, split, index, make)`` returns ``make()``'s examples
     through ``cache`` (keyed by task, split, predictor and window; uncached tasks and no cache: made
-    anew), and the window sizes ``make`` takes. Both drivers build their examples through it."""
+    anew), and the window sizes ``make`` takes. Both drivers build their examples through it;
+    ``examples.seconds`` adds up the wall time spent in it (making or loading: the run result's
+    ``timing.aggregate_s``)."""
     window = dict(t_tbptt=config.t_tbptt, t_pred=config.t_pred)
     features = f"{config.predictor}|{sorted(config.predictor_options.items())}|{sorted(window.items())}"
 
     def examples(task: TaskSpec, split: str, index: int, make):
-        if cache is None or task.key is None:
-            return make()
-        return cache.get(f"{task.key}|{split}|{features}", index, make)
+        started = time.perf_counter()
+        try:
+            if cache is None or task.key is None:
+                return make()
+            return cache.get(f"{task.key}|{split}|{features}", index, make)
+        finally:
+            examples.seconds += time.perf_counter() - started
+
+    examples.seconds = 0.0
 
     return examples, window
 

@@ -12,9 +12,10 @@ import time
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
+from scl_framework.core import checkpoint_io
 from scl_framework.core.config import RunConfig
 from scl_framework.core.types import EvalResult, TaskInfo
-from scl_framework.drivers.outcome import CurveRecorder, RunOutcome, matrix_result
+from scl_framework.drivers.outcome import CurveRecorder, RunOutcome, environments_record, matrix_result
 from scl_framework.drivers.run_data import example_source, played_frames, validation_sets
 from scl_framework.drivers.session import Session, fingerprint
 from scl_framework.learning.plugin_set import PluginSet
@@ -22,7 +23,8 @@ from scl_framework.pipeline.example_cache import ExampleCache
 from scl_framework.pipeline.examples import aggregate_task, validation_size
 from scl_framework.sources.tasks import TaskSpec, simulated_tasks, task_labels
 
-__all__ = ["RunOutcome", "matrix_result", "example_source", "validation_sets", "run_sequence"]
+__all__ = ["RunOutcome", "matrix_result", "environments_record", "example_source", "validation_sets",
+           "run_sequence"]
 
 
 def run_sequence(config: RunConfig, tasks: Sequence[TaskSpec] | None = None, run_name: str | None = None,
@@ -46,8 +48,10 @@ def run_sequence(config: RunConfig, tasks: Sequence[TaskSpec] | None = None, run
     recorder = CurveRecorder(labels)
     session = Session(config, plugin_options, [*extra_plugins, recorder], plugins=plugins)
     predictor, hooks, trainer = session.predictor, session.hooks, session.trainer
-    with session.running("sequence", fingerprint(config.flat(), labels), config.flat(), run_name, tags, parent,
-                         checkpoint, resume):
+    start_weights = checkpoint_io.float_weights(predictor.state_dict())
+    environments = [task.environment for task in tasks]
+    stamp = fingerprint(config.flat(), [labels, environments] if any(environments) else labels)
+    with session.running("sequence", stamp, config.flat(), run_name, tags, parent, checkpoint, resume):
         extractors = predictor.feature_extractors()
         examples, window = example_source(config, cache)
         validation, data_stats = validation_sets(config, tasks, labels, extractors, examples, window)
@@ -90,9 +94,12 @@ def run_sequence(config: RunConfig, tasks: Sequence[TaskSpec] | None = None, run
 
         result, report = session.end({
             **matrix_result(config, labels, after_task, before, n_train, sizes),
+            "environments": environments_record(labels, tasks),
             "timing": {"adapt_s": adapt_s, "task_s": config.task_length, "eval_s": trainer.eval_s,
-                       "train_s": train_s},
+                       "train_s": train_s, "aggregate_s": examples.seconds},
             "data_stats": data_stats,
             "curve": recorder.curve,
+            "dead_share": checkpoint_io.dead_share(predictor.state_dict()),
+            "shrunk_share": checkpoint_io.shrunk_share(start_weights, predictor.state_dict()),
         })
     return RunOutcome(result, after_task, before, recorder.curve, predictor, validation, report)

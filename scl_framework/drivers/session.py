@@ -31,7 +31,7 @@ from typing import Any, Iterator, Mapping, Sequence
 import torch
 
 from scl_framework.core import numerics
-from scl_framework.core.config import RunConfig
+from scl_framework.core.config import RunConfig, resolve_decay
 from scl_framework.drivers import checkpoint as checkpoints
 from scl_framework.drivers.checkpoint import Part, PartList, RngState, StatefulParts
 from scl_framework.drivers.tracked import TrackedRun, TrackedStudy  # noqa: F401  (the lifecycle's records)
@@ -91,6 +91,7 @@ class Session:
         self.predictor = (predictor if predictor is not None
                           else factories.build_predictor(config.predictor, config.predictor_options))
         self.predictor = self.predictor.to(self.device)
+        config.train = resolve_decay(config.train, self.predictor)  # the predictor's default weight decay
         self.strategies = factories.build_strategies(config.strategy, config.strategy_options, config.seed)
         self.plugin_set = plugins if plugins is not None else PluginSet(names=config.plugins)
         if not self.plugin_set.configured:

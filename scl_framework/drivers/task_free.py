@@ -46,9 +46,10 @@ from scl_framework.core.errors import UserError
 from scl_framework.core.frame import DT
 from scl_framework.core.map_change import map_change
 from scl_framework.core.types import EvalResult, TaskInfo
-from scl_framework.drivers.outcome import CurveRecorder, RunOutcome, matrix_result
+from scl_framework.drivers.outcome import CurveRecorder, RunOutcome, environments_record, matrix_result
 from scl_framework.drivers.run_data import example_source, play_back_to_back, validation_sets
 from scl_framework.drivers.session import Session, fingerprint
+from scl_framework.features.input_summary import input_summary
 from scl_framework.learning.plugin_set import PluginSet
 from scl_framework.learning.boundary import BoundaryDetector, Observation
 from scl_framework.learning.boundary_scores import boundary_scores
@@ -71,6 +72,8 @@ class Signal:
     boundary: list[bool] = field(default_factory=list)
     adaptations: list[float] = field(default_factory=list)
     """Times of the adaptations without consolidation."""
+    statistics: dict[str, list[float]] = field(default_factory=dict)
+    """The detector's own statistics per window (``statistics()``, e.g. ``input_shift``), if it has any."""
 
 
 @dataclass
@@ -112,6 +115,7 @@ def run_task_free(config: RunConfig, segments: Sequence[TaskSpec], detector: Bou
         at = player.at
         result, report = session.end({
             **matrix_result(config, labels, player.rows, player.before, player.stream.n_train, player.sizes),
+            "environments": environments_record(labels, segments),
             "boundaries": at["boundaries"],
             "true_boundaries": true_boundaries,
             "boundary_detector": detector_name,
@@ -144,19 +148,23 @@ class _Player:
         self.sizes = [validation_size(self.validation[label]) for label in labels]
         self.validation = {k: v.to(session.device) for k, v in self.validation.items()}
         self.stream = play_back_to_back(segments, labels, examples, extractors, config, self.data_stats)
+        self.inputs = input_summary(self.stream.examples)  # what input-shift compares; known t_pred before the label
+        self.inputs_known = self.stream.known - config.t_pred
         self.stream.examples = self.stream.examples.to(session.device)
         before_results = trainer.evaluate(self.validation)
         self.before = [before_results[label] for label in labels]
         recorder.record(0, -1, before_results)
         self.steps = config.train.steps if session.predictor.trainable else 0
         self.window_adapt = round(adapt_every / DT) if adapt_every else 0
+        self._changed: tuple[Any, Any, float] = (None, None, 0.0)
         n = len(self.stream.known)
         self.at: dict[str, Any] = {
             "k": 0, "first": 0, "start": 0, "started": False, "last_adapt": 0, "task": 0, "segment": 0,
             "task_map": 0, "version": 0, "rows": [], "adapt_s": [], "learned": [], "boundaries": [],
             "train_s": 0.0, "score_s": 0.0, "eval_s": 0.0, "curve": recorder.curve,
             "errors": np.full(n, np.nan), "scored": np.full(n, -1),
-            "signal": {"time": [], "error": [], "map_change": [], "boundary": [], "adaptations": []}}
+            "signal": {"time": [], "error": [], "map_change": [], "boundary": [], "adaptations": [],
+                       "statistics": {}}}
         saved = session.restore()
         if saved is not None:
             self.at = {k: saved[k] for k in self.at}
@@ -212,12 +220,20 @@ class _Player:
                 at["score_s"] += time.perf_counter() - began
                 scored[lo:stop] = at["version"]
             error = float(errors[lo:hi].mean()) if hi > lo else math.nan
-            change = map_change(stream.maps[at["task_map"]], stream.maps[at["segment"]])
+            pair = (stream.maps[at["task_map"]], stream.maps[at["segment"]])
+            if self._changed[0] is not pair[0] or self._changed[1] is not pair[1]:  # maps change only at a move
+                self._changed = (*pair, map_change(*pair))
+            change = self._changed[2]
             task_time = round((k - at["start"]) * DT, 6)
-            observation = Observation(time=t, task_time=task_time, error=error, map_change=change, n_errors=hi - lo)
+            ilo, ihi = np.searchsorted(self.inputs_known, [k, k + 1], side="left")
+            observation = Observation(time=t, task_time=task_time, error=error, map_change=change, n_errors=hi - lo,
+                                      inputs=self.inputs[ilo:ihi])
             boundary = bool(self.detector.observe(observation)) and hi > at["first"]
+            statistics = self.detector.statistics() if hasattr(self.detector, "statistics") else {}
+            for name, value in statistics.items():
+                signal["statistics"].setdefault(name, []).append(value)
             session.hooks.scl_boundary_signal(time=t, signal={"error": error, "map_change": change,
-                                                              "task_time": task_time}, boundary=boundary)
+                                                              "task_time": task_time, **statistics}, boundary=boundary)
             signal["time"].append(t), signal["error"].append(error), signal["map_change"].append(change)
             signal["boundary"].append(boundary)
             adapted = boundary or bool(self.window_adapt and k - at["last_adapt"] >= self.window_adapt

@@ -325,7 +325,8 @@ def bag_tasks(bags: Sequence[str | Path], tracks_topic: str | None = None, map_t
     for path in map(Path, bags):
         recording, _ = read_bag(path, tracks_topic, map_topic)
         stats[bag_label(path)] = dict(recording.stats)
-        tasks.extend(split_recording(recording, bag_label(path), task_length, val_fraction, stride))
+        environment = {"bag": str(path.resolve()), "tracks_topic": tracks_topic, "map_topic": map_topic}
+        tasks.extend(split_recording(recording, bag_label(path), task_length, val_fraction, stride, environment))
     return tasks, stats
 
 
@@ -347,4 +348,6 @@ def bag_task(name: str, bag: str | Path, tracks_topic: str | None = None, map_to
         recording, cut = parts()
         return back_to_back([recording.between(cut, recording.end + DT)])
 
-    return TaskSpec(name=name, train_frames=train, val_frames=held_out, key=key, val_stride=stride)
+    environment = {"bag": str(Path(bag).resolve()), "tracks_topic": tracks_topic, "map_topic": map_topic}
+    return TaskSpec(name=name, train_frames=train, val_frames=held_out, key=key, val_stride=stride,
+                    environment=environment)

@@ -286,19 +286,23 @@ def recorded_tasks(tracks: Sequence[str | Path], maps: Sequence[str | Path] | No
         raise UserError(f"validation fraction must be in (0, 1), got {val_fraction}")
     tasks, stats = [], {}
     for index, path in enumerate(map(Path, tracks)):
-        occupancy = load_ros_map(maps[index if len(maps) > 1 else 0]) if maps else None
+        map_path = maps[index if len(maps) > 1 else 0] if maps else None
+        occupancy = load_ros_map(map_path) if map_path else None
         recording = read_tracks(path, columns, time_unit, occupancy)
         if not recording.frames:
             raise DataError(f"{path}: no usable rows")
         stats[_label(path)] = dict(recording.stats)
-        tasks.extend(split_recording(recording, _label(path), task_length, val_fraction, stride))
+        environment = {"tracks": [str(path.resolve())], "map": str(Path(map_path).resolve()) if map_path else None}
+        tasks.extend(split_recording(recording, _label(path), task_length, val_fraction, stride, environment))
     return tasks, stats
 
 
 def split_recording(recording: Recording, label: str, task_length: float | None, val_fraction: float,
-                    stride: int | None) -> list[TaskSpec]:
+                    stride: int | None, environment: dict | None = None) -> list[TaskSpec]:
     """One recording -> its tasks: the whole of it, or ``round(span / task_length)`` consecutive
-    tasks (the last takes the rest), each with its last ``val_fraction`` held out."""
+    tasks (the last takes the rest), each with its last ``val_fraction`` held out. ``environment``
+    describes where the recording came from (the run result's ``environments``); a task cut from a
+    longer recording adds its ``span_s``."""
     span = recording.end + DT - recording.start
     length = span if task_length is None else task_length
     count = max(1, round(span / length))
@@ -312,6 +316,8 @@ def split_recording(recording: Recording, label: str, task_length: float | None,
             train_frames=lambda r=recording, a=start, b=cut: r.between(a, b),
             val_frames=lambda r=recording, a=cut, b=stop: r.between(a, b),
             val_stride=stride,
+            environment=None if environment is None else
+            {**environment, **({"span_s": [round(start, 6), round(stop, 6)]} if count > 1 else {})},
         ))
     return tasks
 
@@ -373,4 +379,8 @@ def recording_task(name: str, tracks: Sequence[str | Path], map_path: str | Path
             return back_to_back([r.frames for r in read(validation)])
         return back_to_back([r.between(cut(r), r.end + DT) for r in read(tracks)])
 
-    return TaskSpec(name=name, train_frames=train, val_frames=held_out, key=key, val_stride=stride)
+    environment = {"tracks": [str(Path(p).resolve()) for p in tracks],
+                   "map": str(Path(map_path).resolve()) if map_path else None,
+                   **({"validation": [str(Path(p).resolve()) for p in validation]} if validation else {})}
+    return TaskSpec(name=name, train_frames=train, val_frames=held_out, key=key, val_stride=stride,
+                    environment=environment)
