@@ -11,20 +11,16 @@ right). The run starts with ``agents`` pedestrians already on their way.
 """
 from __future__ import annotations
 
-from functools import cache
 from typing import Iterator
 
 import numpy as np
 
 from scl_framework.core.frame import DT
+from scl_framework.environments.hall_lanes import LENGTH, WIDTH, geometry, occupancy  # the same hallway
 from scl_framework.sources.simulation.base import SimulatedEnvironment
-from scl_framework.sources.simulation.geometry import exposed_edges, rasterise, rectangle
 from scl_framework.sources.simulation.placement import place
 from scl_framework.sources.simulation.social_force import SocialForce, SocialForceParameters
 
-LENGTH = 22.0
-WIDTH = 9.0
-WALL = 0.5
 AXIS = WIDTH / 2
 SPAWN_X = (2.0, 20.0)  # the two spawn points on the axis, 18 m apart
 SPAWN_SPREAD = 0.6  # m: a spawn lands uniformly within this distance of the axis
@@ -36,18 +32,6 @@ ENTRY_CLEARANCE = 0.7  # m: a spawn waits until its spot is this far from everyb
 START_SPEED = 0.4  # a newcomer's speed as a fraction of its preferred one: it appears still speeding up
 # gentle, early evasion and slow relaxation: long smooth swerves rather than late sharp ones
 PARAMETERS = SocialForceParameters(relaxation_time=1.2, pedestrian_strength=0.5, pedestrian_range=1.0, cooperation=0.5)
-
-
-@cache
-def geometry() -> tuple[list[np.ndarray], np.ndarray]:
-    """The two side walls and the edges pedestrians can touch."""
-    polygons = [rectangle(0.0, -WALL, LENGTH, 0.0), rectangle(0.0, WIDTH, LENGTH, WIDTH + WALL)]
-    return polygons, exposed_edges(polygons, (0.0, LENGTH, -WALL, WIDTH + WALL))
-
-
-@cache
-def occupancy():
-    return rasterise(geometry()[0], (0.0, LENGTH, -WALL, WIDTH + WALL))
 
 
 class Hall(SimulatedEnvironment):

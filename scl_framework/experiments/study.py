@@ -120,10 +120,7 @@ def _recorded(path: Path, name: str, table: dict[str, Any]) -> StudyEnvironment:
     time_unit = table.get("time_unit", "s")
     if time_unit not in TIME_UNITS:
         raise _fail(path, f"{where}.time_unit", f"unknown unit {time_unit!r}; known: {', '.join(TIME_UNITS)}")
-    fraction = _number(path, f"{where}.val_fraction", table.get("val_fraction", 0.2))
-    if not 0 < fraction < 1:
-        raise _fail(path, f"{where}.val_fraction", f"must be in (0, 1), got {fraction}")
-    stride = _number(path, f"{where}.val_stride", table.get("val_stride", 1.0))
+    fraction, stride = _validation_split(path, where, table)
     try:
         val_stride_steps(stride)
         occupancy = None
@@ -151,6 +148,14 @@ def _recorded(path: Path, name: str, table: dict[str, Any]) -> StudyEnvironment:
     return dataclasses.replace(entry, digest=digest.hexdigest())
 
 
+def _validation_split(path: Path, where: str, table: dict[str, Any]) -> tuple[float, float]:
+    """A recorded environment's ``val_fraction`` (default 0.2, in (0, 1)) and ``val_stride`` (default 1 s)."""
+    fraction = _number(path, f"{where}.val_fraction", table.get("val_fraction", 0.2))
+    if not 0 < fraction < 1:
+        raise _fail(path, f"{where}.val_fraction", f"must be in (0, 1), got {fraction}")
+    return fraction, _number(path, f"{where}.val_stride", table.get("val_stride", 1.0))
+
+
 def _bagged(path: Path, name: str, table: dict[str, Any]) -> StudyEnvironment:
     """A recorded environment in one ROS bag (a file, or a ROS 2 bag folder)."""
     from scl_framework.sources.bag import read_bag
@@ -169,10 +174,7 @@ def _bagged(path: Path, name: str, table: dict[str, Any]) -> StudyEnvironment:
         if key in table and not isinstance(table[key], str):
             raise _fail(path, f"{where}.{key}", f"expected a topic name, got {table[key]!r}")
         topics[key] = table.get(key)
-    fraction = _number(path, f"{where}.val_fraction", table.get("val_fraction", 0.2))
-    if not 0 < fraction < 1:
-        raise _fail(path, f"{where}.val_fraction", f"must be in (0, 1), got {fraction}")
-    stride = _number(path, f"{where}.val_stride", table.get("val_stride", 1.0))
+    fraction, stride = _validation_split(path, where, table)
     try:
         val_stride_steps(stride)
         recording, _ = read_bag(bag, topics["tracks_topic"], topics["map_topic"])
