@@ -47,7 +47,8 @@ from tensordict import TensorDict
 
 from scl_framework.core import registry, schema
 from scl_framework.core.frame import DT
-from scl_framework.drivers.pretraining import EpochProgress, WeightAverage, run_pretraining, save_pretrained
+from scl_framework.drivers.pretraining import EpochProgress, run_pretraining, save_pretrained
+from scl_framework.learning.weight_average import WeightAverage
 from scl_framework.drivers.session import plugin_hooks
 from scl_framework.experiments.bootstrap import CONFIDENCE, RESAMPLES, cluster_bootstrap_means
 from scl_framework.experiments.recipe import CHECKPOINTS, fold_spec, recipe_of

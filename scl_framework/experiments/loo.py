@@ -17,8 +17,8 @@ from pathlib import Path
 from typing import Sequence
 
 from scl_framework.core import registry
-from scl_framework.drivers.pretraining import (EpochProgress, WeightAverage, evaluate_scenes, run_pretraining,
-                                               save_pretrained)
+from scl_framework.drivers.pretraining import EpochProgress, evaluate_scenes, run_pretraining, save_pretrained
+from scl_framework.learning.weight_average import WeightAverage
 from scl_framework.experiments.recipe import fold_spec, recipe_of
 from scl_framework.drivers.session import plugin_hooks
 
