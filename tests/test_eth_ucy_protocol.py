@@ -147,6 +147,7 @@ def test_learned_predictor_per_fold_with_the_recipe_given_and_resumed(tmp_path):
     assert recipe["epochs"] == 1 and recipe["stride"] == 4
     row = next(r for r in result["rows"] if r["predictor"] == "lstm_grid")
     assert row["best_epoch"] == 1 and math.isfinite(row["ade"]) and (out / "eth-lstm_grid.pt").is_file()
+    assert fold_runs(tmp_path / "mlflow.db") == {"eth-ucy eth lstm_grid": "FINISHED"}
     assert main(args + ["--resume"]) == 0  # finished fold: the checkpoint is reused, the same figure
     again = json.loads((tmp_path / "b.json").read_text())
     assert next(r for r in again["rows"] if r["predictor"] == "lstm_grid")["ade"] == pytest.approx(row["ade"])
@@ -168,6 +169,17 @@ def test_loo_passes_the_recipe_to_its_folds(tmp_path):
     recipe = next(r for r in rows if r["predictor"] == "lstm_grid")["recipe"]
     assert recipe["reverse"] is True and recipe["average"] == 0.999 and recipe["options.social_extras"] is True
     assert next(r for r in rows if r["predictor"] == "cv")["recipe"] is None
+    assert fold_runs(tmp_path / "mlflow.db") == {"loo ETH lstm_grid": "FINISHED"}
+
+
+def fold_runs(db) -> dict[str, str]:
+    """Name -> status of the MLflow runs in ``db`` that logged a validation ADE: each pre-trained
+    fold is one run of its own, its epochs' metrics in it."""
+    import mlflow
+
+    client = mlflow.MlflowClient(f"sqlite:///{db}")
+    runs = client.search_runs([e.experiment_id for e in client.search_experiments()])
+    return {r.info.run_name: r.info.status for r in runs if "ade/val" in r.data.metrics}
 
 
 @pytest.mark.slow

@@ -51,7 +51,7 @@ from scl_framework.pipeline.scenes import augmented, backwards, mirrored, scaled
 
 __all__ = ["PRETRAIN", "EpochProgress", "WeightAverage", "PretrainSpec", "PretrainResult", "EpochRecord",
            "pretrain", "run_pretraining", "fresh_predictor", "save_pretrained", "evaluate_scenes",
-           "distance_from_cv", "pretrain_to_file", "scene_examples", "augmented", "backwards", "mirrored", "scaled"]
+           "distance_from_cv", "pretrain_to_file", "pretrain_tracked", "scene_examples", "augmented", "backwards", "mirrored", "scaled"]
 
 PRETRAIN = TrainConfig(steps=0, batch_size=20, lr=1e-3, weight_decay=5e-4, decoupled_weight_decay=True,
                        grad_clip=0.5, eval_every=0)
@@ -277,6 +277,29 @@ def run_pretraining(spec: PretrainSpec, hooks, device: torch.device | str = "cpu
             "n_val": len(validation) if validation is not None else 0, "encoder_loss": encoder_loss,
             "val_cv_distance_m": distance_from_cv(model, validation) if validation is not None else None}
     return model, outcome, data
+
+
+def pretrain_tracked(spec: PretrainSpec, plugins: Sequence[Any], plugin_options: dict | None,
+                     device: torch.device | str, state: Path, resume: bool, run_name: str,
+                     tags: dict[str, str]) -> tuple[torch.nn.Module, PretrainResult]:
+    """One protocol fold's pre-training as one tracked run (``scl_run_start`` ... ``scl_run_end``),
+    with its own epoch progress and weight average; ``resume`` continues ``state`` if it exists.
+    Without the run, a tracker would get the epochs' metrics with no record to put them in."""
+    from scl_framework.drivers.session import plugin_hooks
+    from scl_framework.drivers.tracked import TrackedRun
+
+    progress = EpochProgress(spec.epochs)
+    average = WeightAverage(spec.average) if spec.average else None
+    run = TrackedRun(plugin_hooks([*plugins, progress, *([average] if average else [])], plugin_options))
+    run.start(spec.flat(), run_name, tags=tags)
+    with run.failing():
+        model, outcome, data = run_pretraining(spec, run.hooks, device, state_path=state,
+                                               resume=resume and state.is_file(), progress=progress, average=average)
+        progress.close()
+        best = outcome.best
+        run.end({**spec.flat(), "steps": outcome.steps, "best_epoch": outcome.best_epoch, "n_train": data["n_train"],
+                 "val": best and {"ade": best.val_ade, "fde": best.val_fde}})
+    return model, outcome
 
 
 def save_pretrained(model: torch.nn.Module, path: str | Path, **meta: Any) -> Path:

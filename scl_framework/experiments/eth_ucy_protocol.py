@@ -47,9 +47,7 @@ from tensordict import TensorDict
 
 from scl_framework.core import registry, schema
 from scl_framework.core.frame import DT
-from scl_framework.drivers.pretraining import EpochProgress, run_pretraining, save_pretrained
-from scl_framework.learning.weight_average import WeightAverage
-from scl_framework.drivers.session import plugin_hooks
+from scl_framework.drivers.pretraining import pretrain_tracked, save_pretrained
 from scl_framework.experiments.bootstrap import CONFIDENCE, RESAMPLES, cluster_bootstrap_means
 from scl_framework.experiments.recipe import CHECKPOINTS, fold_spec, recipe_of
 from scl_framework.pipeline.aggregation import TaskAggregator
@@ -320,13 +318,9 @@ def _fold_model(name, data, fold, out, split, recipe, resume, seed, encoder_step
         if record.get("fingerprint") == spec.fingerprint():  # this recipe's finished fold: no retraining
             model = registry.create("predictors", name, {"checkpoint": str(checkpoint)}).to(device)
             return model, {k: record[k] for k in ("val_ade", "best_epoch")}
-    progress = EpochProgress(spec.epochs)
-    average = WeightAverage(spec.average) if spec.average else None
-    hooks = plugin_hooks([*plugins, progress, *([average] if average else [])], plugin_options)
     print(f"eth-ucy {fold}: pre-training {name} on {', '.join(files)}", file=sys.stderr)
-    model, outcome, _ = run_pretraining(spec, hooks, device, state_path=state, resume=resume and state.is_file(),
-                                        progress=progress, average=average)
-    progress.close()
+    model, outcome = pretrain_tracked(spec, plugins, plugin_options, device, state, resume, f"eth-ucy {fold} {name}",
+                                      {"command": "evaluate", "protocol": "eth-ucy", "fold": fold, "predictor": name})
     save_pretrained(model, checkpoint, fold=fold, best_epoch=outcome.best_epoch)
     best = outcome.best
     extra = {"val_ade": best.val_ade if best else None, "best_epoch": outcome.best_epoch}

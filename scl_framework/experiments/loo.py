@@ -4,7 +4,7 @@ The common benchmark protocol (data README): ETH, HOTEL, UNIV (the students and
 uni_examples files), ZARA1, ZARA2. ZARA3 is never a test scene of the protocol,
 so it is every fold's validation scene (model selection per epoch) and is never
 trained on. Each learned predictor is pre-trained per fold with
-:func:`~scl_framework.drivers.pretraining.run_pretraining` (its state file in
+:func:`~scl_framework.drivers.pretraining.pretrain_tracked` (its state file in
 the output folder: a killed run continues with ``resume``), then every
 predictor is evaluated on the fold's test files at 3 s. These per-fold models
 are separate from the shipped checkpoints.
@@ -17,10 +17,8 @@ from pathlib import Path
 from typing import Sequence
 
 from scl_framework.core import registry
-from scl_framework.drivers.pretraining import EpochProgress, evaluate_scenes, run_pretraining, save_pretrained
-from scl_framework.learning.weight_average import WeightAverage
+from scl_framework.drivers.pretraining import evaluate_scenes, pretrain_tracked, save_pretrained
 from scl_framework.experiments.recipe import fold_spec, recipe_of
-from scl_framework.drivers.session import plugin_hooks
 
 FOLDS: dict[str, tuple[str, ...]] = {
     "ETH": ("biwi_eth",),
@@ -55,13 +53,9 @@ def run_loo(predictors: Sequence[str], data: str, out: str | Path, epochs: int |
                 given = {**(recipe or {}), **{k: v for k, v in (("epochs", epochs), ("stride", stride))
                                               if v is not None}}
                 spec = fold_spec(name, data, fold_scenes(fold), VALIDATION, given, seed, encoder_steps)
-                progress = EpochProgress(spec.epochs)
-                average = WeightAverage(spec.average) if spec.average else None
-                hooks = plugin_hooks([*plugins, progress, *([average] if average else [])], plugin_options)
-                model, outcome, _ = run_pretraining(spec, hooks, device, state_path=state,
-                                                    resume=resume and state.is_file(), progress=progress,
-                                                    average=average)
-                progress.close()
+                model, outcome = pretrain_tracked(spec, plugins, plugin_options, device, state, resume,
+                                                  f"loo {fold} {name}", {"command": "evaluate", "protocol": "loo",
+                                                                         "fold": fold, "predictor": name})
                 save_pretrained(model, out / f"{fold.lower()}-{name}.pt", fold=fold, best_epoch=outcome.best_epoch)
                 model.to(device)
                 best = outcome.best
