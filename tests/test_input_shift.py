@@ -9,8 +9,10 @@ import numpy as np
 import pytest
 
 from scl_framework.cli.main import main
-from scl_framework.core.frame import DT
+from scl_framework.core.config import RunConfig
+from scl_framework.core.frame import DT, Frame
 from scl_framework.detectors.input_shift import InputShift
+from scl_framework.drivers.online_learner import OnlineLearner
 from scl_framework.learning.boundary import Observation
 from scl_framework.learning.boundary_factory import build_detector
 
@@ -138,3 +140,29 @@ def test_the_bench_figure_is_measured_per_window_on_a_stream_with_a_move():
     figure = input_shift_window_ms(quick=True)
     assert len(figure["ms"]) == 3 and all(ms > 0 for ms in figure["ms"])
     assert figure["windows"] == 600 and figure["detected"] >= 1  # the square -> hall move is found
+
+
+def walker_frames(speeds, start: float, seconds: float, seed: int, first_id: int):
+    """Frames of :func:`straight_walkers`' pedestrians (ids from ``first_id``), from ``start`` on."""
+    rng = np.random.default_rng(seed)
+    headings = rng.uniform(-np.pi, np.pi, len(speeds))
+    vel = np.stack([np.asarray(speeds) * np.cos(headings), np.asarray(speeds) * np.sin(headings)], axis=1)
+    origin = np.stack([np.zeros(len(speeds)), 4.0 * np.arange(len(speeds))], axis=1)
+    ids = np.arange(first_id, first_id + len(speeds))
+    return [Frame(start + k * DT, ids, origin + vel * k * DT, vel) for k in range(round(seconds / DT))]
+
+
+@pytest.mark.slow
+def test_the_live_learner_gives_its_detector_the_inputs():
+    """`OnlineLearner` + `input-shift`: the same slow-then-fast move is found live (its inputs
+    arrive with the examples' futures, t_pred later than in `scl stream`)."""
+    rng = np.random.default_rng(0)
+    stream = (walker_frames(rng.uniform(0.7, 1.0, 6), 0.0, 90.0, 1, 0)
+              + walker_frames(rng.uniform(1.5, 1.9, 6), 90.0, 90.0, 2, 100))
+    config = RunConfig(predictor="cv", strategy="vanilla", task_length=1000.0, plugins=[])
+    with OnlineLearner(config, boundaries="input-shift") as learner:
+        for frame in stream:
+            learner.observe(frame)
+        assert learner.wait(60)
+        assert len(learner.boundaries) == 1 and 90.0 < learner.boundaries[0] <= 90.0 + 30.0 + config.t_pred * DT
+        assert learner.live_errors and max(error for _, error in learner.live_errors) < 1e-3  # CV exact throughout

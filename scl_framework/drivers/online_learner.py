@@ -73,6 +73,7 @@ from scl_framework.drivers.checkpoint import Part
 from scl_framework.drivers.session import Session
 from scl_framework.drivers.serving import StreamingPredictor
 from scl_framework.core.map_change import map_change
+from scl_framework.features.input_summary import input_summary
 from scl_framework.learning.boundary import BoundaryDetector, Observation
 from scl_framework.learning.boundary_factory import build_detector
 from scl_framework.learning.trainer import all_finite
@@ -127,6 +128,8 @@ class OnlineLearner:
         self._signals: list[tuple[float, dict[str, float], bool]] = []
         self._recent: deque[tuple[float, dict[int, np.ndarray], dict[int, np.ndarray]]] = deque(maxlen=config.t_pred + 1)
         self._task_map: OccupancyMap | None = None
+        self._inputs: np.ndarray | None = None
+        """The input summaries of the examples the last frame completed: ``input-shift``'s rows."""
         self.stats: Counter = Counter()
         self.adapt_s: deque[float] = deque(maxlen=1000)
         """Wall seconds of the latest adaptations (bounded: the learner runs forever)."""
@@ -200,7 +203,9 @@ class OnlineLearner:
         if self._task_start is None:
             self._task_start = self._last_interim = frame.time
             self._task_map = frame.occupancy
-        self._aggregator.observe(frame)
+        completed = self._aggregator.observe(frame)
+        if completed:
+            self._inputs = input_summary(self._aggregator.latest(completed))
         if self._adapt_every and frame.time - self._last_interim >= self._adapt_every - 1e-9 and self._adapt_so_far():
             self._last_interim = frame.time
         self._serve(cleaned)
@@ -209,15 +214,20 @@ class OnlineLearner:
         self._recent.append((frame.time, dict(zip(cleaned.ids.tolist(), cleaned.positions)), self._predictions))
 
     def _boundary(self, frame: Frame, cleaned: Frame) -> bool:
-        """Ask the detector about this frame: live error (scored in hindsight), map change, task age."""
+        """Ask the detector about this frame: live error (scored in hindsight), map change, task age,
+        and the inputs of the examples completed since the last frame (an example is complete when
+        its future is seen, so its inputs arrive ``t_pred`` later than ``scl stream`` gives them)."""
         error, n = self._hindsight_error(frame.time, dict(zip(cleaned.ids.tolist(), cleaned.positions)))
         if n:
             self.live_errors.append((frame.time, error))
         change = map_change(self._task_map, frame.occupancy)
         task_time = frame.time - self._task_start
+        inputs, self._inputs = self._inputs, None
         boundary = bool(self.detector.observe(Observation(time=frame.time, task_time=task_time, error=error,
-                                                          map_change=change, n_errors=n)))
-        self._signals.append((frame.time, {"error": error, "map_change": change, "task_time": task_time}, boundary))
+                                                          map_change=change, n_errors=n, inputs=inputs)))
+        statistics = self.detector.statistics() if hasattr(self.detector, "statistics") else {}
+        self._signals.append((frame.time, {"error": error, "map_change": change, "task_time": task_time,
+                                           **statistics}, boundary))
         if boundary:
             self.boundaries.append(frame.time)
         return boundary

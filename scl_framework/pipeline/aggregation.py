@@ -166,8 +166,14 @@ class TaskAggregator:
             return TensorDict({}, batch_size=[0])
         if self.defer_features:
             return self._gathered_examples()
-        stacked = {key: torch.from_numpy(np.stack([e[key] for e in self._examples])) for key in self._examples[0]}
-        return TensorDict(_unflatten(stacked), batch_size=[len(self._examples)])
+        return _stacked(self._examples)
+
+    def latest(self, n: int) -> TensorDict:
+        """The last ``n`` examples [n], e.g. those :meth:`observe` just completed (what a live
+        input-shift test compares); not with ``defer_features``, whose features wait for :meth:`examples`."""
+        if self.defer_features:
+            raise ValueError("latest() needs the features computed per frame (defer_features=False)")
+        return _stacked(self._examples[len(self._examples) - n:]) if n > 0 else TensorDict({}, batch_size=[0])
 
     def _gathered_examples(self) -> TensorDict:
         """Deferred features: compute the pending frames' features, then gather every example's rows."""
@@ -226,6 +232,11 @@ class TaskAggregator:
         example[_AGENT] = np.int64(agent)
         example[_TIME] = np.float64(time - (self.t_buff - 1) * self.dt)
         return example
+
+
+def _stacked(examples: Sequence[dict]) -> TensorDict:
+    stacked = {key: torch.from_numpy(np.stack([e[key] for e in examples])) for key in examples[0]}
+    return TensorDict(_unflatten(stacked), batch_size=[len(examples)])
 
 
 def aggregate(frames: Iterable[Frame], extractors: Sequence[FeatureExtractor] = (), **options) -> TensorDict:
