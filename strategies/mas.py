@@ -10,7 +10,8 @@ window's steps and the horizon, like L_pred), and later tasks pay
 lambda * sum Omega * (theta - theta*)^2 towards the weights theta* at the end
 of the last task. Unlike EWC's Fisher it needs no loss and no labels, which
 suits self-supervised adaptation; per-example gradients are computed as for
-EWC (:mod:`scl_framework.learning.per_example`). Importances accumulate over tasks.
+EWC (:mod:`scl_framework.learning.per_example`). Importances accumulate over tasks. The
+penalty is a :class:`~scl_framework.learning.quadratic_penalty.QuadraticPenalty`, as EWC's and SI's.
 """
 from __future__ import annotations
 
@@ -21,7 +22,8 @@ from tensordict import TensorDictBase
 
 from scl_framework.core import schema
 from scl_framework.learning.hookspecs import hookimpl
-from scl_framework.learning.per_example import Method, mean_gradient_statistic, trainable_parameters, weighted_squared_distance
+from scl_framework.learning.per_example import Method, mean_gradient_statistic, trainable_parameters
+from scl_framework.learning.quadratic_penalty import QuadraticPenalty
 
 
 def output_sq_norm(model: torch.nn.Module, batch: TensorDictBase) -> torch.Tensor:
@@ -36,6 +38,7 @@ class MAS:
         self.lam, self.per_example = float(lam), per_example
         self.omega: dict[str, torch.Tensor] = {}
         self.anchor: dict[str, torch.Tensor] = {}
+        self._penalty = QuadraticPenalty()
 
     @hookimpl
     def scl_after_task(self, model: torch.nn.Module, task_data: TensorDictBase) -> None:
@@ -47,7 +50,9 @@ class MAS:
     def scl_loss_penalty(self, model: torch.nn.Module) -> torch.Tensor | None:
         if not self.omega:
             return None
-        return self.lam * weighted_squared_distance(model, self.omega, self.anchor)
+        params = trainable_parameters(model)
+        return self.lam * self._penalty(list(params.values()), [self.omega[n] for n in params],
+                                        [self.anchor[n] for n in params])
 
     def state_dict(self) -> dict[str, Any]:
         return {"omega": self.omega, "anchor": self.anchor}
