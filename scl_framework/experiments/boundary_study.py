@@ -25,7 +25,8 @@ aggregated once and reused by every run (an in-memory cache).
 ``--false-alarms`` plays instead one long single-place stream per environment
 (``--duration``, e.g. 1800 s), clean and with ``scl simulate``'s sensor noise and
 track losses (``--position-noise 0.05 --loss-rate 0.05``): every detection there
-is a false alarm (cuts forced by ``--max-task-length`` are counted apart).
+is a false alarm (cuts forced by ``--max-task-length`` are counted apart); a
+closed-loop stream's signal goes to ``OUT/signals/`` too, for ``--replay``.
 ``--inputs-only`` detects without learning: the detector sees the inputs and no
 error, which is exact for ``input-shift`` alone (its inputs do not depend on the
 model) and takes seconds instead of minutes per run.
@@ -285,8 +286,11 @@ def run_false_alarms(out: Path, seeds: Sequence[int], envs: Sequence[str], senso
             else:
                 config = RunConfig.resolve(predictor=predictor, strategy=strategy, tasks=[env], seed=seed,
                                            budget=budget, plugins=[])
-                result = run_task_free(config, segments, boundary, detector, adapt_every, cache=cache).result
-                found, stream_s = result["boundaries"], result["stream_s"]
+                outcome = run_task_free(config, segments, boundary, detector, adapt_every, cache=cache)
+                found, stream_s = outcome.result["boundaries"], outcome.result["stream_s"]
+                signal = out / "signals" / f"s{seed}-{env}-{sensor}-{map_mode}-{strategy}.json"
+                signal.parent.mkdir(parents=True, exist_ok=True)
+                signal.write_text(json.dumps(dataclasses.asdict(outcome.signal)))  # --replay other settings on it
             alarms = len(found) - boundary.forced
             rows.append({"seed": seed, "env": env, "sensor": sensor, "maps": map_mode,
                          "strategy": "(inputs only)" if only_inputs else strategy, "boundaries": found,
