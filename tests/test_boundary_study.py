@@ -1,10 +1,14 @@
 """The task-free evaluation's table and its oracle (the study itself runs for minutes: docs/boundaries.md)."""
 from __future__ import annotations
 
+import json
+
 import numpy as np
+import pytest
 
 from scl_framework.core.maps import OccupancyMap, load_ros_map, save_ros_map
-from scl_framework.experiments.boundary_study import TrueBoundaries, false_alarm_table, table, union_map
+from scl_framework.experiments.boundary_study import (TrueBoundaries, false_alarm_table, replay, run_false_alarms,
+                                                      table, union_map)
 from scl_framework.learning.boundary import Observation
 
 
@@ -46,3 +50,14 @@ def test_the_oracle_fires_once_at_each_true_boundary():
     oracle = TrueBoundaries([2.0, 4.0])
     fired = [round(k * 0.2, 1) for k in range(40) if oracle.observe(Observation(k * 0.2, 0.0))]
     assert fired == [2.0, 4.0]
+
+
+@pytest.mark.slow
+def test_a_false_alarm_streams_saved_signal_replays_to_its_alarms(tmp_path):
+    """With CV the error does not depend on what was learned, so replaying the saved signal with
+    the same detector must give exactly the run's alarms (here made frequent by a low level)."""
+    options = {"error-drift": {"threshold": 0.05, "delta": 0.0}}
+    rows = run_false_alarms(tmp_path, [0], ["square"], ["clean"], "cv", "vanilla", "error-drift", 90.0, None, 30.0,
+                            detector_options=options)
+    signal = json.loads((tmp_path / "signals" / "s0-square-clean-every-vanilla.json").read_text())
+    assert rows[0]["alarms"] >= 1 and replay(signal, "error-drift", options) == rows[0]["boundaries"]
