@@ -29,21 +29,25 @@ from typing import Any
 from scl_framework.learning.boundary import Observation
 
 METHODS = ("adwin", "page-hinkley")
+PAGE_HINKLEY_DELTA = 0.2
+"""Page-Hinkley's default tolerated rise per 1 s block (metres)."""
 
 
 class ErrorDrift:
     """Upward drift of the live prediction error (see module docstring)."""
 
-    def __init__(self, method: str = "page-hinkley", delta: float = 0.1, block_s: float = 1.0,
+    def __init__(self, method: str = "page-hinkley", delta: float | None = None, block_s: float = 1.0,
                  min_rise: float = 0.2, threshold: float = 2.0, grace_blocks: int = 5) -> None:
-        """``delta``: PageHinkley's tolerated rise per block (metres), or ADWIN's confidence
-        (smaller: fewer false alarms, later detections; ADWIN's default is 0.002); ``threshold``:
+        """``delta``: PageHinkley's tolerated rise per block (metres; default 0.2), or ADWIN's confidence
+        (default 0.1; smaller: fewer false alarms, later detections; river's default is 0.002); ``threshold``:
         PageHinkley's alarm level (metres, summed over blocks); ``min_rise``: how much higher (relative) the recent mean
         must be for an ADWIN change to count; ``grace_blocks``: blocks of a task before any alarm."""
         if method not in METHODS:
             raise ValueError(f"method must be one of {', '.join(METHODS)}, got '{method}'")
         if not block_s > 0:
             raise ValueError(f"block_s must be positive, got {block_s}")
+        if delta is None:  # PageHinkley's 0.2 m: on 30-min single-place streams 0.1 m alarmed in hall (docs/boundaries.md)
+            delta = 0.1 if method == "adwin" else PAGE_HINKLEY_DELTA
         self.method, self.delta, self.block_s = method, float(delta), float(block_s)
         self.min_rise, self.threshold, self.grace_blocks = float(min_rise), float(threshold), int(grace_blocks)
         self._sum, self._count, self._block_start = 0.0, 0, None
