@@ -14,23 +14,13 @@ import json
 import sys
 from pathlib import Path
 
-from scl_framework.learning.boundary import Observation
-from scl_framework.learning.boundary_factory import DEFAULT_MIN_TASK_S, build_detector
+from scl_framework.experiments.boundary_study import replay
 
 TRUE, TOLERANCE = (96.0, 192.0), 30.0
 
 
 def alarms(signal: dict, options: dict) -> list[float]:
-    detector = build_detector("error-drift", {}, options, DEFAULT_MIN_TASK_S, None)
-    start, found = 0.0, []
-    for t, error, change in zip(signal["time"], signal["error"], signal["map_change"]):
-        finite = error is not None and error == error
-        if detector.observe(Observation(t, round(t - start, 6), error if finite else float("nan"), change,
-                                        3 if finite else 0)):
-            found.append(t)
-            start = t
-            detector.reset()
-    return found
+    return replay(signal, "error-drift", options, max_task_s=None)  # no forced cuts: every time is an alarm
 
 
 single = [json.loads(p.read_text()) for p in sorted(Path(sys.argv[1]).glob("signals/*.json"))]

@@ -317,12 +317,12 @@ def false_alarm_table(rows: Sequence[dict[str, Any]]) -> str:
 
 
 def replay(signal: dict[str, Any], spec: str, options: dict[str, dict[str, Any]] | None = None,
-           min_task_s: float = DEFAULT_MIN_TASK_S) -> list[float]:
+           min_task_s: float = DEFAULT_MIN_TASK_S, max_task_s: float | None = DEFAULT_MAX_TASK_S) -> list[float]:
     """Open loop: the boundaries ``spec`` would report on a saved signal (``signals/*.json``).
 
     Open loop means the signal stays the one recorded: a real run would consolidate at each
     detection and see another error afterwards; for a first detection the two agree."""
-    detector = build_detector(spec, {}, options, min_task_s, DEFAULT_MAX_TASK_S)
+    detector = build_detector(spec, {}, options, min_task_s, max_task_s)
     start, found = 0.0, []
     for t, error, change in zip(signal["time"], signal["error"], signal["map_change"]):
         finite = error is not None and error == error
