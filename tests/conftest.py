@@ -2,6 +2,9 @@
 from __future__ import annotations
 
 import os
+import signal
+import subprocess
+import time
 
 import numpy as np
 import pytest
@@ -344,3 +347,29 @@ def square_stream(tmp_path_factory):
     assert main(["simulate", "--env", "square-ring", "--agents", "3", "--duration", "40", "--seed", "1",
                  "--out", str(folder)]) == 0
     return folder
+
+
+def _sigkill_after_checkpoint(args, cwd, env, checkpoint_dir, wait_s: float):
+    """Start ``args``, SIGKILL it ``wait_s`` seconds after its first ``stream-*.pt`` checkpoint
+    appears in ``checkpoint_dir``; returns that checkpoint's path (the process is always reaped)."""
+    victim = subprocess.Popen(args, cwd=cwd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env)
+    try:
+        deadline = time.monotonic() + 240
+        while not list(checkpoint_dir.glob("stream-*.pt")):
+            assert victim.poll() is None, victim.stderr.read().decode()
+            assert time.monotonic() < deadline, "no checkpoint written"
+            time.sleep(0.05)
+        time.sleep(wait_s)
+        os.kill(victim.pid, signal.SIGKILL)
+        victim.wait(30)
+    finally:
+        if victim.poll() is None:
+            victim.kill()
+    [saved] = list(checkpoint_dir.glob("stream-*.pt"))
+    return saved
+
+
+@pytest.fixture
+def sigkill_after_checkpoint():
+    """``sigkill_after_checkpoint(args, cwd, env, checkpoint_dir, wait_s)`` -> the checkpoint a killed run left."""
+    return _sigkill_after_checkpoint

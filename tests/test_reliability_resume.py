@@ -2,11 +2,8 @@
 from __future__ import annotations
 
 import json
-import os
-import signal
 import subprocess
 import sys
-import time
 
 import pytest
 import torch
@@ -43,26 +40,14 @@ def test_checkpoint_is_plain_and_loads_weights_only(tmp_path):
 
 
 @pytest.mark.slow
-def test_sigkill_mid_adaptation_then_resume_gives_the_uninterrupted_result(tracker, recorded):
+def test_sigkill_mid_adaptation_then_resume_gives_the_uninterrupted_result(tracker, recorded, sigkill_after_checkpoint):
     run_dir, ref_dir = recorded / "run", recorded / "ref"
     run_dir.mkdir(), ref_dir.mkdir()
     uri = f"sqlite:///{recorded / 'mlflow.db'}"
     ckpt_dir = run_dir / "ckpt"
-    victim = subprocess.Popen(stream_args(tracker, recorded, "--checkpoint-dir", str(ckpt_dir), "--tracking-uri", uri),
-                              cwd=run_dir, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=tracker.env)
-    try:
-        deadline = time.monotonic() + 240
-        while not list(ckpt_dir.glob("stream-*.pt")):  # task 0 learned and saved
-            assert victim.poll() is None, victim.stderr.read().decode()
-            assert time.monotonic() < deadline, "no checkpoint written"
-            time.sleep(0.05)
-        time.sleep(0.5)  # now inside the adaptation to task 1 (aggregating it takes ~0.1 s, 1000 steps seconds)
-        os.kill(victim.pid, signal.SIGKILL)
-        victim.wait(30)
-    finally:
-        if victim.poll() is None:
-            victim.kill()
-    [saved] = list(ckpt_dir.glob("stream-*.pt"))
+    # 0.5 s after task 0's checkpoint: inside the adaptation to task 1 (aggregating it takes ~0.1 s, 1000 steps seconds)
+    saved = sigkill_after_checkpoint(stream_args(tracker, recorded, "--checkpoint-dir", str(ckpt_dir), "--tracking-uri", uri),
+                                     run_dir, tracker.env, ckpt_dir, 0.5)
     assert checkpoint.load(saved)["tasks_learned"] == 1, "the kill did not land in task 1's adaptation"
 
     resumed = subprocess.run(stream_args(tracker, recorded, "--checkpoint-dir", str(ckpt_dir), "--resume", "--json",

@@ -3,10 +3,8 @@ from __future__ import annotations
 
 import json
 import os
-import signal
 import subprocess
 import sys
-import time
 
 import pytest
 
@@ -26,27 +24,15 @@ def stream_args(tmp_path, *extra):
 
 
 @pytest.mark.slow
-def test_sigkill_of_a_task_free_stream_then_resume_gives_the_uninterrupted_result(tmp_path, write_stream):
+def test_sigkill_of_a_task_free_stream_then_resume_gives_the_uninterrupted_result(tmp_path, write_stream,
+                                                                                   sigkill_after_checkpoint):
     write_stream(tmp_path / "easy.csv", "straight", 40.0)
     write_stream(tmp_path / "hard.csv", "circles", 40.0)
     (tmp_path / "c.toml").write_text(CONFIG)
     env = {**os.environ, "OMP_NUM_THREADS": "1", "MLFLOW_DISABLE_TELEMETRY": "true"}
     ckpt = tmp_path / "ckpt"
-    victim = subprocess.Popen(stream_args(tmp_path, "--checkpoint-dir", str(ckpt)), cwd=tmp_path,
-                              stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env)
-    try:
-        deadline = time.monotonic() + 240
-        while not list(ckpt.glob("stream-*.pt")):  # the first adaptation learned and saved
-            assert victim.poll() is None, victim.stderr.read().decode()
-            assert time.monotonic() < deadline, "no checkpoint written"
-            time.sleep(0.05)
-        time.sleep(0.3)
-        os.kill(victim.pid, signal.SIGKILL)
-        victim.wait(30)
-    finally:
-        if victim.poll() is None:
-            victim.kill()
-    [saved] = list(ckpt.glob("stream-*.pt"))
+    saved = sigkill_after_checkpoint(stream_args(tmp_path, "--checkpoint-dir", str(ckpt)), tmp_path, env, ckpt,
+                                     0.3)  # after the first adaptation learned and saved
     position = checkpoint_io.load(saved)
     assert position["driver"] == "task-free" and "detector" in position["parts"]
     windows = round(80.0 / 0.2)
