@@ -65,6 +65,9 @@ def test_bench_reports_every_contract_key_with_a_measured_value(monkeypatch):
                                       "writing_s"))
     assert result["paper_cell_non_training_fraction"] == pytest.approx(
         1 - parts["training_steps_s"] / parts["total_s"])
+    rounds = absolute["paper_cell"]["non_training_fraction_rounds"]
+    assert len(rounds) >= 3  # the quick bench's minimum of rounds
+    assert result["paper_cell_non_training_fraction_spread"]["max"] == max(rounds)
     assert isinstance(result["unstable"], list)
     tasks = absolute["eval_fraction_tasks"]
     assert tasks and all(t["evaluations"] >= 2 and t["steps"] > 0 and t["eval_s"] > 0 for t in tasks)
@@ -120,3 +123,28 @@ def test_machine_reports_bf16_from_the_cpu_flags_and_flush_denormal(monkeypatch)
         monkeypatch.setattr(numerics, "cpu_flags", lambda flags=flags: set(flags))
         info = bench.machine()
         assert (info["bf16"], info["avx512"]) == (bf16, avx512), flags
+
+
+def _scripted_cell(monkeypatch, fractions):
+    """paper_cell_parts with its first cell and its timed cells replaced: each round gives the next fraction."""
+    from types import SimpleNamespace
+
+    from scl_framework.experiments import bench_cell
+
+    script = iter(fractions)
+    monkeypatch.setattr(bench_cell, "run_cell", lambda cell, spec: SimpleNamespace(result={"timing": {"aggregate_s": 1.0}}))
+    monkeypatch.setattr(bench_cell, "_timed_cell", lambda *args: {"non_training_fraction": next(script), "cell": {}})
+    return bench_cell.paper_cell_parts
+
+
+def test_the_paper_cell_repeats_until_its_rounds_agree_and_spreads_over_rounds(monkeypatch):
+    parts = _scripted_cell(monkeypatch, [0.100, 0.104, 0.098, 0.5])
+    cell = parts(min_rounds=3, max_rounds=10)
+    assert cell["non_training_fraction_rounds"] == [0.100, 0.104, 0.098]  # agree within 5 % at the third
+    assert cell["stable"] and cell["non_training_fraction"] == 0.100  # the median round's
+
+
+def test_the_paper_cell_says_when_its_rounds_never_agree(monkeypatch):
+    parts = _scripted_cell(monkeypatch, [0.10, 0.20] * 5)
+    cell = parts(min_rounds=3, max_rounds=4)
+    assert len(cell["non_training_fraction_rounds"]) == 4 and not cell["stable"]

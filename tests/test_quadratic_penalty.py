@@ -1,4 +1,4 @@
-"""The fused, allocation-free quadratic penalty gives what the allocating one gives; EWC's folded pairs
+"""The fused quadratic penalty gives what the plain one gives (to rounding); EWC's folded pairs
 give the sum of its pairs' penalties."""
 from __future__ import annotations
 
@@ -28,19 +28,66 @@ def _value_and_grads(model, make):
     return value.detach().clone(), [p.grad.clone() for p in model.parameters()]
 
 
-def test_same_value_and_gradient_bit_for_bit_step_after_step():
+def test_same_value_and_gradient_as_the_plain_penalty_step_after_step():
     model = _model()
     importance, anchor = _pair(model, 1)
     penalty = QuadraticPenalty()
-    for step in range(3):  # the buffers are reused: later steps must not see earlier ones
+    for step in range(3):  # the buffer is reused: later steps must not see earlier ones
         with torch.no_grad():
             for p in model.parameters():
                 p.add_(0.05 * (step + 1))
         fused = _value_and_grads(model, lambda: penalty(list(model.parameters()), list(importance.values()),
                                                         list(anchor.values())))
         plain = _value_and_grads(model, lambda: weighted_squared_distance(model, importance, anchor))
-        assert torch.equal(fused[0], plain[0])
-        assert all(torch.equal(a, b) for a, b in zip(fused[1], plain[1]))
+        assert torch.allclose(fused[0], plain[0], rtol=1e-5)
+        assert all(torch.allclose(a, b, rtol=1e-5, atol=1e-7) for a, b in zip(fused[1], plain[1]))
+
+
+def test_new_or_changed_weights_and_anchors_are_seen():
+    """s and c are derived once; a weight replaced, or an anchor changed in place, must change the penalty."""
+    model = _model()
+    importance, anchor = _pair(model, 1)
+    penalty = QuadraticPenalty()
+    params = list(model.parameters())
+
+    def both():
+        fused = _value_and_grads(model, lambda: penalty(params, list(importance.values()), list(anchor.values())))
+        plain = _value_and_grads(model, lambda: weighted_squared_distance(model, importance, anchor))
+        return fused, plain
+
+    first, _ = both()
+    importance["0.weight"] = 3 * importance["0.weight"]  # another tensor
+    with torch.no_grad():
+        anchor["2.bias"].add_(1.0)  # the same tensor, changed in place
+    fused, plain = both()
+    assert not torch.allclose(fused[0], first[0])
+    assert torch.allclose(fused[0], plain[0], rtol=1e-5)
+    assert all(torch.allclose(a, b, rtol=1e-5, atol=1e-7) for a, b in zip(fused[1], plain[1]))
+
+
+def test_negative_weights_count_with_their_sign():
+    """SI's importances can be negative: the penalty is still sum w (theta - a)^2, sign included."""
+    model = _model()
+    importance, anchor = _pair(model, 3)
+    importance = {n: w - 0.5 for n, w in importance.items()}  # about half negative
+    importance["2.bias"] = importance["2.bias"].abs()  # and a tensor with none
+    fused = _value_and_grads(model, lambda: QuadraticPenalty()(list(model.parameters()), list(importance.values()),
+                                                               list(anchor.values())))
+    plain = _value_and_grads(model, lambda: weighted_squared_distance(model, importance, anchor))
+    assert torch.allclose(fused[0], plain[0], rtol=1e-5, atol=1e-7)
+    assert all(torch.allclose(a, b, rtol=1e-5, atol=1e-7) for a, b in zip(fused[1], plain[1]))
+
+
+def test_at_the_anchor_the_gradient_is_below_the_parameters_resolution():
+    model = _model()
+    importance, _ = _pair(model, 1)
+    anchor = {n: p.detach().clone() for n, p in model.named_parameters()}
+    value, grads = _value_and_grads(model, lambda: QuadraticPenalty()(
+        list(model.parameters()), list(importance.values()), list(anchor.values())))
+    for (name, p), g in zip(model.named_parameters(), grads):
+        displacement = g.abs() / (2 * importance[name]).clamp_min(1e-12)  # the move that gives this gradient
+        assert (displacement <= torch.finfo(p.dtype).eps * p.detach().abs() + 1e-12).all()
+    assert float(value) < 1e-10
 
 
 def test_the_gradient_adds_to_an_existing_gradient():

@@ -69,7 +69,7 @@ def test_si_is_not_a_silent_no_op_on_cpu_when_driven_by_the_trainer():
     trainer.adapt(TaskInfo(0, "a", steps=20), data)
     assert next(model.parameters()).device.type == "cpu"
     assert all(omega.abs().sum() > 0 for omega in si.omega.values())
-    assert si.scl_loss_penalty(model=model).item() == 0.0  # at the anchor
+    assert si.scl_loss_penalty(model=model).item() == pytest.approx(0.0, abs=1e-12)  # at the anchor (to rounding)
     with torch.no_grad():
         model.weight.add_(0.1)
     assert si.scl_loss_penalty(model=model).item() > 0

@@ -650,10 +650,12 @@ def measure(quick: bool = False, predictor: str | None = None, steps: int | None
     # one paper-budget cell of the grid, in parts (quick: 25 steps a task, training scaled to 250)
     from scl_framework.experiments.bench_cell import PAPER_STEPS, paper_cell_parts
 
-    cell = paper_cell_parts(predictor_name, steps=min(steps, 25) if quick else PAPER_STEPS)
+    cell = paper_cell_parts(predictor_name, steps=min(steps, 25) if quick else PAPER_STEPS,
+                            min_rounds=min_rounds if quick else 2, max_rounds=max_rounds if quick else 3,
+                            budget_s=ratio_budget_s, tolerance=STABLE)
     result["paper_cell_non_training_fraction"] = cell["non_training_fraction"]
-    result["paper_cell_non_training_fraction_spread"] = _spread(cell["non_training_fraction_per_task"])
-    if not _within(cell["non_training_fraction_per_task"]):
+    result["paper_cell_non_training_fraction_spread"] = _spread(cell["non_training_fraction_rounds"])
+    if not cell["stable"]:
         unstable.append("paper_cell_non_training_fraction")
     absolute["paper_cell"] = cell
     phase("paper_cell")

@@ -13,10 +13,14 @@ everything but the training steps over the whole, as a grid's cell pays it.
 
 ``steps`` below the paper's 250 (the quick bench) keep the evaluations (``eval_every`` scaled, so
 five per task) and the boundaries as they are and scale the measured training time to 250 steps.
-The spread is over the three tasks, each task's step time taken as the cell's.
+The timed cell runs ``min_rounds`` times or more, until the rounds' fractions are within ±5 % of
+their median (or ``max_rounds`` / ``budget_s`` are spent): the fraction is the median round's and
+its spread is over the rounds, so that it measures the machine's noise, not the tasks' differences
+(each task's own fraction is in ``non_training_fraction_per_task``).
 """
 from __future__ import annotations
 
+import statistics
 import tempfile
 import time
 from pathlib import Path
@@ -69,15 +73,16 @@ class _PartsTimer:
 
 
 def paper_cell_parts(predictor: str = "lstm_grid", method: str = "scl", steps: int = PAPER_STEPS,
-                     threads: int | None = None) -> dict[str, Any]:
+                     threads: int | None = None, min_rounds: int = 1, max_rounds: int = 1,
+                     budget_s: float = float("inf"), tolerance: float = 0.05) -> dict[str, Any]:
     """One cell at the paper's budget (``steps`` per task; see module docstring), timed in parts (seconds).
 
     A vanilla cell of one step a task runs first, as the first cell of a seed does in a grid: it
     makes the examples (its aggregation is what the seed's cells share), creates the MLflow store
     and pays the process's first-use costs; the timed cell then loads the examples, as later cells do."""
     eval_every = max(1, round(steps * PAPER_EVAL_EVERY / PAPER_STEPS))
-    scale = PAPER_STEPS / steps
     order = ("square", "obstacle", "hall")
+    rounds: list[dict[str, Any]] = []
     with tempfile.TemporaryDirectory() as tmp:
         profile = dict(PROFILES["paper"])
 
@@ -88,14 +93,31 @@ def paper_cell_parts(predictor: str = "lstm_grid", method: str = "scl", steps: i
 
         first = run_cell(Cell(order=order, method="vanilla", seed=0), spec({"steps": 1, "eval_every": 0}))
         build_s = first.result["timing"]["aggregate_s"]
-        timer = _PartsTimer()
-        started = time.perf_counter()
-        result = run_cell(Cell(order=order, method=method, seed=0), spec({"steps": steps, "eval_every": eval_every}),
-                          extra_plugins=(timer,))
-        saved = time.perf_counter()
-        CellStore(Path(tmp) / "cells", {"bench": True}).save(result)
-        store_s = time.perf_counter() - saved
-        wall = time.perf_counter() - started
+        started_all = time.perf_counter()
+        for round_ in range(max(min_rounds, max_rounds)):
+            rounds.append(_timed_cell(Path(tmp) / f"cells{round_}", order, method, steps, eval_every, build_s,
+                                      lambda: spec({"steps": steps, "eval_every": eval_every})))
+            fractions = [r["non_training_fraction"] for r in rounds]
+            median = statistics.median(fractions)
+            stable = all(abs(f - median) <= tolerance * median for f in fractions)
+            if len(rounds) >= min_rounds and (stable or time.perf_counter() - started_all > budget_s):
+                break
+    fractions = [r["non_training_fraction"] for r in rounds]
+    chosen = min(rounds, key=lambda r: abs(r["non_training_fraction"] - statistics.median(fractions)))
+    return {**chosen, "aggregation_build_s": build_s, "non_training_fraction_rounds": fractions, "stable": stable}
+
+
+def _timed_cell(store: Path, order: tuple[str, ...], method: str, steps: int, eval_every: int, build_s: float,
+                spec) -> dict[str, Any]:
+    """One timed run of the cell, in parts, and its fraction as a grid's cell pays it."""
+    scale = PAPER_STEPS / steps
+    timer = _PartsTimer()
+    started = time.perf_counter()
+    result = run_cell(Cell(order=order, method=method, seed=0), spec(), extra_plugins=(timer,))
+    saved = time.perf_counter()
+    CellStore(store, {"bench": True}).save(result)
+    store_s = time.perf_counter() - saved
+    wall = time.perf_counter() - started
     timing = result.result["timing"]
     boundary = sum(timer.boundary_s)
     training = timing["train_s"] - boundary
@@ -105,11 +127,11 @@ def paper_cell_parts(predictor: str = "lstm_grid", method: str = "scl", steps: i
     grid = dict(parts, aggregation_s=build_s / CELLS_SHARING + timing["aggregate_s"], training_steps_s=training * scale)
     total = sum(grid.values())
     per_task_train = [a - b for a, b in zip(timing["adapt_s"], timer.boundary_s)]  # adaptations less boundaries
-    fractions = []
-    for task_train in per_task_train:  # the spread: each task's step time taken as the cell's
+    per_task = []
+    for task_train in per_task_train:  # each task's step time taken as the cell's
         trained = task_train / (sum(per_task_train) or 1.0) * len(per_task_train) * training * scale
-        fractions.append(1.0 - trained / (total - grid["training_steps_s"] + trained))
+        per_task.append(1.0 - trained / (total - grid["training_steps_s"] + trained))
     return {"cell": {**parts, "wall_s": wall, "steps_per_task": steps, "eval_every": eval_every},
-            "grid_cell": {**grid, "total_s": total}, "aggregation_build_s": build_s,
+            "grid_cell": {**grid, "total_s": total},
             "non_training_fraction": 1.0 - grid["training_steps_s"] / total,
-            "non_training_fraction_per_task": fractions}
+            "non_training_fraction_per_task": per_task}
