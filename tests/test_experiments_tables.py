@@ -115,3 +115,19 @@ def test_comparison_with_the_paper_puts_our_row_beside_its_row():
     assert line.startswith("| obstacle → hall → square | SCL-20 | +0.10 / +0.03 / +0.07 | 0.30 / 0.22 / +0.08 |")
     assert "Vanilla" not in comparison_markdown(dense, agents=20, dense=20)  # the paper has no dense Vanilla
     assert "No (order, method)" in comparison_markdown([{**ours, "order": "synthetic,synthetic"}], 6)
+    assert "†" not in text  # no interval, nothing to be outside of
+
+
+def test_the_comparison_marks_a_paper_figure_outside_our_interval():
+    from scl_framework.experiments.paper import comparison_markdown
+
+    ours = {"order": "obstacle,hall,square", "method": "scl", "agents": 6,  # the paper: +0.04, 0.17, +0.08, 0.36
+            "forgotten_ade": 0.05, "forgotten_ade_ci": [0.03, 0.08], "seq_end_ade": 0.30, "seq_end_ade_ci": [0.25, 0.35],
+            "forgotten_fde": 0.20, "seq_end_fde": 0.50}
+    text = comparison_markdown([ours], agents=6)
+    (line,) = [l for l in text.splitlines() if "SCL" in l]
+    cells = [c.strip() for c in line.strip("|").split("|")]
+    assert "/ +0.04 /" in cells[2] and "†" not in cells[2]  # inside [0.03, 0.08]
+    assert "/ 0.17† /" in cells[3]  # below [0.25, 0.35]
+    assert "†" not in cells[4] + cells[5]  # no interval
+    assert text.rstrip().endswith("† the paper's figure lies outside our 95 % interval.")

@@ -4,7 +4,8 @@
 from ``scl_paper.tex``: per (order, method), forgotten and seq-end ADE / FDE.
 :func:`comparison_markdown` writes, per order and method of a reproduction
 that the paper also reports, our value, the paper's, and the difference, so
-agreement and disagreement are read off one table instead of two.
+agreement and disagreement are read off one table instead of two; a paper figure outside our
+95 % interval is marked ``†``.
 """
 from __future__ import annotations
 
@@ -43,11 +44,13 @@ PAPER_ROWS: dict[tuple[str, str, int | None], dict[str, float]] = {
 
 def comparison_markdown(rows: Sequence[dict[str, Any]], agents: int, dense: int | None = None) -> str:
     """Our row beside the paper's for every (order, method) both have (ours with its 95 % interval,
-    where the row has one): rows of ``agents`` pedestrians, the paper's default-density rows, or with
-    ``dense`` (a reproduction run with ``--agents 10`` or ``20``) its SCL-10 / SCL-20 rows."""
+    where the row has one; ``†``: the paper's figure is outside it): rows of ``agents`` pedestrians, the
+    paper's default-density rows, or with ``dense`` (a reproduction run with ``--agents 10`` or ``20``)
+    its SCL-10 / SCL-20 rows."""
     head = ["order", "method"] + [f"{key.replace('_', ' ')} (ours / paper / diff)" for key in KEYS]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     several = len(predictors_of(rows)) > 1
+    outside_any = False
     for row in rows:
         paper = PAPER_ROWS.get((row["order"], row["method"], dense))
         if paper is None or row["agents"] != agents:
@@ -56,12 +59,17 @@ def comparison_markdown(rows: Sequence[dict[str, Any]], agents: int, dense: int 
         for key in KEYS:
             sign = key.startswith("forgotten")
             ours = figure(row, key, sign) if f"{key}_ci" in row else (f"{row[key]:+.2f}" if sign else f"{row[key]:.2f}")
-            values.append(f"{ours} / {paper[key]:+.2f} / {row[key] - paper[key]:+.2f}" if sign
-                          else f"{ours} / {paper[key]:.2f} / {row[key] - paper[key]:+.2f}")
+            interval = row.get(f"{key}_ci")
+            outside = interval is not None and not interval[0] <= paper[key] <= interval[1]
+            outside_any |= outside
+            theirs = (f"{paper[key]:+.2f}" if sign else f"{paper[key]:.2f}") + ("†" if outside else "")
+            values.append(f"{ours} / {theirs} / {row[key] - paper[key]:+.2f}")
         label = LABELS.get(row["method"], row["method"]) + (f"-{dense}" if dense else "")
         if several and row["method"] != "cv":
             label += f" ({row['predictor']})"
         lines.append("| " + " | ".join([row["order"].replace(",", " → "), label, *values]) + " |")
     if len(lines) == 2:
         return "No (order, method) of this reproduction is in the paper's table.\n"
+    if outside_any:
+        lines += ["", "† the paper's figure lies outside our 95 % interval."]
     return "\n".join(lines) + "\n"
