@@ -121,6 +121,9 @@ def test_report_only_writes_the_finished_cells_outputs_and_runs_nothing(tiny_job
     assert calls == []  # the missing seed is not run
     assert rows(report) == rows(one_seed) and all(r["seeds"] == 1 for r in report["rows"])
     assert (report["cells_finished"], report["cells_total"]) == (2, 4)
+    # the run's own time survives the report (its wall_s is the report's)
+    assert report["sessions"] == one_seed["sessions"] == 1
+    assert report["wall_s_all_sessions"] == pytest.approx(one_seed["wall_s_all_sessions"])
     assert (tmp_path / "table.md").read_text().startswith("*Partial: 2 of 4 cells finished; each row pools 1 of 2")
     assert len(client.search_runs(experiment)) == runs_before  # logs nothing
     complete = reproduce(tiny_job(tmp_path, tracking, orders=ORDERS, seeds=1, report_only=True))

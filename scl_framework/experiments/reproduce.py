@@ -155,7 +155,7 @@ def reproduce(job: Reproduction) -> dict[str, Any]:
     finished = {cell: store.load(cell) for cell in cells}
     pending = [cell for cell in cells if finished[cell] is None]
     if job.report_only:
-        return _report(job, out, [r for r in finished.values() if r is not None], len(cells), started)
+        return _report(job, out, store, [r for r in finished.values() if r is not None], len(cells), started)
     if len(pending) < len(cells):
         print(f"resuming: {len(cells) - len(pending)} of {len(cells)} cells already finished in {store.directory}"
               " (--fresh recomputes them)", file=sys.stderr)
@@ -237,8 +237,10 @@ def _write_outputs(job: Reproduction, out: Path, results: list, extra: dict[str,
     return data
 
 
-def _report(job: Reproduction, out: Path, results: list, total: int, started: float) -> dict[str, Any]:
-    """``--report-only``: the outputs of the cells finished so far."""
+def _report(job: Reproduction, out: Path, store: CellStore, results: list, total: int, started: float
+            ) -> dict[str, Any]:
+    """``--report-only``: the outputs of the cells finished so far; ``wall_s`` is the report's own time,
+    the run's sessions (``wall_s_all_sessions``, ``sessions``) come from the cell store."""
     if not results:
         raise UserError(f"{out / 'cells'}: none of the {total} cells has finished yet; nothing to report")
     print(f"report only: {len(results)} of {total} cells finished; each row pools the seeds it has "
@@ -249,6 +251,8 @@ def _report(job: Reproduction, out: Path, results: list, total: int, started: fl
         pooled = f"{min(seeds)}" if min(seeds) == max(seeds) else f"{min(seeds)}-{max(seeds)}"
         note = f"*Partial: {len(results)} of {total} cells finished; each row pools {pooled} of {job.seeds} seeds.*\n\n"
     return _write_outputs(job, out, results, {"wall_s": time.perf_counter() - started, "report_only": True,
+                                              "wall_s_all_sessions": store.total_wall_s,
+                                              "sessions": len(store.state["sessions"]),
                                               "cells_finished": len(results), "cells_total": total}, note)
 
 
