@@ -9,7 +9,7 @@ from scl_framework.cli.commands._common import write_json
 
 def register(subparsers) -> None:
     parser = subparsers.add_parser("bench", help="speed ratios measured side by side in one process")
-    parser.add_argument("--quick", action="store_true", help="fewer steps and repetitions (under a minute on an idle 2-core machine)")
+    parser.add_argument("--quick", action="store_true", help="fewer steps and repetitions (1-2 min on an idle 2-core machine)")
     parser.add_argument("--json", dest="json_out", help="write the ratios as JSON here")
     parser.set_defaults(func=run)
 
