@@ -204,12 +204,32 @@ def test_loo_folds_hold_out_each_scene_and_validate_on_zara3():
     assert FOLDS["UNIV"] == ("students001", "students003", "uni_examples")
 
 
-def test_loo_markdown_has_a_mean_only_for_complete_columns():
-    rows = [{"fold": f, "predictor": "cv", "ade": 0.2, "fde": 0.5, "n": 10} for f in ("ETH", "HOTEL")]
-    rows.append({"fold": "ETH", "predictor": "lstm_grid", "ade": 0.1, "fde": 0.3, "n": 10})
-    table = loo_markdown(rows)
-    assert "| ETH | 10 | 0.200 / 0.500 | 0.100 / 0.300 |" in table
-    assert table.strip().endswith("| mean of scenes | | 0.200 / 0.500 | – |")
+def test_loo_means_and_paired_changes_come_from_the_folds_replicates():
+    import numpy as np
+
+    from scl_framework.experiments.loo import _versus, mean_rows
+
+    cv_reps = {"ETH": np.array([0.20, 0.22, 0.18]), "HOTEL": np.array([0.40, 0.44, 0.36])}
+    replicates, rows = {}, []
+    for fold, ade in (("ETH", 0.2), ("HOTEL", 0.4)):
+        replicates[fold, "cv"] = (cv_reps[fold], 2 * cv_reps[fold])
+        cv = {"fold": fold, "predictor": "cv", "ade": ade, "fde": 2 * ade, "n": 10,
+              "ade_ci": [ade - 0.02, ade + 0.02], "fde_ci": [2 * ade - 0.04, 2 * ade + 0.04],
+              "n_windows": 10, "n_pedestrians": 3}
+        rows.append(cv)
+        replicates[fold, "lstm_grid"] = (0.5 * cv_reps[fold], 1.5 * cv_reps[fold])  # half the ADE, 3/4 of the FDE
+        model = {**cv, "predictor": "lstm_grid", "ade": 0.5 * ade, "fde": 1.5 * ade}
+        rows.append(model | _versus(model, cv, replicates[fold, "lstm_grid"], replicates[fold, "cv"]))
+    assert rows[1]["ade_vs_cv"] == pytest.approx(-0.5) and rows[1]["fde_vs_cv_ci"] == pytest.approx([-0.25, -0.25])
+    means = mean_rows(rows, replicates, ["ETH", "HOTEL"])
+    assert [m["predictor"] for m in means] == ["cv", "lstm_grid"] and means[0]["ade"] == pytest.approx(0.3)
+    assert means[1]["ade_vs_cv"] == pytest.approx(-0.5) and means[1]["ade_vs_cv_ci"] == pytest.approx([-0.5, -0.5])
+    assert means[0]["ade_ci"][0] < 0.3 < means[0]["ade_ci"][1]
+    table = loo_markdown(rows + means)
+    assert "| ETH | 10 | 0.200 / 0.400 [0.18-0.22 / 0.36-0.44] | 0.100 / 0.300 [0.18-0.22 / 0.36-0.44] |" in table
+    assert "| mean of scenes | -50.0 % [-50.0, -50.0] / -25.0 % [-25.0, -25.0] |" in table
+    # a predictor without every fold has no mean
+    assert [m["predictor"] for m in mean_rows(rows[:3], replicates, ["ETH", "HOTEL"])] == ["cv"]
 
 
 @pytest.mark.slow
@@ -223,7 +243,12 @@ def test_loo_trains_per_fold_and_writes_a_table_that_resumes(tmp_path):
     rows = run_loo(["cv", "lstm_grid"], str(data), tmp_path / "loo", epochs=1, stride=4, folds=["ETH", "UNIV"],
                    encoder_steps=1)
     assert [(r["fold"], r["predictor"]) for r in rows] == [("ETH", "cv"), ("ETH", "lstm_grid"),
-                                                           ("UNIV", "cv"), ("UNIV", "lstm_grid")]
+                                                           ("UNIV", "cv"), ("UNIV", "lstm_grid"),
+                                                           ("mean of scenes", "cv"), ("mean of scenes", "lstm_grid")]
+    learned = rows[1]
+    assert learned["ade_ci"][0] <= learned["ade"] <= learned["ade_ci"][1]
+    assert learned["ade_vs_cv"] == pytest.approx(learned["ade"] / rows[0]["ade"] - 1)
+    assert "ade_vs_cv" in rows[-1] and "ade_vs_cv" not in rows[-2]
     assert rows[1]["best_epoch"] == 1 and rows[0]["best_epoch"] is None
     assert rows[2]["counts"].keys() == {"students001", "students003", "uni_examples"}
     assert (tmp_path / "loo" / "eth-lstm_grid.pt").is_file()

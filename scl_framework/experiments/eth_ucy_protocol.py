@@ -206,7 +206,7 @@ def errors(predicted: torch.Tensor, windows: Windows) -> tuple[np.ndarray, np.nd
     return distance.mean(-1).min(0).values.numpy(), distance[..., -1].min(0).values.numpy()
 
 
-def _interval(replicates: np.ndarray) -> list[float]:
+def interval(replicates: np.ndarray) -> list[float]:
     """The 95 % percentile interval of bootstrap replicates."""
     tail = (1 - CONFIDENCE) / 2
     return [float(x) for x in np.quantile(replicates, [tail, 1 - tail])]
@@ -218,8 +218,8 @@ def summarise(predictor: str, fold: str, samples: int, ade: np.ndarray, fde: np.
     reps = [cluster_bootstrap_means([(v, clusters)], RESAMPLES, seed) for v in (ade, fde)]
     row = {"predictor": predictor, "fold": fold, "samples": samples, "n_windows": int(len(ade)),
            "n_pedestrians": int(len(np.unique(clusters, axis=0))), "ade": float(ade.mean()),
-           "fde": float(fde.mean()), "ade_ci": list(_interval(reps[0])),
-           "fde_ci": list(_interval(reps[1]))}
+           "fde": float(fde.mean()), "ade_ci": list(interval(reps[0])),
+           "fde_ci": list(interval(reps[1]))}
     return row, reps[0], reps[1]
 
 
@@ -233,7 +233,7 @@ def mean_row(predictor: str, samples: int, folds: Sequence[dict], reps: Sequence
             "n_windows": int(sum(r["n_windows"] for r in folds)),
             "n_pedestrians": int(sum(r["n_pedestrians"] for r in folds)),
             "ade": float(np.mean([r["ade"] for r in folds])), "fde": float(np.mean([r["fde"] for r in folds])),
-            "ade_ci": list(_interval(ade_reps)), "fde_ci": list(_interval(fde_reps))}
+            "ade_ci": list(interval(ade_reps)), "fde_ci": list(interval(fde_reps))}
 
 
 def learned(name: str) -> bool:

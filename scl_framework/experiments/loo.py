@@ -8,17 +8,29 @@ trained on. Each learned predictor is pre-trained per fold with
 the output folder: a killed run continues with ``resume``), then every
 predictor is evaluated on the fold's test files at 3 s. These per-fold models
 are separate from the shipped checkpoints.
+
+Each row has 95 % intervals from a bootstrap over the test scene's pedestrians (overlapping windows
+of one pedestrian are not independent), and each learned predictor its change against constant
+velocity on the same windows with the same bootstrap draws (``ade_vs_cv``, ``ade_vs_cv_ci``, ...,
+relative); the mean of the scenes gets both from the folds' averaged replicates, as
+``--protocol eth-ucy`` does.
 """
 from __future__ import annotations
 
 import inspect
 import json
 from pathlib import Path
-from typing import Sequence
+from typing import Any, Sequence
 
-from scl_framework.core import registry
-from scl_framework.drivers.pretraining import evaluate_scenes, pretrain_tracked, save_pretrained
+import numpy as np
+import torch
+
+from scl_framework.core import registry, schema
+from scl_framework.drivers.pretraining import pretrain_tracked, save_pretrained
+from scl_framework.experiments.eth_ucy_protocol import interval, mean_row, summarise
 from scl_framework.experiments.recipe import fold_spec, recipe_of
+from scl_framework.learning.metrics import evaluate
+from scl_framework.pipeline.scenes import scene_examples
 
 FOLDS: dict[str, tuple[str, ...]] = {
     "ETH": ("biwi_eth",),
@@ -45,8 +57,10 @@ def run_loo(predictors: Sequence[str], data: str, out: str | Path, epochs: int |
     ``recipe`` (and ``epochs``/``stride`` when given) replacing its parts; each row names its recipe."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    rows = []
+    rows: list[dict] = []
+    replicates: dict[tuple[str, str], tuple[np.ndarray, np.ndarray]] = {}
     for fold in folds:
+        clusters_of: dict[str, np.ndarray] = {}
         for name in predictors:
             if _learned(name):
                 state = out / f"{fold.lower()}-{name}.state.pt"
@@ -61,13 +75,55 @@ def run_loo(predictors: Sequence[str], data: str, out: str | Path, epochs: int |
                 best = outcome.best
             else:
                 model, best, spec = registry.create("predictors", name).to(device), None, None
-            result, counts = evaluate_scenes(model, data, FOLDS[fold], eval_stride)
-            rows.append({"fold": fold, "predictor": name, **result.summary(), "counts": counts,
+            examples, counts = scene_examples(data, FOLDS[fold], model.feature_extractors(), eval_stride)
+            result = evaluate(model, examples)
+            clusters = torch.stack([examples.get(schema.META_TASK), examples.get(schema.META_AGENT)], -1).numpy()
+            row, ade_reps, fde_reps = summarise(name, fold, 1, result.ade.cpu().numpy(), result.fde.cpu().numpy(),
+                                                clusters, seed)
+            replicates[fold, name], clusters_of[name] = (ade_reps, fde_reps), clusters
+            if name != "cv" and "cv" in clusters_of and np.array_equal(clusters, clusters_of["cv"]):
+                row |= _versus(row, next(r for r in rows if r["fold"] == fold and r["predictor"] == "cv"),
+                               replicates[fold, name], replicates[fold, "cv"])
+            rows.append({**result.summary(), **row, "counts": counts,
                          "val_ade": best.val_ade if best else None, "best_epoch": best.epoch if best else None,
                          "recipe": recipe_of(spec) if spec else None})
             (out / "loo.json").write_text(json.dumps(rows, indent=1))
+    rows += mean_rows(rows, replicates, folds)
+    (out / "loo.json").write_text(json.dumps(rows, indent=1))
     (out / "loo.md").write_text(loo_markdown(rows))
     return rows
+
+
+def _versus(row: dict, cv: dict, reps: tuple[np.ndarray, np.ndarray], cv_reps: tuple[np.ndarray, np.ndarray]
+            ) -> dict[str, Any]:
+    """The relative change against constant velocity of ``row`` (same windows, same draws)."""
+    out: dict[str, Any] = {}
+    for index, key in enumerate(("ade", "fde")):
+        n = min(len(reps[index]), len(cv_reps[index]))
+        out[f"{key}_vs_cv"] = row[key] / cv[key] - 1
+        out[f"{key}_vs_cv_ci"] = interval(reps[index][:n] / cv_reps[index][:n] - 1)
+    return out
+
+
+def mean_rows(rows: Sequence[dict], replicates: dict[tuple[str, str], tuple[np.ndarray, np.ndarray]],
+              folds: Sequence[str]) -> list[dict]:
+    """Per predictor with every fold: the mean of the scenes, its interval from the folds' averaged
+    replicates and, beside CV, its paired change."""
+    means: dict[str, dict] = {}
+    averaged: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+    for name in dict.fromkeys(r["predictor"] for r in rows if r["fold"] in folds):
+        done = [r for r in rows if r["predictor"] == name and r["fold"] in folds]
+        if len(done) != len(folds) or len(folds) < 2:
+            continue
+        reps = [replicates[f, name] for f in folds]
+        means[name] = mean_row(name, 1, done, reps)
+        n = min(len(r[0]) for r in reps)
+        averaged[name] = (np.mean([r[0][:n] for r in reps], 0), np.mean([r[1][:n] for r in reps], 0))
+    for name, row in means.items():
+        if name != "cv" and "cv" in means and all("ade_vs_cv" in r for r in rows
+                                                    if r["predictor"] == name and r["fold"] in folds):
+            row |= _versus(row, means["cv"], averaged[name], averaged["cv"])
+    return [{**row, "fold": "mean of scenes"} for row in means.values()]
 
 
 def _learned(name: str) -> bool:
@@ -76,22 +132,42 @@ def _learned(name: str) -> bool:
     return "checkpoint" in inspect.signature(factory).parameters and callable(getattr(factory, "save", None))
 
 
+def _figure(row: dict) -> str:
+    text = f"{row['ade']:.3f} / {row['fde']:.3f}"
+    if "ade_ci" in row:
+        text += f" [{row['ade_ci'][0]:.2f}-{row['ade_ci'][1]:.2f} / {row['fde_ci'][0]:.2f}-{row['fde_ci'][1]:.2f}]"
+    return text
+
+
+def _change(row: dict) -> str:
+    if "ade_vs_cv" not in row:
+        return "–"
+    return " / ".join(f"{100 * row[f'{k}_vs_cv']:+.1f} % [{100 * row[f'{k}_vs_cv_ci'][0]:+.1f}, "
+                      f"{100 * row[f'{k}_vs_cv_ci'][1]:+.1f}]" for k in ("ade", "fde"))
+
+
 def loo_markdown(rows: Sequence[dict]) -> str:
-    """Scenes as rows, predictors as columns (ADE / FDE, metres), with the mean over the folds."""
+    """Scenes as rows, predictors as columns (ADE / FDE, metres [95 % intervals over pedestrians]),
+    the mean of the scenes where a predictor has every fold, then each learned predictor against CV."""
     predictors = list(dict.fromkeys(r["predictor"] for r in rows))
-    folds = list(dict.fromkeys(r["fold"] for r in rows))
+    folds = list(dict.fromkeys(r["fold"] for r in rows if r["fold"] != "mean of scenes"))
     cell = {(r["fold"], r["predictor"]): r for r in rows}
-    lines = ["| scene | windows | " + " | ".join(f"{p} ADE / FDE" for p in predictors) + " |",
+    lines = ["ADE / FDE in metres at 3 s [95 % bootstrap interval over the test scene's pedestrians].", "",
+             "| scene | windows | " + " | ".join(f"{p} ADE / FDE" for p in predictors) + " |",
              "|---|---:|" + "---:|" * len(predictors)]
     for fold in folds:
         n = next(cell[fold, p]["n"] for p in predictors if (fold, p) in cell)
         lines.append(f"| {fold} | {n} | " + " | ".join(
-            f"{cell[fold, p]['ade']:.3f} / {cell[fold, p]['fde']:.3f}" if (fold, p) in cell else "–"
-            for p in predictors) + " |")
-    means = []
-    for p in predictors:
-        done = [cell[f, p] for f in folds if (f, p) in cell]
-        means.append(f"{sum(r['ade'] for r in done) / len(done):.3f} / {sum(r['fde'] for r in done) / len(done):.3f}"
-                     if len(done) == len(folds) else "–")
-    lines.append("| mean of scenes | | " + " | ".join(means) + " |")
+            _figure(cell[fold, p]) if (fold, p) in cell else "–" for p in predictors) + " |")
+    if any(r["fold"] == "mean of scenes" for r in rows):
+        lines.append("| mean of scenes | | " + " | ".join(
+            _figure(cell["mean of scenes", p]) if ("mean of scenes", p) in cell else "–" for p in predictors) + " |")
+    against = [p for p in predictors if any("ade_vs_cv" in r for r in rows if r["predictor"] == p)]
+    if against:
+        lines += ["", "Against constant velocity, paired (the same windows and bootstrap draws): ADE / FDE change "
+                  "[95 % interval].", "", "| scene | " + " | ".join(against) + " |", "|---|" + "---|" * len(against)]
+        for fold in [*folds, "mean of scenes"]:
+            if any((fold, p) in cell for p in against):
+                lines.append(f"| {fold} | " + " | ".join(_change(cell[fold, p]) if (fold, p) in cell else "–"
+                                                        for p in against) + " |")
     return "\n".join(lines) + "\n"
