@@ -223,12 +223,16 @@ def summarise(predictor: str, fold: str, samples: int, ade: np.ndarray, fde: np.
     return row, reps[0], reps[1]
 
 
+def averaged_replicates(reps: Sequence[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray, np.ndarray]:
+    """The folds' (ADE, FDE) bootstrap replicates averaged draw by draw: the mean over the folds' replicates."""
+    n = min(len(r[0]) for r in reps)
+    return np.mean([r[0][:n] for r in reps], 0), np.mean([r[1][:n] for r in reps], 0)
+
+
 def mean_row(predictor: str, samples: int, folds: Sequence[dict], reps: Sequence[tuple[np.ndarray, np.ndarray]]
              ) -> dict[str, Any]:
     """The average over the five folds, its interval from the averaged per-fold replicates."""
-    n = min(len(r[0]) for r in reps)
-    ade_reps = np.mean([r[0][:n] for r in reps], 0)
-    fde_reps = np.mean([r[1][:n] for r in reps], 0)
+    ade_reps, fde_reps = averaged_replicates(reps)
     return {"predictor": predictor, "fold": "mean", "samples": samples,
             "n_windows": int(sum(r["n_windows"] for r in folds)),
             "n_pedestrians": int(sum(r["n_pedestrians"] for r in folds)),

@@ -27,7 +27,7 @@ import torch
 
 from scl_framework.core import registry, schema
 from scl_framework.drivers.pretraining import pretrain_tracked, save_pretrained
-from scl_framework.experiments.eth_ucy_protocol import interval, mean_row, summarise
+from scl_framework.experiments.eth_ucy_protocol import averaged_replicates, interval, mean_row, summarise
 from scl_framework.experiments.recipe import fold_spec, recipe_of
 from scl_framework.learning.metrics import evaluate
 from scl_framework.pipeline.scenes import scene_examples
@@ -60,7 +60,7 @@ def run_loo(predictors: Sequence[str], data: str, out: str | Path, epochs: int |
     rows: list[dict] = []
     replicates: dict[tuple[str, str], tuple[np.ndarray, np.ndarray]] = {}
     for fold in folds:
-        clusters_of: dict[str, np.ndarray] = {}
+        cv_clusters = None  # the windows' (scene, pedestrian) keys of the fold's CV row, for the paired change
         for name in predictors:
             if _learned(name):
                 state = out / f"{fold.lower()}-{name}.state.pt"
@@ -80,8 +80,10 @@ def run_loo(predictors: Sequence[str], data: str, out: str | Path, epochs: int |
             clusters = torch.stack([examples.get(schema.META_TASK), examples.get(schema.META_AGENT)], -1).numpy()
             row, ade_reps, fde_reps = summarise(name, fold, 1, result.ade.cpu().numpy(), result.fde.cpu().numpy(),
                                                 clusters, seed)
-            replicates[fold, name], clusters_of[name] = (ade_reps, fde_reps), clusters
-            if name != "cv" and "cv" in clusters_of and np.array_equal(clusters, clusters_of["cv"]):
+            replicates[fold, name] = (ade_reps, fde_reps)
+            if name == "cv":
+                cv_clusters = clusters
+            elif cv_clusters is not None and np.array_equal(clusters, cv_clusters):
                 row |= _versus(row, next(r for r in rows if r["fold"] == fold and r["predictor"] == "cv"),
                                replicates[fold, name], replicates[fold, "cv"])
             rows.append({**result.summary(), **row, "counts": counts,
@@ -117,8 +119,7 @@ def mean_rows(rows: Sequence[dict], replicates: dict[tuple[str, str], tuple[np.n
             continue
         reps = [replicates[f, name] for f in folds]
         means[name] = mean_row(name, 1, done, reps)
-        n = min(len(r[0]) for r in reps)
-        averaged[name] = (np.mean([r[0][:n] for r in reps], 0), np.mean([r[1][:n] for r in reps], 0))
+        averaged[name] = averaged_replicates(reps)
     for name, row in means.items():
         if name != "cv" and "cv" in means and all("ade_vs_cv" in r for r in rows
                                                     if r["predictor"] == name and r["fold"] in folds):
