@@ -12,7 +12,11 @@ seconds (consecutive windows share pedestrians and overlap in time, so single
 windows are far from independent, as both tests assume). Page-Hinkley sums
 each block's excess over the task's running mean less ``delta`` (metres) and
 raises an alarm when the sum exceeds ``threshold`` (metres): a sustained rise
-of r metres is found after about ``threshold / (r - delta)`` blocks. An ADWIN
+of r metres is found after about ``threshold / (r - delta)`` blocks. Each block
+is first clipped to at most ``cap`` metres above the task's running mean (a
+Huber-type robust CUSUM): a burst of the error lasting a few seconds, common in
+a crowd, cannot pass the threshold on its own, a sustained rise still does (with
+the defaults, about ``threshold / (cap - delta)`` = 7 blocks at least). An ADWIN
 change counts as a boundary only when the mean of the window it keeps is at
 least ``min_rise`` (relative) above the mean of the part it drops. ADWIN's
 bound assumes values in [0, 1] and is conservative: on the measured error
@@ -31,30 +35,39 @@ from scl_framework.learning.boundary import Observation
 METHODS = ("adwin", "page-hinkley")
 PAGE_HINKLEY_DELTA = 0.2
 """Page-Hinkley's default tolerated rise per 1 s block (metres)."""
+DEFAULT_CAP = 0.5
+"""How far above the task's running mean one block may count (metres): docs/boundaries.md."""
 
 
 class ErrorDrift:
     """Upward drift of the live prediction error (see module docstring)."""
 
     def __init__(self, method: str = "page-hinkley", delta: float | None = None, block_s: float = 1.0,
-                 min_rise: float = 0.2, threshold: float = 2.0, grace_blocks: int = 5) -> None:
+                 min_rise: float = 0.2, threshold: float = 2.0, grace_blocks: int = 5,
+                 cap: float | None = DEFAULT_CAP) -> None:
         """``delta``: PageHinkley's tolerated rise per block (metres; default 0.2), or ADWIN's confidence
         (default 0.1; smaller: fewer false alarms, later detections; river's default is 0.002); ``threshold``:
         PageHinkley's alarm level (metres, summed over blocks); ``min_rise``: how much higher (relative) the recent mean
-        must be for an ADWIN change to count; ``grace_blocks``: blocks of a task before any alarm."""
+        must be for an ADWIN change to count; ``grace_blocks``: blocks of a task before any alarm; ``cap``: the most
+        a block may lie above the running mean when it is fed (metres; ``None``: no clipping)."""
         if method not in METHODS:
             raise ValueError(f"method must be one of {', '.join(METHODS)}, got '{method}'")
         if not block_s > 0:
             raise ValueError(f"block_s must be positive, got {block_s}")
+        if cap is not None and not cap > 0:
+            raise ValueError(f"cap must be positive (metres) or None, got {cap}")
         if delta is None:  # PageHinkley's 0.2 m: on 30-min single-place streams 0.1 m alarmed in hall (docs/boundaries.md)
             delta = 0.1 if method == "adwin" else PAGE_HINKLEY_DELTA
         self.method, self.delta, self.block_s = method, float(delta), float(block_s)
         self.min_rise, self.threshold, self.grace_blocks = float(min_rise), float(threshold), int(grace_blocks)
+        self.cap = None if cap is None else float(cap)
         self._sum, self._count, self._block_start = 0.0, 0, None
         self._blocks = 0
         self._fed: list[float] = []
-        """The block means fed to river's detector since the reset: its state, replayed on a load."""
+        """The block means (before clipping) fed since the reset: the state, replayed on a load."""
         self._detector = self._new()
+        self._mean, self._n = 0.0, 0
+        """The running mean of the clipped blocks since river's detector last reset (it does after each drift)."""
 
     def _new(self) -> Any:
         from river import drift  # lazily: see module docstring
@@ -78,8 +91,7 @@ class ErrorDrift:
             return False
         adwin = self.method == "adwin"
         before = (self._detector.estimation, self._detector.width) if adwin else None
-        self._detector.update(mean)
-        self._fed.append(mean)
+        mean = self._feed(mean)
         self._blocks += 1
         if not self._detector.drift_detected or self._blocks <= self.grace_blocks:
             return False
@@ -90,10 +102,23 @@ class ErrorDrift:
             return mean_after >= (1 + self.min_rise) * old
         return True
 
+    def _feed(self, block: float) -> float:
+        """Clip one block mean to ``cap`` above the running mean, feed it to river's detector and
+        return what was fed."""
+        if self._detector.drift_detected:  # river restarts its statistics on this update
+            self._mean, self._n = 0.0, 0
+        fed = min(block, self._mean + self.cap) if self.cap is not None and self._n else block
+        self._n += 1
+        self._mean += (fed - self._mean) / self._n
+        self._detector.update(fed)
+        self._fed.append(block)
+        return fed
+
     def reset(self) -> None:
         self._sum, self._count, self._block_start, self._blocks = 0.0, 0, None, 0
         self._fed = []
         self._detector = self._new()
+        self._mean, self._n = 0.0, 0
 
     def state_dict(self) -> dict[str, Any]:
         """Plain numbers (a checkpoint loads no pickled objects): river's detector is rebuilt by
@@ -103,8 +128,8 @@ class ErrorDrift:
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self._detector = self._new()
-        self._fed = [float(mean) for mean in state["fed"]]
-        for mean in self._fed:
-            self._detector.update(mean)
+        self._mean, self._n, fed, self._fed = 0.0, 0, state["fed"], []
+        for block in fed:
+            self._feed(float(block))
         self._sum, self._count = state["sum"], state["count"]
         self._block_start, self._blocks = state["block_start"], state["blocks"]

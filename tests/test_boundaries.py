@@ -48,6 +48,22 @@ def test_error_drift_fires_soon_after_the_error_rises_and_never_on_a_fall_or_a_f
                        windows(fall)) is None
 
 
+def test_error_drift_caps_each_block_so_a_burst_of_seconds_is_no_alarm_but_a_sustained_rise_is():
+    rng = np.random.default_rng(1)
+    base = 0.3 + 0.05 * rng.standard_normal(600)
+    burst = base.copy()
+    burst[300:320] = 1.3  # 4 s at a metre above the mean, as in a crowd (docs/boundaries.md)
+    uncapped = {"error-drift": {"cap": None}}
+    assert first_alarm(build_detector("error-drift", options=uncapped, min_task_s=0), windows(burst)) is not None
+    assert first_alarm(build_detector("error-drift", min_task_s=0), windows(burst)) is None
+    sustained = base.copy()
+    sustained[300:] += 1.0
+    found = first_alarm(build_detector("error-drift", min_task_s=0), windows(sustained))
+    assert found is not None and 60.0 <= found <= 70.0
+    with pytest.raises(ValueError, match="cap"):
+        build_detector("error-drift", options={"error-drift": {"cap": 0}}, min_task_s=0)
+
+
 def test_error_drift_state_round_trips():
     detector = build_detector("error-drift", min_task_s=0)
     observations = windows(np.r_[np.full(300, 0.3), np.full(300, 0.9)])
