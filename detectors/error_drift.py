@@ -6,6 +6,11 @@ mean of the errors that became known in each window (0.2 s). A new environment
 shows as a *rise* of that error: the model was adapted to the old one. A fall
 (the model just adapted, or an easier stretch) is never a boundary.
 
+Each block's value is the **median** of the errors of the predictions that ended in it
+(where the driver hands them over, ``Observation.errors``; else their mean): a move
+raises the error of most pedestrians, while an encounter of two pedestrians in a
+crowd, their sharp swerves, raises the mean for seconds but not the median.
+
 The change detector is river's (``river==0.26.1``): ``PageHinkley`` with
 ``mode="up"`` (default) or ``ADWIN``, fed with block means of ``block_s``
 seconds (consecutive windows share pedestrians and overlap in time, so single
@@ -28,11 +33,13 @@ is slow to import: docs/performance.md). The defaults were chosen by measurement
 from __future__ import annotations
 
 import math
+import statistics
 from typing import Any
 
 from scl_framework.learning.boundary import Observation
 
 METHODS = ("adwin", "page-hinkley")
+LOCATIONS = ("median", "mean")
 PAGE_HINKLEY_DELTA = 0.2
 """Page-Hinkley's default tolerated rise per 1 s block (metres)."""
 DEFAULT_CAP = 0.5
@@ -44,24 +51,29 @@ class ErrorDrift:
 
     def __init__(self, method: str = "page-hinkley", delta: float | None = None, block_s: float = 1.0,
                  min_rise: float = 0.2, threshold: float = 2.0, grace_blocks: int = 5,
-                 cap: float | None = DEFAULT_CAP) -> None:
+                 cap: float | None = DEFAULT_CAP, location: str = "median") -> None:
         """``delta``: PageHinkley's tolerated rise per block (metres; default 0.2), or ADWIN's confidence
         (default 0.1; smaller: fewer false alarms, later detections; river's default is 0.002); ``threshold``:
         PageHinkley's alarm level (metres, summed over blocks); ``min_rise``: how much higher (relative) the recent mean
         must be for an ADWIN change to count; ``grace_blocks``: blocks of a task before any alarm; ``cap``: the most
-        a block may lie above the running mean when it is fed (metres; ``None``: no clipping)."""
+        a block may lie above the running mean when it is fed (metres; ``None``: no clipping); ``location``: a block's
+        value, the ``median`` of its predictions' errors or their ``mean``."""
         if method not in METHODS:
             raise ValueError(f"method must be one of {', '.join(METHODS)}, got '{method}'")
         if not block_s > 0:
             raise ValueError(f"block_s must be positive, got {block_s}")
+        if location not in LOCATIONS:
+            raise ValueError(f"location must be one of {', '.join(LOCATIONS)}, got '{location}'")
         if cap is not None and not cap > 0:
             raise ValueError(f"cap must be positive (metres) or None, got {cap}")
         if delta is None:  # PageHinkley's 0.2 m: on 30-min single-place streams 0.1 m alarmed in hall (docs/boundaries.md)
             delta = 0.1 if method == "adwin" else PAGE_HINKLEY_DELTA
         self.method, self.delta, self.block_s = method, float(delta), float(block_s)
         self.min_rise, self.threshold, self.grace_blocks = float(min_rise), float(threshold), int(grace_blocks)
-        self.cap = None if cap is None else float(cap)
+        self.cap, self.location = (None if cap is None else float(cap)), location
         self._sum, self._count, self._block_start = 0.0, 0, None
+        self._values: list[float] = []
+        """The block's per-prediction errors so far (for its median)."""
         self._blocks = 0
         self._fed: list[float] = []
         """The block means (before clipping) fed since the reset: the state, replayed on a load."""
@@ -83,10 +95,13 @@ class ErrorDrift:
         if observation.n_errors and math.isfinite(observation.error):
             self._sum += observation.error * observation.n_errors
             self._count += observation.n_errors
+            if self.location == "median" and observation.errors is not None:
+                self._values.extend(float(e) for e in observation.errors if math.isfinite(e))
         if observation.time - self._block_start < self.block_s - 1e-9:
             return False
-        mean = self._sum / self._count if self._count else math.nan
-        self._sum, self._count, self._block_start = 0.0, 0, observation.time + 1e-9
+        mean = statistics.median(self._values) if self._values else (
+            self._sum / self._count if self._count else math.nan)
+        self._sum, self._count, self._block_start, self._values = 0.0, 0, observation.time + 1e-9, []
         if not math.isfinite(mean):
             return False
         adwin = self.method == "adwin"
@@ -116,14 +131,14 @@ class ErrorDrift:
 
     def reset(self) -> None:
         self._sum, self._count, self._block_start, self._blocks = 0.0, 0, None, 0
-        self._fed = []
+        self._fed, self._values = [], []
         self._detector = self._new()
         self._mean, self._n = 0.0, 0
 
     def state_dict(self) -> dict[str, Any]:
         """Plain numbers (a checkpoint loads no pickled objects): river's detector is rebuilt by
         feeding it the same block means again."""
-        return {"fed": list(self._fed), "sum": self._sum, "count": self._count,
+        return {"fed": list(self._fed), "sum": self._sum, "count": self._count, "values": list(self._values),
                 "block_start": self._block_start, "blocks": self._blocks}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
@@ -131,5 +146,5 @@ class ErrorDrift:
         self._mean, self._n, fed, self._fed = 0.0, 0, state["fed"], []
         for block in fed:
             self._feed(float(block))
-        self._sum, self._count = state["sum"], state["count"]
+        self._sum, self._count, self._values = state["sum"], state["count"], list(state.get("values", []))
         self._block_start, self._blocks = state["block_start"], state["blocks"]

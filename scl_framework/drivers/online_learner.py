@@ -217,14 +217,16 @@ class OnlineLearner:
         """Ask the detector about this frame: live error (scored in hindsight), map change, task age,
         and the inputs of the examples completed since the last frame (an example is complete when
         its future is seen, so its inputs arrive ``t_pred`` later than ``scl stream`` gives them)."""
-        error, n = self._hindsight_error(frame.time, dict(zip(cleaned.ids.tolist(), cleaned.positions)))
+        errors = self._hindsight_errors(frame.time, dict(zip(cleaned.ids.tolist(), cleaned.positions)))
+        error, n = (float(errors.mean()) if len(errors) else float("nan")), len(errors)
         if n:
             self.live_errors.append((frame.time, error))
         change = map_change(self._task_map, frame.occupancy)
         task_time = frame.time - self._task_start
         inputs, self._inputs = self._inputs, None
         boundary = bool(self.detector.observe(Observation(time=frame.time, task_time=task_time, error=error,
-                                                          map_change=change, n_errors=n, inputs=inputs)))
+                                                          map_change=change, n_errors=n, inputs=inputs,
+                                                          errors=errors)))
         statistics = self.detector.statistics() if hasattr(self.detector, "statistics") else {}
         self._signals.append((frame.time, {"error": error, "map_change": change, "task_time": task_time,
                                            **statistics}, boundary))
@@ -232,21 +234,21 @@ class OnlineLearner:
             self.boundaries.append(frame.time)
         return boundary
 
-    def _hindsight_error(self, now: float, positions: Mapping[int, np.ndarray]) -> tuple[float, int]:
-        """Mean ADE of the predictions made t_pred ago, against the positions seen since (and now)."""
+    def _hindsight_errors(self, now: float, positions: Mapping[int, np.ndarray]) -> np.ndarray:
+        """ADE of each prediction made t_pred ago, against the positions seen since (and now): [n]."""
         horizon = self._recent.maxlen - 1
         if len(self._recent) < horizon:
-            return float("nan"), 0
+            return np.empty(0)
         made_at, _, predicted = self._recent[-horizon] if horizon else (now, {}, {})
         seen = [entry[1] for entry in list(self._recent)[-horizon + 1:]] + [positions] if horizon > 1 else [positions]
         if abs(now - made_at - horizon * DT) > 0.5 * DT:  # a gap: the horizon does not line up with frames
-            return float("nan"), 0
+            return np.empty(0)
         errors = []
         for agent, future in predicted.items():
             path = [step.get(agent) for step in seen]
             if all(p is not None for p in path):
                 errors.append(float(np.linalg.norm(np.asarray(future[:len(path)]) - np.stack(path), axis=-1).mean()))
-        return (float(np.mean(errors)), len(errors)) if errors else (float("nan"), 0)
+        return np.asarray(errors, dtype=float)
 
     def predict(self) -> dict[int, np.ndarray]:
         """Predicted future positions [H, 2] (at t + dt, ..., t + H dt) of each pedestrian of the last frame."""

@@ -227,7 +227,7 @@ class _Player:
             task_time = round((k - at["start"]) * DT, 6)
             ilo, ihi = np.searchsorted(self.inputs_known, [k, k + 1], side="left")
             observation = Observation(time=t, task_time=task_time, error=error, map_change=change, n_errors=hi - lo,
-                                      inputs=self.inputs[ilo:ihi])
+                                      inputs=self.inputs[ilo:ihi], errors=errors[lo:hi])
             boundary = bool(self.detector.observe(observation)) and hi > at["first"]
             statistics = self.detector.statistics() if hasattr(self.detector, "statistics") else {}
             for name, value in statistics.items():

@@ -42,6 +42,9 @@ class Observation:
     inputs: Any = None
     """[n, d] float array: one row per example whose input window ended in this window
     (:func:`scl_framework.features.input_summary.input_summary`), None where the driver gives none."""
+    errors: Any = None
+    """[n_errors] float array: the errors ``error`` averages, one per prediction (``error-drift``
+    takes their median), None where the driver gives only the mean."""
 
 
 @runtime_checkable
