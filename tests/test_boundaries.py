@@ -64,14 +64,39 @@ def test_error_drift_caps_each_block_so_a_burst_of_seconds_is_no_alarm_but_a_sus
         build_detector("error-drift", options={"error-drift": {"cap": 0}}, min_task_s=0)
 
 
+def test_error_drift_takes_the_median_prediction_so_two_swerving_pedestrians_of_five_are_no_move():
+    rng = np.random.default_rng(2)
+
+    def stream(large: int) -> list[Observation]:
+        """60 s of five predictions per window near 0.1 m, then `large` of them at 1.2 m for 20 s."""
+        rows = []
+        for k in range(400):
+            errors = 0.1 + 0.02 * rng.standard_normal(5)
+            if k >= 300:
+                errors[:large] = 1.2
+            rows.append(Observation(time=k * 0.2, task_time=k * 0.2, error=float(errors.mean()), n_errors=5,
+                                    errors=errors))
+        return rows
+
+    encounter, move = stream(2), stream(4)
+    mean = {"error-drift": {"location": "mean"}}
+    assert first_alarm(build_detector("error-drift", options=mean, min_task_s=0), encounter) is not None
+    assert first_alarm(build_detector("error-drift", min_task_s=0), encounter) is None
+    found = first_alarm(build_detector("error-drift", min_task_s=0), move)
+    assert found is not None and 60.0 <= found <= 70.0
+
+
 def test_error_drift_state_round_trips():
     detector = build_detector("error-drift", min_task_s=0)
-    observations = windows(np.r_[np.full(300, 0.3), np.full(300, 0.9)])
-    for o in observations[:310]:
+    rng = np.random.default_rng(3)
+    observations = [Observation(o.time, o.task_time, o.error, n_errors=3, errors=o.error + 0.05 * rng.standard_normal(3))
+                    for o in windows(np.r_[np.full(300, 0.3), np.full(300, 0.9)])]
+    for o in observations[:312]:  # mid-block: its per-prediction errors so far are state too
         detector.observe(o)
     copy = build_detector("error-drift", min_task_s=0)
     copy.load_state_dict(detector.state_dict())
-    assert [copy.observe(o) for o in observations[310:]] == [detector.observe(o) for o in observations[310:]]
+    said = [detector.observe(o) for o in observations[312:]]
+    assert [copy.observe(o) for o in observations[312:]] == said and any(said)
 
 
 class Once:

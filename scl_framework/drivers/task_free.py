@@ -69,6 +69,8 @@ class Signal:
     time: list[float] = field(default_factory=list)
     error: list[float] = field(default_factory=list)
     map_change: list[float] = field(default_factory=list)
+    errors: list[list[float]] = field(default_factory=list)
+    """Each window's per-prediction errors (``error`` is their mean; ``error-drift`` takes their median)."""
     boundary: list[bool] = field(default_factory=list)
     adaptations: list[float] = field(default_factory=list)
     """Times of the adaptations without consolidation."""
@@ -163,7 +165,7 @@ class _Player:
             "task_map": 0, "version": 0, "rows": [], "adapt_s": [], "learned": [], "boundaries": [],
             "train_s": 0.0, "score_s": 0.0, "eval_s": 0.0, "curve": recorder.curve,
             "errors": np.full(n, np.nan), "scored": np.full(n, -1),
-            "signal": {"time": [], "error": [], "map_change": [], "boundary": [], "adaptations": [],
+            "signal": {"time": [], "error": [], "map_change": [], "errors": [], "boundary": [], "adaptations": [],
                        "statistics": {}}}
         saved = session.restore()
         if saved is not None:
@@ -235,7 +237,7 @@ class _Player:
             session.hooks.scl_boundary_signal(time=t, signal={"error": error, "map_change": change,
                                                               "task_time": task_time, **statistics}, boundary=boundary)
             signal["time"].append(t), signal["error"].append(error), signal["map_change"].append(change)
-            signal["boundary"].append(boundary)
+            signal["boundary"].append(boundary), signal["errors"].append(np.round(errors[lo:hi], 4).tolist())
             adapted = boundary or bool(self.window_adapt and k - at["last_adapt"] >= self.window_adapt
                                        and hi > at["first"])
             if boundary:
