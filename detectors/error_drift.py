@@ -21,7 +21,7 @@ of r metres is found after about ``threshold / (r - delta)`` blocks. Each block
 is first clipped to at most ``cap`` metres above the task's running mean (a
 Huber-type robust CUSUM): a burst of the error lasting a few seconds, common in
 a crowd, cannot pass the threshold on its own, a sustained rise still does (with
-the defaults, about ``threshold / (cap - delta)`` = 7 blocks at least). An ADWIN
+the defaults, ``threshold / (cap - delta)``: 4 blocks at least). An ADWIN
 change counts as a boundary only when the mean of the window it keeps is at
 least ``min_rise`` (relative) above the mean of the part it drops. ADWIN's
 bound assumes values in [0, 1] and is conservative: on the measured error
@@ -42,7 +42,7 @@ METHODS = ("adwin", "page-hinkley")
 LOCATIONS = ("median", "mean")
 PAGE_HINKLEY_DELTA = 0.2
 """Page-Hinkley's default tolerated rise per 1 s block (metres)."""
-DEFAULT_CAP = 0.5
+DEFAULT_CAP = 0.8
 """How far above the task's running mean one block may count (metres): docs/boundaries.md."""
 
 

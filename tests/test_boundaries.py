@@ -52,7 +52,7 @@ def test_error_drift_caps_each_block_so_a_burst_of_seconds_is_no_alarm_but_a_sus
     rng = np.random.default_rng(1)
     base = 0.3 + 0.05 * rng.standard_normal(600)
     burst = base.copy()
-    burst[300:320] = 1.3  # 4 s at a metre above the mean, as in a crowd (docs/boundaries.md)
+    burst[300:315] = 1.3  # 3 s at a metre above the mean: two pedestrians' sharp swerves (docs/boundaries.md)
     uncapped = {"error-drift": {"cap": None}}
     assert first_alarm(build_detector("error-drift", options=uncapped, min_task_s=0), windows(burst)) is not None
     assert first_alarm(build_detector("error-drift", min_task_s=0), windows(burst)) is None

@@ -41,8 +41,8 @@ def test_error_drift_finds_the_boundary_where_the_error_rises_and_logs_its_signa
     result = stream(tmp_path, "--tracks", "easy.csv,hard.csv", "--boundaries", "error-drift", "--predictor", "cv",
                     "--strategy", "vanilla", "--plot", "signal.png")
     assert result["true_boundaries"] == [32.0]
-    # 5.8 s until the first error of the new file is known, then at least 7 capped 1 s blocks (docs/boundaries.md)
-    assert len(result["boundaries"]) == 1 and 32.0 + 5.8 + 6.0 <= result["boundaries"][0] <= 32.0 + 16.0
+    # 5.8 s until the first error of the new file is known, then at least 4 capped 1 s blocks (docs/boundaries.md)
+    assert len(result["boundaries"]) == 1 and 32.0 + 5.8 + 3.0 <= result["boundaries"][0] <= 32.0 + 16.0
     assert result["boundary_scores"]["missed"] == 0 and result["boundary_scores"]["false_alarms"] == 0
     assert result["tasks"] == ["easy", "hard"] and len(result["ade"]) == 2
     assert (tmp_path / "signal.png").stat().st_size > 0
