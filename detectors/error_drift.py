@@ -12,7 +12,7 @@ raises the error of most pedestrians, while an encounter of two pedestrians in a
 crowd, their sharp swerves, raises the mean for seconds but not the median.
 
 The change detector is river's (``river==0.26.1``): ``PageHinkley`` with
-``mode="up"`` (default) or ``ADWIN``, fed with block means of ``block_s``
+``mode="up"`` (default) or ``ADWIN``, fed with block values of ``block_s``
 seconds (consecutive windows share pedestrians and overlap in time, so single
 windows are far from independent, as both tests assume). Page-Hinkley sums
 each block's excess over the task's running mean less ``delta`` (metres) and
@@ -76,7 +76,7 @@ class ErrorDrift:
         """The block's per-prediction errors so far (for its median)."""
         self._blocks = 0
         self._fed: list[float] = []
-        """The block means (before clipping) fed since the reset: the state, replayed on a load."""
+        """The block values (before clipping) fed since the reset: the state, replayed on a load."""
         self._detector = self._new()
         self._mean, self._n = 0.0, 0
         """The running mean of the clipped blocks since river's detector last reset (it does after each drift)."""
@@ -118,7 +118,7 @@ class ErrorDrift:
         return True
 
     def _feed(self, block: float) -> float:
-        """Clip one block mean to ``cap`` above the running mean, feed it to river's detector and
+        """Clip one block value to ``cap`` above the running mean, feed it to river's detector and
         return what was fed."""
         if self._detector.drift_detected:  # river restarts its statistics on this update
             self._mean, self._n = 0.0, 0

@@ -6,7 +6,8 @@ FALSE_ALARM_STUDY: the ``--out`` of ``boundary_study --false-alarms`` (single-pl
 alarm is false); DETECTION_STUDY: the ``--out`` of a ``--modes detected`` study of 120 s streams
 (true boundaries at 96 and 192 s); several of either, comma-separated. For each setting of a small grid, prints the alarms per hour on
 the first and, on the second, how many true boundaries ``error-drift`` alone finds within 30 s and
-its false alarms. Open loop: the signals stay the recorded ones, no cut forced by a maximum task
+its false alarms. Signals saved before 2026-12-21 hold each window's mean error only, and
+``median`` falls back to it there. Open loop: the signals stay the recorded ones, no cut forced by a maximum task
 length (docs/boundaries.md, "How the defaults were chosen").
 """
 import itertools
@@ -30,9 +31,10 @@ def signals(studies: str) -> list[dict]:
 single, multi = signals(sys.argv[1]), signals(sys.argv[2])
 hours = sum(s["time"][-1] - s["time"][0] for s in single) / 3600
 print(f"{len(single)} single-place streams ({hours:.1f} h), {len(multi)} multi-place runs")
-print("threshold delta cap | false alarms (per hour) | found of true (false alarms) | mean delay (s)")
-for threshold, delta, cap in itertools.product([1.5, 2.0, 2.5, 3.0], [0.1, 0.15, 0.2], [None, 0.4, 0.5, 0.6, 0.8]):
-    options = {"error-drift": {"threshold": threshold, "delta": delta, "cap": cap}}
+print("location threshold delta cap | false alarms (per hour) | found of true (false alarms) | mean delay (s)")
+grid = itertools.product(["median", "mean"], [2.0, 3.0, 4.0, 6.0, 8.0], [0.2, 0.3], [None, 0.5, 0.8])
+for location, threshold, delta, cap in grid:
+    options = {"error-drift": {"threshold": threshold, "delta": delta, "cap": cap, "location": location}}
     false = sum(len(alarms(s, options)) for s in single)
     delays, wrong = [], 0
     for s in multi:
@@ -41,5 +43,5 @@ for threshold, delta, cap in itertools.product([1.5, 2.0, 2.5, 3.0], [0.1, 0.15,
                    if any(b <= t <= b + TOLERANCE for t in times)]
         wrong += sum(not any(b <= t <= b + TOLERANCE for b in TRUE) for t in times)
     delay = f"{sum(delays) / len(delays):.1f}" if delays else "-"
-    print(f"{threshold} {delta} {cap} | {false} ({false / hours:.2f}) | {len(delays)} of {len(TRUE) * len(multi)} "
+    print(f"{location} {threshold} {delta} {cap} | {false} ({false / hours:.2f}) | {len(delays)} of {len(TRUE) * len(multi)} "
           f"({wrong}) | {delay}")
