@@ -26,6 +26,7 @@ def test_the_table_counts_detections_over_seeds_and_averages_errors_per_mode():
     assert "| 1 | square,obstacle,hall | every | scl | 101.0 | 10.0, 20.0 | 0 | 0.100 | 0.400 |" in text
     assert "| scl | detected | every | 2 | 0.100 [0.100, 0.100] |" in text
     assert "| scl | true | every | 1 | 0.200 [0.200, 0.200] |" in text
+    assert "| scl | detected - true | every | 1 | -0.100 [-0.100, -0.100] |" in text  # seed 1 has no true run to pair
 
 
 def test_false_alarms_are_counted_per_environment_and_sensor_and_in_all():

@@ -405,7 +405,29 @@ def table(rows: Sequence[dict[str, Any]]) -> str:
                     lines.append(f"| {strategy} | {mode} | {maps} | {len(chosen)} | {_interval(chosen, 'forgotten_ade')} | "
                                  f"{_interval(chosen, 'seq_end_ade')} | {_mean([r['bwt'] for r in chosen])} | "
                                  f"{_mean([r['fwt'] for r in chosen])} |")
+    paired = _paired_differences(learned)
+    if paired:
+        lines += ["", "| strategy | boundaries - true | maps | pairs | forgotten ADE (m) [95 %] | seq-end ADE (m) [95 %] |",
+                  "|---|---|---|---|---|---|"]
+        for (strategy, mode, maps), chosen in paired.items():
+            lines.append(f"| {strategy} | {mode} - true | {maps} | {len(chosen)} | {_interval(chosen, 'forgotten_ade')} | "
+                         f"{_interval(chosen, 'seq_end_ade')} |")
     return "\n".join(lines) + "\n"
+
+
+def _paired_differences(learned: Sequence[dict[str, Any]]) -> dict[tuple[str, str, str], list[dict[str, Any]]]:
+    """Per strategy, boundary mode (not ``true``) and map mode: each run's ADE minus the ``true`` run's of
+    the same seed, order and maps (same streams, same learner: the pairing removes their spread)."""
+    key = lambda r: (r["strategy"], r["seed"], r["order"], r.get("maps", "every"))  # noqa: E731
+    true = {key(r): r for r in learned if r["mode"] == "true"}
+    out: dict[tuple[str, str, str], list[dict[str, Any]]] = {}
+    for r in learned:
+        other = true.get(key(r))
+        if r["mode"] != "true" and other is not None:
+            out.setdefault((r["strategy"], r["mode"], r.get("maps", "every")), []).append(
+                {"seed": r["seed"], **{k: r[k] - other[k] for k in ("forgotten_ade", "seq_end_ade")
+                                       if r.get(k) is not None and other.get(k) is not None}})
+    return out
 
 
 def main(argv: Sequence[str] | None = None) -> int:
