@@ -17,8 +17,8 @@ import scl_framework
 from scl_framework.cli.main import main
 from scl_framework.core import checkpoint_io, schema
 from scl_framework.core.errors import UserError
-from scl_framework.drivers.pretraining import (PRETRAIN, WeightAverage, augmented, backwards, fresh_predictor,
-                                               save_pretrained, scene_examples)
+from scl_framework.drivers.pretraining import (PRETRAIN, PretrainSpec, WeightAverage, augmented, backwards,
+                                               fresh_predictor, save_pretrained, scene_examples)
 from scl_framework.sources.eth_ucy import load_scene
 from scl_framework.experiments.loo import FOLDS, VALIDATION, fold_scenes, loo_markdown
 from scl_framework.learning.metrics import prediction_loss
@@ -133,6 +133,22 @@ def test_weight_average_follows_the_weights_and_is_applied_only_inside_its_block
     with average.applied():
         assert torch.allclose(model.weight, start + 1.0)
     assert torch.allclose(model.weight, start + 2.0)
+
+
+def test_the_state_files_fingerprint_follows_the_scenes_contents_not_the_data_folders_path(tmp_path):
+    here, there = tmp_path / "here", tmp_path / "there"
+    here.mkdir(), there.mkdir()
+    scenes(here)
+    for path in here.glob("*.txt"):
+        (there / path.name).write_bytes(path.read_bytes())
+
+    def fingerprint(data: Path) -> str:
+        return PretrainSpec("lstm_grid", str(data), ("a",), ("b",), 2).fingerprint()
+
+    assert fingerprint(here) == fingerprint(there)  # copied elsewhere: the state file continues
+    rows = (there / "a.txt").read_text().splitlines()
+    (there / "a.txt").write_text("\n".join(rows[:-1]) + "\n")  # one row fewer: another training file
+    assert fingerprint(here) != fingerprint(there)
 
 
 def test_pretrain_names_a_bad_scale(tmp_path, capsys):

@@ -48,6 +48,7 @@ from scl_framework.learning.metrics import LOSSES, displacement_errors, evaluate
 from scl_framework.learning.trainer import Trainer, adam
 from scl_framework.learning.weight_average import WeightAverage
 from scl_framework.pipeline.scenes import augmented, backwards, mirrored, scaled, scene_examples
+from scl_framework.sources.eth_ucy import scene_path
 
 __all__ = ["PRETRAIN", "EpochProgress", "WeightAverage", "PretrainSpec", "PretrainResult", "EpochRecord",
            "pretrain", "run_pretraining", "fresh_predictor", "save_pretrained", "evaluate_scenes",
@@ -227,8 +228,11 @@ class PretrainSpec:
 
     def fingerprint(self) -> str:
         """What a state file must match to be continued: everything but the number of epochs (which
-        a cosine schedule depends on: then that too)."""
+        a cosine schedule depends on: then that too), with the scenes' contents in place of the data
+        folder's path (the same files copied or mounted elsewhere continue)."""
         content = {k: v for k, v in self.flat().items() if k != "epochs" or self.schedule != "constant"}
+        content["data"] = {scene: hashlib.sha256(scene_path(self.data, scene).read_bytes()).hexdigest()
+                           for scene in sorted({*self.scenes, *self.val_scenes})}
         return hashlib.sha256(json.dumps(content, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
