@@ -6,7 +6,7 @@ FALSE_ALARM_STUDY: the ``--out`` of ``boundary_study --false-alarms`` (single-pl
 alarm is false); DETECTION_STUDY: the ``--out`` of a ``--modes detected`` study of 120 s streams
 (true boundaries at 96 and 192 s); several of either, comma-separated. For each setting of a small grid, prints the alarms per hour on
 the first and, on the second, how many true boundaries ``error-drift`` alone finds within 30 s and
-its false alarms. Signals saved before 2026-12-21 hold each window's mean error only, and
+its false alarms. Signals saved before commit 071d1e0 hold each window's mean error only, and
 ``median`` falls back to it there. Open loop: the signals stay the recorded ones, no cut forced by a maximum task
 length (docs/boundaries.md, "How the defaults were chosen").
 """

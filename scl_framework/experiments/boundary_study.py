@@ -324,7 +324,7 @@ def replay(signal: dict[str, Any], spec: str, options: dict[str, dict[str, Any]]
     detection and see another error afterwards; for a first detection the two agree."""
     detector = build_detector(spec, {}, options, min_task_s, max_task_s)
     start, found = 0.0, []
-    errors = signal.get("errors") or [None] * len(signal["time"])  # signals saved before 2026-12-21 hold means only
+    errors = signal.get("errors") or [None] * len(signal["time"])  # signals saved before 071d1e0 hold means only
     for t, error, change, each in zip(signal["time"], signal["error"], signal["map_change"], errors):
         finite = error is not None and error == error
         if detector.observe(Observation(t, round(t - start, 6), error if finite else float("nan"), change,
