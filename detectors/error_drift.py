@@ -2,7 +2,7 @@
 
 The error of each prediction is known t_pred (3 s) after it was made, in
 hindsight, exactly like the training targets; the driver hands the detector the
-mean of the errors that became known in each window (0.2 s). A new environment
+errors that became known in each window (0.2 s) and their mean. A new environment
 shows as a *rise* of that error: the model was adapted to the old one. A fall
 (the model just adapted, or an easier stretch) is never a boundary.
 
@@ -79,7 +79,8 @@ class ErrorDrift:
         """The block values (before clipping) fed since the reset: the state, replayed on a load."""
         self._detector = self._new()
         self._mean, self._n = 0.0, 0
-        """The running mean of the clipped blocks since river's detector last reset (it does after each drift)."""
+        """The running mean of the clipped blocks, the cap's reference: restarted with river's statistics after
+        each drift (Page-Hinkley's; ADWIN keeps part of its window, the cap's reference restarts all the same)."""
 
     def _new(self) -> Any:
         from river import drift  # lazily: see module docstring
@@ -137,7 +138,7 @@ class ErrorDrift:
 
     def state_dict(self) -> dict[str, Any]:
         """Plain numbers (a checkpoint loads no pickled objects): river's detector is rebuilt by
-        feeding it the same block means again."""
+        feeding it the same block values again."""
         return {"fed": list(self._fed), "sum": self._sum, "count": self._count, "values": list(self._values),
                 "block_start": self._block_start, "blocks": self._blocks}
 
