@@ -36,10 +36,13 @@ import math
 import statistics
 from typing import Any
 
+import numpy as np
+
 from scl_framework.learning.boundary import Observation
 
 METHODS = ("adwin", "page-hinkley")
 LOCATIONS = ("median", "mean")
+BASELINES = ("cv",)
 PAGE_HINKLEY_DELTA = 0.2
 """Page-Hinkley's default tolerated rise per 1 s block (metres)."""
 DEFAULT_CAP = 0.8
@@ -51,26 +54,30 @@ class ErrorDrift:
 
     def __init__(self, method: str = "page-hinkley", delta: float | None = None, block_s: float = 1.0,
                  min_rise: float = 0.2, threshold: float = 2.0, grace_blocks: int = 5,
-                 cap: float | None = DEFAULT_CAP, location: str = "median") -> None:
+                 cap: float | None = DEFAULT_CAP, location: str = "median", baseline: str | None = None) -> None:
         """``delta``: PageHinkley's tolerated rise per block (metres; default 0.2), or ADWIN's confidence
         (default 0.1; smaller: fewer false alarms, later detections; river's default is 0.002); ``threshold``:
         PageHinkley's alarm level (metres, summed over blocks); ``min_rise``: how much higher (relative) the recent mean
         must be for an ADWIN change to count; ``grace_blocks``: blocks of a task before any alarm; ``cap``: the most
         a block may lie above the running mean when it is fed (metres; ``None``: no clipping); ``location``: a block's
-        value, the ``median`` of its predictions' errors or their ``mean``."""
+        value, the ``median`` of its predictions' errors or their ``mean``; ``baseline``: ``"cv"`` takes each
+        prediction's error less the constant-velocity prediction's on the same example (``Observation.baseline_errors``),
+        ``None`` the error itself."""
         if method not in METHODS:
             raise ValueError(f"method must be one of {', '.join(METHODS)}, got '{method}'")
         if not block_s > 0:
             raise ValueError(f"block_s must be positive, got {block_s}")
         if location not in LOCATIONS:
             raise ValueError(f"location must be one of {', '.join(LOCATIONS)}, got '{location}'")
+        if baseline is not None and baseline not in BASELINES:
+            raise ValueError(f"baseline must be one of {', '.join(BASELINES)} or None, got '{baseline}'")
         if cap is not None and not cap > 0:
             raise ValueError(f"cap must be positive (metres) or None, got {cap}")
         if delta is None:  # PageHinkley's 0.2 m: on 30-min single-place streams 0.1 m alarmed in hall (docs/boundaries.md)
             delta = 0.1 if method == "adwin" else PAGE_HINKLEY_DELTA
         self.method, self.delta, self.block_s = method, float(delta), float(block_s)
         self.min_rise, self.threshold, self.grace_blocks = float(min_rise), float(threshold), int(grace_blocks)
-        self.cap, self.location = (None if cap is None else float(cap)), location
+        self.cap, self.location, self.baseline = (None if cap is None else float(cap)), location, baseline
         self._sum, self._count, self._block_start = 0.0, 0, None
         self._values: list[float] = []
         """The block's per-prediction errors so far (for its median)."""
@@ -94,10 +101,17 @@ class ErrorDrift:
         if self._block_start is None:
             self._block_start = observation.time
         if observation.n_errors and math.isfinite(observation.error):
-            self._sum += observation.error * observation.n_errors
+            errors, error = observation.errors, observation.error
+            if self.baseline is not None:
+                if observation.baseline_errors is None or errors is None:
+                    raise ValueError("error-drift's baseline='cv' needs each prediction's error and the constant-velocity "
+                                     "one (Observation.errors, .baseline_errors); this driver gives the mean error only")
+                errors = np.asarray(errors, dtype=float) - np.asarray(observation.baseline_errors, dtype=float)
+                error = float(errors.mean())
+            self._sum += error * observation.n_errors
             self._count += observation.n_errors
-            if self.location == "median" and observation.errors is not None:
-                self._values.extend(float(e) for e in observation.errors if math.isfinite(e))
+            if self.location == "median" and errors is not None:
+                self._values.extend(float(e) for e in errors if math.isfinite(e))
         if observation.time - self._block_start < self.block_s - 1e-9:
             return False
         mean = statistics.median(self._values) if self._values else (

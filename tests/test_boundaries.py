@@ -86,6 +86,33 @@ def test_error_drift_takes_the_median_prediction_so_two_swerving_pedestrians_of_
     assert found is not None and 60.0 <= found <= 70.0
 
 
+def test_error_drift_over_the_cv_baseline_ignores_what_raises_both_errors_and_finds_what_raises_the_models():
+    rng = np.random.default_rng(4)
+
+    def stream(model_rise: float, cv_rise: float) -> list[Observation]:
+        """60 s of five predictions per window (model near 0.2 m, CV near 0.5 m), then 20 s raised by these."""
+        rows = []
+        for k in range(400):
+            model, cv = 0.2 + 0.02 * rng.standard_normal(5), 0.5 + 0.02 * rng.standard_normal(5)
+            if k >= 300:
+                model, cv = model + model_rise, cv + cv_rise
+            rows.append(Observation(time=k * 0.2, task_time=k * 0.2, error=float(model.mean()), n_errors=5,
+                                    errors=model, baseline_errors=cv))
+        return rows
+
+    over_cv = {"error-drift": {"baseline": "cv"}}
+    scene = stream(1.0, 1.0)  # everyone turns at once: constant velocity is as wrong as the model
+    assert first_alarm(build_detector("error-drift", min_task_s=0), scene) is not None
+    assert first_alarm(build_detector("error-drift", options=over_cv, min_task_s=0), scene) is None
+    found = first_alarm(build_detector("error-drift", options=over_cv, min_task_s=0), stream(1.0, 0.0))  # a move
+    assert found is not None and 60.0 <= found <= 70.0
+    without = [Observation(o.time, o.task_time, o.error, n_errors=5, errors=o.errors) for o in scene]
+    with pytest.raises(ValueError, match="baseline"):
+        first_alarm(build_detector("error-drift", options=over_cv, min_task_s=0), without)
+    with pytest.raises(ValueError, match="baseline"):
+        build_detector("error-drift", options={"error-drift": {"baseline": "lstm"}}, min_task_s=0)
+
+
 def test_error_drift_state_round_trips():
     detector = build_detector("error-drift", min_task_s=0)
     rng = np.random.default_rng(3)

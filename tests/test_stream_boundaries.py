@@ -101,6 +101,7 @@ def test_online_learner_ends_tasks_where_its_detector_says_and_scores_prediction
     errors = [error for _, error in learner.live_errors]
     assert errors and max(errors) < 1e-6  # constant velocity predicts a straight walk exactly
     assert detector.seen[-1].n_errors == 1 and detector.seen[0].task_time == pytest.approx(0.2)
+    assert all(len(o.baseline_errors) == o.n_errors for o in detector.seen)
 
 
 def test_online_learner_default_fixed_detector_keeps_the_task_length(walk):
@@ -129,9 +130,16 @@ def test_online_learner_uses_error_drift_by_name_on_its_live_errors():
             vel = np.stack([-1.2 * np.sin(phase), 1.2 * np.cos(phase)], 1)
         return Frame(t, np.arange(3), pos, vel)
 
-    with OnlineLearner(RunConfig(predictor="cv", strategy="vanilla", plugins=[]), boundaries="error-drift",
-                       min_task_length=20.0) as learner:
-        for k in range(round(80.0 / DT)):
-            learner.observe(frame(k))
-        found = list(learner.boundaries)
+    def boundaries(detector) -> list[float]:
+        with OnlineLearner(RunConfig(predictor="cv", strategy="vanilla", plugins=[]), boundaries=detector,
+                           min_task_length=20.0) as learner:
+            for k in range(round(80.0 / DT)):
+                learner.observe(frame(k))
+            return list(learner.boundaries)
+
+    found = boundaries("error-drift")
     assert len(found) == 1 and 40.0 <= found[0] <= 50.0
+    # served by constant velocity itself, the error over the constant-velocity baseline is zero throughout
+    from scl_framework.learning.boundary_factory import build_detector
+
+    assert boundaries(build_detector("error-drift", options={"error-drift": {"baseline": "cv"}}, min_task_s=20.0)) == []

@@ -126,7 +126,9 @@ class OnlineLearner:
         self.live_errors: deque[tuple[float, float]] = deque(maxlen=10000)
         """(time, mean ADE) of the predictions whose horizon ended at that frame (the detector's signal)."""
         self._signals: list[tuple[float, dict[str, float], bool]] = []
-        self._recent: deque[tuple[float, dict[int, np.ndarray], dict[int, np.ndarray]]] = deque(maxlen=config.t_pred + 1)
+        self._recent: deque[tuple[float, dict[int, np.ndarray], dict[int, np.ndarray], dict[int, np.ndarray]]] = \
+            deque(maxlen=config.t_pred + 1)
+        """Per frame: time, positions, the model's predicted futures and constant velocity's (``error-drift``'s baseline)."""
         self._task_map: OccupancyMap | None = None
         self._inputs: np.ndarray | None = None
         """The input summaries of the examples the last frame completed: ``input-shift``'s rows."""
@@ -167,6 +169,7 @@ class OnlineLearner:
         self._last_time: float | None = None
         self._last_seen: dict[int, np.ndarray] = {}
         self._predictions: dict[int, np.ndarray] = {}
+        self._baseline_predictions: dict[int, np.ndarray] = {}
         self._lock = threading.Lock()  # guards the serving model's replacement
         self._pending: list[Future] = []
         self._queued: tuple[Future, int, Any] | None = None  # the latest task handed to the worker
@@ -211,13 +214,14 @@ class OnlineLearner:
         self._serve(cleaned)
         self.session.hooks.scl_stream_frames(task=TaskInfo(index=self.tasks_learned, name=f"task-{self.tasks_learned}",
                                                            n_tasks=0, steps=0), frames=(cleaned,), model=self.model)
-        self._recent.append((frame.time, dict(zip(cleaned.ids.tolist(), cleaned.positions)), self._predictions))
+        self._recent.append((frame.time, dict(zip(cleaned.ids.tolist(), cleaned.positions)), self._predictions,
+                             self._baseline_predictions))
 
     def _boundary(self, frame: Frame, cleaned: Frame) -> bool:
         """Ask the detector about this frame: live error (scored in hindsight), map change, task age,
         and the inputs of the examples completed since the last frame (an example is complete when
         its future is seen, so its inputs arrive ``t_pred`` later than ``scl stream`` gives them)."""
-        errors = self._hindsight_errors(frame.time, dict(zip(cleaned.ids.tolist(), cleaned.positions)))
+        errors, baseline = self._hindsight_errors(frame.time, dict(zip(cleaned.ids.tolist(), cleaned.positions)))
         error, n = (float(errors.mean()) if len(errors) else float("nan")), len(errors)
         if n:
             self.live_errors.append((frame.time, error))
@@ -226,7 +230,7 @@ class OnlineLearner:
         inputs, self._inputs = self._inputs, None
         boundary = bool(self.detector.observe(Observation(time=frame.time, task_time=task_time, error=error,
                                                           map_change=change, n_errors=n, inputs=inputs,
-                                                          errors=errors)))
+                                                          errors=errors, baseline_errors=baseline)))
         statistics = self.detector.statistics() if hasattr(self.detector, "statistics") else {}
         self._signals.append((frame.time, {"error": error, "map_change": change, "task_time": task_time,
                                            **statistics}, boundary))
@@ -234,21 +238,24 @@ class OnlineLearner:
             self.boundaries.append(frame.time)
         return boundary
 
-    def _hindsight_errors(self, now: float, positions: Mapping[int, np.ndarray]) -> np.ndarray:
-        """ADE of each prediction made t_pred ago, against the positions seen since (and now): [n]."""
+    def _hindsight_errors(self, now: float, positions: Mapping[int, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+        """ADE of each prediction made t_pred ago, against the positions seen since (and now), and of
+        constant velocity's prediction for the same pedestrians: ([n], [n])."""
         horizon = self._recent.maxlen - 1
         if len(self._recent) < horizon:
-            return np.empty(0)
-        made_at, _, predicted = self._recent[-horizon] if horizon else (now, {}, {})
+            return np.empty(0), np.empty(0)
+        made_at, _, predicted, baseline = self._recent[-horizon] if horizon else (now, {}, {}, {})
         seen = [entry[1] for entry in list(self._recent)[-horizon + 1:]] + [positions] if horizon > 1 else [positions]
         if abs(now - made_at - horizon * DT) > 0.5 * DT:  # a gap: the horizon does not line up with frames
-            return np.empty(0)
-        errors = []
+            return np.empty(0), np.empty(0)
+        errors, baseline_errors = [], []
         for agent, future in predicted.items():
             path = [step.get(agent) for step in seen]
             if all(p is not None for p in path):
-                errors.append(float(np.linalg.norm(np.asarray(future[:len(path)]) - np.stack(path), axis=-1).mean()))
-        return np.asarray(errors, dtype=float)
+                path = np.stack(path)
+                errors.append(float(np.linalg.norm(np.asarray(future[:len(path)]) - path, axis=-1).mean()))
+                baseline_errors.append(float(np.linalg.norm(baseline[agent][:len(path)] - path, axis=-1).mean()))
+        return np.asarray(errors, dtype=float), np.asarray(baseline_errors, dtype=float)
 
     def predict(self) -> dict[int, np.ndarray]:
         """Predicted future positions [H, 2] (at t + dt, ..., t + H dt) of each pedestrian of the last frame."""
@@ -362,14 +369,16 @@ class OnlineLearner:
     def _serve(self, frame: Frame) -> None:
         with self._lock:
             serving = self._serving
-        predictions: dict[int, np.ndarray] = {}
+        predictions, baseline = {}, {}
         if torch.get_num_threads() != self._serving_threads:
             torch.set_num_threads(self._serving_threads)
         if len(frame):
             velocity = serving(frame).double().numpy()  # [n, H, 2]
             future = frame.positions[:, None, :] + np.cumsum(velocity, axis=1) * DT
             predictions = dict(zip(frame.ids.tolist(), future))
-        self._predictions = predictions
+            steps = np.arange(1, velocity.shape[1] + 1)[None, :, None] * DT  # constant velocity: the baseline
+            baseline = dict(zip(frame.ids.tolist(), frame.positions[:, None, :] + frame.velocities[:, None, :] * steps))
+        self._predictions, self._baseline_predictions = predictions, baseline
 
     # --- learning (worker thread) ---------------------------------------------------------------
 

@@ -53,7 +53,7 @@ from scl_framework.features.input_summary import input_summary
 from scl_framework.learning.plugin_set import PluginSet
 from scl_framework.learning.boundary import BoundaryDetector, Observation
 from scl_framework.learning.boundary_scores import boundary_scores
-from scl_framework.learning.metrics import evaluate
+from scl_framework.learning.metrics import constant_velocity_errors, evaluate
 from scl_framework.pipeline.example_cache import ExampleCache
 from scl_framework.pipeline.examples import validation_size
 from scl_framework.sources.tasks import TaskSpec, task_labels
@@ -71,6 +71,8 @@ class Signal:
     map_change: list[float] = field(default_factory=list)
     errors: list[list[float]] = field(default_factory=list)
     """Each window's per-prediction errors (``error`` is their mean; ``error-drift`` takes their median)."""
+    baseline_errors: list[list[float]] = field(default_factory=list)
+    """Each window's constant-velocity errors on the same predictions (``error-drift``'s ``baseline``)."""
     boundary: list[bool] = field(default_factory=list)
     adaptations: list[float] = field(default_factory=list)
     """Times of the adaptations without consolidation."""
@@ -152,6 +154,7 @@ class _Player:
         self.stream = play_back_to_back(segments, labels, examples, extractors, config, self.data_stats)
         self.inputs = input_summary(self.stream.examples)  # what input-shift compares; known t_pred before the label
         self.inputs_known = self.stream.known - config.t_pred
+        self.baseline_errors = constant_velocity_errors(self.stream.examples).double().numpy()  # error-drift's baseline
         self.stream.examples = self.stream.examples.to(session.device)
         before_results = trainer.evaluate(self.validation)
         self.before = [before_results[label] for label in labels]
@@ -165,8 +168,8 @@ class _Player:
             "task_map": 0, "version": 0, "rows": [], "adapt_s": [], "learned": [], "boundaries": [],
             "train_s": 0.0, "score_s": 0.0, "eval_s": 0.0, "curve": recorder.curve,
             "errors": np.full(n, np.nan), "scored": np.full(n, -1),
-            "signal": {"time": [], "error": [], "map_change": [], "errors": [], "boundary": [], "adaptations": [],
-                       "statistics": {}}}
+            "signal": {"time": [], "error": [], "map_change": [], "errors": [], "baseline_errors": [], "boundary": [],
+                       "adaptations": [], "statistics": {}}}
         saved = session.restore()
         if saved is not None:
             self.at = {k: saved[k] for k in self.at}
@@ -229,7 +232,8 @@ class _Player:
             task_time = round((k - at["start"]) * DT, 6)
             ilo, ihi = np.searchsorted(self.inputs_known, [k, k + 1], side="left")
             observation = Observation(time=t, task_time=task_time, error=error, map_change=change, n_errors=hi - lo,
-                                      inputs=self.inputs[ilo:ihi], errors=errors[lo:hi])
+                                      inputs=self.inputs[ilo:ihi], errors=errors[lo:hi],
+                                      baseline_errors=self.baseline_errors[lo:hi])
             boundary = bool(self.detector.observe(observation)) and hi > at["first"]
             statistics = self.detector.statistics() if hasattr(self.detector, "statistics") else {}
             for name, value in statistics.items():
@@ -238,6 +242,7 @@ class _Player:
                                                               "task_time": task_time, **statistics}, boundary=boundary)
             signal["time"].append(t), signal["error"].append(error), signal["map_change"].append(change)
             signal["boundary"].append(boundary), signal["errors"].append(np.round(errors[lo:hi], 4).tolist())
+            signal.setdefault("baseline_errors", []).append(np.round(self.baseline_errors[lo:hi], 4).tolist())
             adapted = boundary or bool(self.window_adapt and k - at["last_adapt"] >= self.window_adapt
                                        and hi > at["first"])
             if boundary:

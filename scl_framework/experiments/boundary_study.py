@@ -325,11 +325,13 @@ def replay(signal: dict[str, Any], spec: str, options: dict[str, dict[str, Any]]
     detector = build_detector(spec, {}, options, min_task_s, max_task_s)
     start, found = 0.0, []
     errors = signal.get("errors") or [None] * len(signal["time"])  # signals saved before 071d1e0 hold means only
-    for t, error, change, each in zip(signal["time"], signal["error"], signal["map_change"], errors):
+    baselines = signal.get("baseline_errors") or [None] * len(signal["time"])  # and before 2026-12-21, no baseline
+    for t, error, change, each, baseline in zip(signal["time"], signal["error"], signal["map_change"], errors, baselines):
         finite = error is not None and error == error
         if detector.observe(Observation(t, round(t - start, 6), error if finite else float("nan"), change,
                                         (len(each) if each is not None else 3) if finite else 0,
-                                        errors=None if each is None else np.asarray(each, dtype=float))):
+                                        errors=None if each is None else np.asarray(each, dtype=float),
+                                        baseline_errors=None if baseline is None else np.asarray(baseline, dtype=float))):
             found.append(t)
             start = t
             detector.reset()

@@ -45,6 +45,10 @@ class Observation:
     errors: Any = None
     """[n_errors] float array: the errors ``error`` averages, one per prediction (``error-drift``
     takes their median), None where the driver gives only the mean."""
+    baseline_errors: Any = None
+    """[n_errors] float array: the constant-velocity prediction's error on each of the same examples
+    (:func:`scl_framework.learning.metrics.constant_velocity_errors`; ``error-drift``'s ``baseline="cv"``),
+    None where the driver gives none."""
 
 
 @runtime_checkable

@@ -49,6 +49,15 @@ def displacement_errors(pred_vel: torch.Tensor, true_vel: torch.Tensor, dt: floa
     return distance.mean(-1), distance[..., -1]
 
 
+def constant_velocity_errors(examples: TensorDictBase, dt: float = DT) -> torch.Tensor:
+    """Per-example ADE [B] (metres) of the constant-velocity prediction (the last observed velocity
+    held over the horizon) at the last step of each window, as :func:`evaluate` scores a model: a
+    baseline that knows nothing of places (``error-drift``'s ``baseline="cv"``)."""
+    target = examples.get(schema.TARGET_VEL)[:, -1].float()
+    current = examples.get(schema.OBS_VEL)[:, -1].float()
+    return displacement_errors(current.unsqueeze(-2).expand_as(target), target, dt)[0]
+
+
 EVAL_BATCH = 1024
 """Validation examples per forward pass: a paper-budget run's every validation set in one batch."""
 
