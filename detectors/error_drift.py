@@ -11,6 +11,13 @@ Each block's value is the **median** of the errors of the predictions that ended
 raises the error of most pedestrians, while an encounter of two pedestrians in a
 crowd, their sharp swerves, raises the mean for seconds but not the median.
 
+Each prediction's error counts **over constant velocity's** on the same example
+(``baseline="cv"``, where the driver hands those over: ``Observation.baseline_errors``,
+for a predictor that learns): what raises both (a crowd's encounter, a congestion,
+everyone turning at once) is the scene, not a move, while a model adapted to the old
+place loses its edge over a baseline that knows no place. A model that does not learn
+(constant velocity itself) is judged on its error alone.
+
 The change detector is river's (``river==0.26.1``): ``PageHinkley`` with
 ``mode="up"`` (default) or ``ADWIN``, fed with block values of ``block_s``
 seconds (consecutive windows share pedestrians and overlap in time, so single
@@ -54,15 +61,15 @@ class ErrorDrift:
 
     def __init__(self, method: str = "page-hinkley", delta: float | None = None, block_s: float = 1.0,
                  min_rise: float = 0.2, threshold: float = 2.0, grace_blocks: int = 5,
-                 cap: float | None = DEFAULT_CAP, location: str = "median", baseline: str | None = None) -> None:
+                 cap: float | None = DEFAULT_CAP, location: str = "median", baseline: str | None = "cv") -> None:
         """``delta``: PageHinkley's tolerated rise per block (metres; default 0.2), or ADWIN's confidence
         (default 0.1; smaller: fewer false alarms, later detections; river's default is 0.002); ``threshold``:
         PageHinkley's alarm level (metres, summed over blocks); ``min_rise``: how much higher (relative) the recent mean
         must be for an ADWIN change to count; ``grace_blocks``: blocks of a task before any alarm; ``cap``: the most
         a block may lie above the running mean when it is fed (metres; ``None``: no clipping); ``location``: a block's
         value, the ``median`` of its predictions' errors or their ``mean``; ``baseline``: ``"cv"`` takes each
-        prediction's error less the constant-velocity prediction's on the same example (``Observation.baseline_errors``),
-        ``None`` the error itself."""
+        prediction's error less the constant-velocity prediction's on the same example, where the driver hands them
+        over (``Observation.baseline_errors``; for a predictor that learns), ``None`` the error itself."""
         if method not in METHODS:
             raise ValueError(f"method must be one of {', '.join(METHODS)}, got '{method}'")
         if not block_s > 0:
@@ -102,10 +109,7 @@ class ErrorDrift:
             self._block_start = observation.time
         if observation.n_errors and math.isfinite(observation.error):
             errors, error = observation.errors, observation.error
-            if self.baseline is not None:
-                if observation.baseline_errors is None or errors is None:
-                    raise ValueError("error-drift's baseline='cv' needs each prediction's error and the constant-velocity "
-                                     "one (Observation.errors, .baseline_errors); this driver gives the mean error only")
+            if self.baseline is not None and errors is not None and observation.baseline_errors is not None:
                 errors = np.asarray(errors, dtype=float) - np.asarray(observation.baseline_errors, dtype=float)
                 error = float(errors.mean())
             self._sum += error * observation.n_errors

@@ -100,15 +100,16 @@ def test_error_drift_over_the_cv_baseline_ignores_what_raises_both_errors_and_fi
                                     errors=model, baseline_errors=cv))
         return rows
 
-    over_cv = {"error-drift": {"baseline": "cv"}}
+    alone = {"error-drift": {"baseline": None}}
     scene = stream(1.0, 1.0)  # everyone turns at once: constant velocity is as wrong as the model
-    assert first_alarm(build_detector("error-drift", min_task_s=0), scene) is not None
-    assert first_alarm(build_detector("error-drift", options=over_cv, min_task_s=0), scene) is None
-    found = first_alarm(build_detector("error-drift", options=over_cv, min_task_s=0), stream(1.0, 0.0))  # a move
+    assert first_alarm(build_detector("error-drift", options=alone, min_task_s=0), scene) is not None
+    assert first_alarm(build_detector("error-drift", min_task_s=0), scene) is None
+    found = first_alarm(build_detector("error-drift", min_task_s=0), stream(1.0, 0.0))  # a move
     assert found is not None and 60.0 <= found <= 70.0
+    # without the baseline's errors (a driver that gives none, a model that does not learn): the error alone
     without = [Observation(o.time, o.task_time, o.error, n_errors=5, errors=o.errors) for o in scene]
-    with pytest.raises(ValueError, match="baseline"):
-        first_alarm(build_detector("error-drift", options=over_cv, min_task_s=0), without)
+    assert first_alarm(build_detector("error-drift", min_task_s=0), without) == first_alarm(
+        build_detector("error-drift", options=alone, min_task_s=0), scene)
     with pytest.raises(ValueError, match="baseline"):
         build_detector("error-drift", options={"error-drift": {"baseline": "lstm"}}, min_task_s=0)
 

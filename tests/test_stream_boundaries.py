@@ -101,7 +101,39 @@ def test_online_learner_ends_tasks_where_its_detector_says_and_scores_prediction
     errors = [error for _, error in learner.live_errors]
     assert errors and max(errors) < 1e-6  # constant velocity predicts a straight walk exactly
     assert detector.seen[-1].n_errors == 1 and detector.seen[0].task_time == pytest.approx(0.2)
-    assert all(len(o.baseline_errors) == o.n_errors for o in detector.seen)
+    assert all(o.baseline_errors is None for o in detector.seen)  # constant velocity does not learn: no baseline
+
+
+def test_online_learner_hands_a_learning_model_the_constant_velocity_errors_of_the_same_predictions(walk):
+    from scl_framework.core.config import RunConfig
+    from scl_framework.drivers.online_learner import OnlineLearner
+
+    class Seen:
+        def __init__(self):
+            self.seen = []
+
+        def observe(self, observation):
+            self.seen.append(observation)
+            return False
+
+        def reset(self):
+            pass
+
+        def state_dict(self):
+            return {}
+
+        def load_state_dict(self, state):
+            pass
+
+    detector = Seen()
+    with OnlineLearner(RunConfig(predictor="lstm", strategy="vanilla", task_length=1000.0, plugins=[]),
+                       boundaries=detector) as learner:
+        for frame in walk(40):
+            learner.observe(frame)
+    scored = [o for o in detector.seen if o.n_errors]
+    assert scored and all(len(o.baseline_errors) == o.n_errors == len(o.errors) for o in scored)
+    assert max(float(o.baseline_errors.max()) for o in scored) < 1e-6  # a straight walk: constant velocity is exact
+    assert max(float(o.errors.max()) for o in scored) > 1e-3  # the untrained LSTM is not
 
 
 def test_online_learner_default_fixed_detector_keeps_the_task_length(walk):
@@ -137,9 +169,5 @@ def test_online_learner_uses_error_drift_by_name_on_its_live_errors():
                 learner.observe(frame(k))
             return list(learner.boundaries)
 
-    found = boundaries("error-drift")
+    found = boundaries("error-drift")  # constant velocity does not learn: its error alone, no baseline
     assert len(found) == 1 and 40.0 <= found[0] <= 50.0
-    # served by constant velocity itself, the error over the constant-velocity baseline is zero throughout
-    from scl_framework.learning.boundary_factory import build_detector
-
-    assert boundaries(build_detector("error-drift", options={"error-drift": {"baseline": "cv"}}, min_task_s=20.0)) == []

@@ -136,6 +136,7 @@ class OnlineLearner:
         self.adapt_s: deque[float] = deque(maxlen=1000)
         """Wall seconds of the latest adaptations (bounded: the learner runs forever)."""
         self._trainer = self.session.trainer
+        self._with_baseline = self._trainer.model.trainable
         self._window = dict(t_tbptt=config.t_tbptt, t_pred=config.t_pred, stride=config.stride)
         self._occupancy = occupancy
         self._serving_threads, self._training_threads = serving_threads, training_threads
@@ -240,22 +241,25 @@ class OnlineLearner:
 
     def _hindsight_errors(self, now: float, positions: Mapping[int, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
         """ADE of each prediction made t_pred ago, against the positions seen since (and now), and of
-        constant velocity's prediction for the same pedestrians: ([n], [n])."""
+        constant velocity's prediction for the same pedestrians: ([n], [n] or None for a model that
+        does not learn)."""
         horizon = self._recent.maxlen - 1
         if len(self._recent) < horizon:
-            return np.empty(0), np.empty(0)
+            return np.empty(0), None
         made_at, _, predicted, baseline = self._recent[-horizon] if horizon else (now, {}, {}, {})
         seen = [entry[1] for entry in list(self._recent)[-horizon + 1:]] + [positions] if horizon > 1 else [positions]
         if abs(now - made_at - horizon * DT) > 0.5 * DT:  # a gap: the horizon does not line up with frames
-            return np.empty(0), np.empty(0)
+            return np.empty(0), None
         errors, baseline_errors = [], []
         for agent, future in predicted.items():
             path = [step.get(agent) for step in seen]
             if all(p is not None for p in path):
                 path = np.stack(path)
                 errors.append(float(np.linalg.norm(np.asarray(future[:len(path)]) - path, axis=-1).mean()))
-                baseline_errors.append(float(np.linalg.norm(baseline[agent][:len(path)] - path, axis=-1).mean()))
-        return np.asarray(errors, dtype=float), np.asarray(baseline_errors, dtype=float)
+                if agent in baseline:
+                    baseline_errors.append(float(np.linalg.norm(baseline[agent][:len(path)] - path, axis=-1).mean()))
+        return np.asarray(errors, dtype=float), (np.asarray(baseline_errors, dtype=float)
+                                                 if len(baseline_errors) == len(errors) and baseline else None)
 
     def predict(self) -> dict[int, np.ndarray]:
         """Predicted future positions [H, 2] (at t + dt, ..., t + H dt) of each pedestrian of the last frame."""
@@ -376,8 +380,9 @@ class OnlineLearner:
             velocity = serving(frame).double().numpy()  # [n, H, 2]
             future = frame.positions[:, None, :] + np.cumsum(velocity, axis=1) * DT
             predictions = dict(zip(frame.ids.tolist(), future))
-            steps = np.arange(1, velocity.shape[1] + 1)[None, :, None] * DT  # constant velocity: the baseline
-            baseline = dict(zip(frame.ids.tolist(), frame.positions[:, None, :] + frame.velocities[:, None, :] * steps))
+            if self._with_baseline:  # constant velocity: error-drift's baseline for a model that learns
+                steps = np.arange(1, velocity.shape[1] + 1)[None, :, None] * DT
+                baseline = dict(zip(frame.ids.tolist(), frame.positions[:, None, :] + frame.velocities[:, None, :] * steps))
         self._predictions, self._baseline_predictions = predictions, baseline
 
     # --- learning (worker thread) ---------------------------------------------------------------

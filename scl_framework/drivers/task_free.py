@@ -154,7 +154,9 @@ class _Player:
         self.stream = play_back_to_back(segments, labels, examples, extractors, config, self.data_stats)
         self.inputs = input_summary(self.stream.examples)  # what input-shift compares; known t_pred before the label
         self.inputs_known = self.stream.known - config.t_pred
-        self.baseline_errors = constant_velocity_errors(self.stream.examples).double().numpy()  # error-drift's baseline
+        # error-drift's baseline, for a predictor that learns (one that does not is judged on its error alone)
+        self.baseline_errors = (constant_velocity_errors(self.stream.examples).double().numpy()
+                                if session.predictor.trainable else None)
         self.stream.examples = self.stream.examples.to(session.device)
         before_results = trainer.evaluate(self.validation)
         self.before = [before_results[label] for label in labels]
@@ -233,7 +235,7 @@ class _Player:
             ilo, ihi = np.searchsorted(self.inputs_known, [k, k + 1], side="left")
             observation = Observation(time=t, task_time=task_time, error=error, map_change=change, n_errors=hi - lo,
                                       inputs=self.inputs[ilo:ihi], errors=errors[lo:hi],
-                                      baseline_errors=self.baseline_errors[lo:hi])
+                                      baseline_errors=None if self.baseline_errors is None else self.baseline_errors[lo:hi])
             boundary = bool(self.detector.observe(observation)) and hi > at["first"]
             statistics = self.detector.statistics() if hasattr(self.detector, "statistics") else {}
             for name, value in statistics.items():
@@ -242,7 +244,8 @@ class _Player:
                                                               "task_time": task_time, **statistics}, boundary=boundary)
             signal["time"].append(t), signal["error"].append(error), signal["map_change"].append(change)
             signal["boundary"].append(boundary), signal["errors"].append(np.round(errors[lo:hi], 4).tolist())
-            signal.setdefault("baseline_errors", []).append(np.round(self.baseline_errors[lo:hi], 4).tolist())
+            if self.baseline_errors is not None:
+                signal.setdefault("baseline_errors", []).append(np.round(self.baseline_errors[lo:hi], 4).tolist())
             adapted = boundary or bool(self.window_adapt and k - at["last_adapt"] >= self.window_adapt
                                        and hi > at["first"])
             if boundary:

@@ -24,7 +24,8 @@ def _smoothed(values: np.ndarray, width: int) -> np.ndarray:
 def plot_boundaries(signal: Any, true_boundaries: Sequence[float], path: str | Path, title: str = "",
                     labels: Sequence[str] = (), smooth_s: float = 2.0, threshold: float | None = None) -> Path:
     """Draw ``signal`` (a :class:`~scl_framework.drivers.task_free.Signal`): the live error per window
-    (light) and its ``smooth_s`` running mean, adaptations without consolidation (ticks), detected
+    (light) and its ``smooth_s`` running mean, constant velocity's on the same predictions (where the
+    signal holds them: ``error-drift``'s baseline), adaptations without consolidation (ticks), detected
     boundaries (red) and true ones (black, dashed; ``labels``: the environments' names); a detector's own
     statistics (``signal.statistics``, e.g. input-shift's score) on a second axis, with ``threshold``."""
     time = np.asarray(signal.time, float)
@@ -33,6 +34,11 @@ def plot_boundaries(signal: Any, true_boundaries: Sequence[float], path: str | P
     ax.plot(time, error, color="tab:blue", alpha=0.25, linewidth=0.6, label="live ADE per window")
     width = max(1, round(smooth_s / 0.2))
     ax.plot(time, _smoothed(error, width), color="tab:blue", linewidth=1.4, label=f"{smooth_s:g} s running mean")
+    baseline = getattr(signal, "baseline_errors", None) or []
+    if len(baseline) == len(time) and len(time):  # error-drift's baseline: constant velocity on the same predictions
+        cv = np.array([np.mean(b) if len(b) else np.nan for b in baseline], float)
+        ax.plot(time, _smoothed(cv, width), color="tab:gray", linewidth=1.0,
+                label=f"constant velocity's ADE, {smooth_s:g} s running mean")
     top = np.nanmax(error) if np.isfinite(error).any() else 1.0
     for i, t in enumerate(true_boundaries):
         ax.axvline(t, color="black", linestyle="--", linewidth=1.2, label="true boundary" if i == 0 else None)
