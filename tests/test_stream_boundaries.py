@@ -13,6 +13,26 @@ COMPARED = ("tasks", "ade", "fde", "ade_std", "before_ade", "before_fde", "forgo
             "seq_end_ade", "seq_end_fde", "n_train", "n_val", "bwt", "fwt")
 
 
+class Recording:
+    """A detector that keeps every observation and ends a task at ``at`` seconds of stream time (None: never)."""
+
+    def __init__(self, at: float | None = None) -> None:
+        self.at, self.seen = at, []
+
+    def observe(self, observation):
+        self.seen.append(observation)
+        return self.at is not None and abs(observation.time - self.at) < 1e-6
+
+    def reset(self):
+        pass
+
+    def state_dict(self):
+        return {}
+
+    def load_state_dict(self, state):
+        pass
+
+
 def stream(tmp_path, *flags, out="r.json"):
     code = main(["stream", *flags, "--json", out, "--tracking-uri", f"sqlite:///{tmp_path / 'mlflow.db'}"])
     assert code == 0
@@ -74,24 +94,7 @@ def test_online_learner_ends_tasks_where_its_detector_says_and_scores_prediction
     from scl_framework.core.config import RunConfig
     from scl_framework.drivers.online_learner import OnlineLearner
 
-    class At:
-        def __init__(self):
-            self.seen = []
-
-        def observe(self, observation):
-            self.seen.append(observation)
-            return abs(observation.time - 7.0) < 1e-6
-
-        def reset(self):
-            pass
-
-        def state_dict(self):
-            return {}
-
-        def load_state_dict(self, state):
-            pass
-
-    detector = At()
+    detector = Recording(at=7.0)
     with OnlineLearner(RunConfig(predictor="cv", strategy="vanilla", task_length=1000.0, plugins=[]),
                        boundaries=detector) as learner:
         for frame in walk(60):
@@ -108,24 +111,7 @@ def test_online_learner_hands_a_learning_model_the_constant_velocity_errors_of_t
     from scl_framework.core.config import RunConfig
     from scl_framework.drivers.online_learner import OnlineLearner
 
-    class Seen:
-        def __init__(self):
-            self.seen = []
-
-        def observe(self, observation):
-            self.seen.append(observation)
-            return False
-
-        def reset(self):
-            pass
-
-        def state_dict(self):
-            return {}
-
-        def load_state_dict(self, state):
-            pass
-
-    detector = Seen()
+    detector = Recording()
     with OnlineLearner(RunConfig(predictor="lstm", strategy="vanilla", task_length=1000.0, plugins=[]),
                        boundaries=detector) as learner:
         for frame in walk(40):

@@ -239,7 +239,7 @@ class OnlineLearner:
             self.boundaries.append(frame.time)
         return boundary
 
-    def _hindsight_errors(self, now: float, positions: Mapping[int, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    def _hindsight_errors(self, now: float, positions: Mapping[int, np.ndarray]) -> tuple[np.ndarray, np.ndarray | None]:
         """ADE of each prediction made t_pred ago, against the positions seen since (and now), and of
         constant velocity's prediction for the same pedestrians: ([n], [n] or None for a model that
         does not learn)."""
@@ -256,10 +256,9 @@ class OnlineLearner:
             if all(p is not None for p in path):
                 path = np.stack(path)
                 errors.append(float(np.linalg.norm(np.asarray(future[:len(path)]) - path, axis=-1).mean()))
-                if agent in baseline:
+                if baseline:  # the same pedestrians: constant velocity's prediction made with the model's
                     baseline_errors.append(float(np.linalg.norm(baseline[agent][:len(path)] - path, axis=-1).mean()))
-        return np.asarray(errors, dtype=float), (np.asarray(baseline_errors, dtype=float)
-                                                 if len(baseline_errors) == len(errors) and baseline else None)
+        return np.asarray(errors, dtype=float), np.asarray(baseline_errors, dtype=float) if baseline else None
 
     def predict(self) -> dict[int, np.ndarray]:
         """Predicted future positions [H, 2] (at t + dt, ..., t + H dt) of each pedestrian of the last frame."""
