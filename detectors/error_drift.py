@@ -33,7 +33,10 @@ change counts as a boundary only when the mean of the window it keeps is at
 least ``min_rise`` (relative) above the mean of the part it drops. ADWIN's
 bound assumes values in [0, 1] and is conservative: on the measured error
 signals it found boundaries tens of seconds late or not at all, hence the
-default (docs/boundaries.md). River is imported when the detector is built, not
+default (docs/boundaries.md). At a boundary, :meth:`ErrorDrift.onset` says where the rise began:
+Page-Hinkley's estimate of the change point, the first block after the one where the
+cumulative sum was lowest (ADWIN's: the first block of the window it keeps), so that the
+driver ends the old task there and not at the detection, seconds later. River is imported when the detector is built, not
 when the plugin is discovered (``import river.drift`` pulls scikit-learn, which
 is slow to import: docs/performance.md). The defaults were chosen by measurement (docs/boundaries.md).
 """
@@ -85,16 +88,7 @@ class ErrorDrift:
         self.method, self.delta, self.block_s = method, float(delta), float(block_s)
         self.min_rise, self.threshold, self.grace_blocks = float(min_rise), float(threshold), int(grace_blocks)
         self.cap, self.location, self.baseline = (None if cap is None else float(cap)), location, baseline
-        self._sum, self._count, self._block_start = 0.0, 0, None
-        self._values: list[float] = []
-        """The block's per-prediction errors so far (for its median)."""
-        self._blocks = 0
-        self._fed: list[float] = []
-        """The block values (before clipping) fed since the reset: the state, replayed on a load."""
-        self._detector = self._new()
-        self._mean, self._n = 0.0, 0
-        """The running mean of the clipped blocks, the cap's reference: restarted with river's statistics after
-        each drift (Page-Hinkley's; ADWIN keeps part of its window, the cap's reference restarts all the same)."""
+        self.reset()
 
     def _new(self) -> Any:
         from river import drift  # lazily: see module docstring
@@ -107,6 +101,8 @@ class ErrorDrift:
     def observe(self, observation: Observation) -> bool:
         if self._block_start is None:
             self._block_start = observation.time
+        if self._first_time is None:
+            self._first_time = observation.time
         if observation.n_errors and math.isfinite(observation.error):
             errors, error = observation.errors, observation.error
             if self.baseline is not None and errors is not None and observation.baseline_errors is not None:
@@ -120,12 +116,13 @@ class ErrorDrift:
             return False
         mean = statistics.median(self._values) if self._values else (
             self._sum / self._count if self._count else math.nan)
+        first_time, self._first_time = self._first_time, None
         self._sum, self._count, self._block_start, self._values = 0.0, 0, observation.time + 1e-9, []
         if not math.isfinite(mean):
             return False
         adwin = self.method == "adwin"
         before = (self._detector.estimation, self._detector.width) if adwin else None
-        mean = self._feed(mean)
+        mean = self._feed(mean, first_time)
         self._blocks += 1
         if not self._detector.drift_detected or self._blocks <= self.grace_blocks:
             return False
@@ -136,34 +133,68 @@ class ErrorDrift:
             return mean_after >= (1 + self.min_rise) * old
         return True
 
-    def _feed(self, block: float) -> float:
+    def _feed(self, block: float, first_time: float) -> float:
         """Clip one block value to ``cap`` above the running mean, feed it to river's detector and
-        return what was fed."""
+        return what was fed. ``first_time``: the time of the block's first window."""
         if self._detector.drift_detected:  # river restarts its statistics on this update
-            self._mean, self._n = 0.0, 0
+            self._mean, self._n, self._since = 0.0, 0, len(self._fed)
         fed = min(block, self._mean + self.cap) if self.cap is not None and self._n else block
         self._n += 1
         self._mean += (fed - self._mean) / self._n
         self._detector.update(fed)
         self._fed.append(block)
+        self._fed_times.append(first_time)
         return fed
+
+    def onset(self) -> float | None:
+        """Where the drift just detected began: the first window of the first block after the one where
+        Page-Hinkley's cumulative sum was lowest (river's ``sum_increase``, recomputed from the blocks fed
+        since its statistics restarted), or of the first block of the window ADWIN keeps; None before any
+        drift."""
+        if not self._detector.drift_detected:
+            return None
+        if self.method == "adwin":
+            return self._fed_times[max(len(self._fed_times) - self._detector.width, self._since)]
+        mean, n, cusum, lowest, at = 0.0, 0, 0.0, math.inf, self._since
+        for i in range(self._since, len(self._fed)):
+            fed = min(self._fed[i], mean + self.cap) if self.cap is not None and n else self._fed[i]
+            n += 1
+            mean += (fed - mean) / n
+            cusum = self._detector.alpha * cusum + fed - mean - self.delta
+            if cusum < lowest:
+                lowest, at = cusum, i
+        return self._fed_times[min(at + 1, len(self._fed_times) - 1)]
 
     def reset(self) -> None:
         self._sum, self._count, self._block_start, self._blocks = 0.0, 0, None, 0
-        self._fed, self._values = [], []
+        self._values: list[float] = []
+        """The block's per-prediction errors so far (for its median)."""
+        self._first_time: float | None = None
+        """The time of the current block's first window."""
+        self._fed: list[float] = []
+        """The block values (before clipping) fed since the reset: the state, replayed on a load."""
+        self._fed_times: list[float] = []
+        """The time of each fed block's first window (where :meth:`onset` places a change)."""
+        self._since = 0
+        """The first fed block since river's statistics last restarted."""
         self._detector = self._new()
         self._mean, self._n = 0.0, 0
+        """The running mean of the clipped blocks, the cap's reference: restarted with river's statistics after
+        each drift (Page-Hinkley's; ADWIN keeps part of its window, the cap's reference restarts all the same)."""
 
     def state_dict(self) -> dict[str, Any]:
         """Plain numbers (a checkpoint loads no pickled objects): river's detector is rebuilt by
         feeding it the same block values again."""
-        return {"fed": list(self._fed), "sum": self._sum, "count": self._count, "values": list(self._values),
-                "block_start": self._block_start, "blocks": self._blocks}
+        return {"fed": list(self._fed), "fed_times": list(self._fed_times), "sum": self._sum, "count": self._count,
+                "values": list(self._values), "block_start": self._block_start, "first_time": self._first_time,
+                "blocks": self._blocks}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        self._detector = self._new()
-        self._mean, self._n, fed, self._fed = 0.0, 0, state["fed"], []
-        for block in fed:
-            self._feed(float(block))
+        fed = state["fed"]
+        times = state.get("fed_times", [math.nan] * len(fed))  # checkpoints from before onsets were kept
+        self.reset()
+        for block, first_time in zip(fed, times):
+            self._feed(float(block), float(first_time))
         self._sum, self._count, self._values = state["sum"], state["count"], list(state.get("values", []))
         self._block_start, self._blocks = state["block_start"], state["blocks"]
+        self._first_time = state.get("first_time")

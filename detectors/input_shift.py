@@ -21,7 +21,10 @@ column constant in both samples, such as the grid with no map, tells nothing and
 is left out): a move shifts several columns at once, while a chance stretch
 (three pedestrians meeting in a corner) shifts one or two. A boundary is
 reported when the score has exceeded ``threshold`` at ``persist`` consecutive
-checks.
+checks. At a boundary, :meth:`InputShift.onset` says where the shift began: the split of the
+task's rows (before it: the earlier rows; from it on: the later ones) with the largest score, a
+Kolmogorov-Smirnov change-point estimate, so that the driver ends the old task there and not at
+the detection.
 
 The KS p-values are not used: consecutive examples of one pedestrian overlap in
 all but one step and move together, so the rows are far from independent and
@@ -118,6 +121,30 @@ class InputShift:
             return 0.0
         statistic = ks_statistics(rows[~recent][:, varying], rows[recent][:, varying])
         return float(np.sort(statistic)[-self.top:].mean())
+
+    def onset(self) -> float | None:
+        """Where the shift just detected began: the time of the first row after the split of the kept rows
+        that scores highest (each side at least ``min_rows`` rows, the later side within the last
+        ``recent_s`` seconds and the checks since the score first passed the threshold); None without a
+        detection."""
+        if self._above < self.persist:
+            return None
+        now = self._last_check
+        times, rows = np.concatenate(self._times), np.concatenate(self._rows)
+        varying = rows.max(0) > rows.min(0)
+        if not varying.any():
+            return None
+        rows = rows[:, varying]
+        earliest = now - self.recent_s - (self._above - 1) * self.check_s
+        best, at = -1.0, None
+        for split in np.unique(times[times > earliest + 1e-9]):
+            later = times >= split - 1e-9
+            if later.sum() < self.min_rows or (~later).sum() < self.min_rows:
+                continue
+            score = float(np.sort(ks_statistics(rows[~later], rows[later]))[-self.top:].mean())
+            if score > best:
+                best, at = score, float(split)
+        return at
 
     def statistics(self) -> dict[str, float]:
         """The last score, for the run's signal and the figure (NaN before the first full check)."""

@@ -14,7 +14,9 @@ window (0.2 s):
 3. the detector (:mod:`scl_framework.learning.boundary_factory`) says whether the
    task ends here; ``scl_boundary_signal`` tells the plugins;
 4. at a boundary the task's examples are learned and consolidated
-   (``scl_after_task``); every ``adapt_every`` seconds inside a task they are
+   (``scl_after_task``): those known before the change's onset, where the detector
+   can tell it (``onset()``: a change is seen seconds after it began), the rest
+   open the next task, which starts there; every ``adapt_every`` seconds inside a task they are
    learned without consolidation (``scl_interim_adaptation``), so that the model
    follows the environment it is in and a new one shows as a rise of the error.
 
@@ -26,7 +28,8 @@ window, so a boundary detected right there counts; the last row after the last
 task), so
 ``forgotten_*``, ``seq_end_*``, ``bwt`` and ``fwt`` mean what they mean for
 ``--boundaries files`` and compare across detectors. ``boundaries`` are the
-detected boundary times and ``true_boundaries`` the times each environment
+detected boundary times (when the learner knew), ``boundary_onsets`` where each
+task then ended, and ``true_boundaries`` the times each environment
 after the first began (stream seconds); ``boundary_scores`` matches them
 (:mod:`scl_framework.learning.boundary_scores`).
 """
@@ -52,6 +55,7 @@ from scl_framework.drivers.session import Session, fingerprint
 from scl_framework.features.input_summary import input_summary
 from scl_framework.learning.plugin_set import PluginSet
 from scl_framework.learning.boundary import BoundaryDetector, Observation
+from scl_framework.learning.boundary_factory import onset
 from scl_framework.learning.boundary_scores import boundary_scores
 from scl_framework.learning.metrics import constant_velocity_errors, evaluate
 from scl_framework.pipeline.example_cache import ExampleCache
@@ -121,6 +125,7 @@ def run_task_free(config: RunConfig, segments: Sequence[TaskSpec], detector: Bou
             **matrix_result(config, labels, player.rows, player.before, player.stream.n_train, player.sizes),
             "environments": environments_record(labels, segments),
             "boundaries": at["boundaries"],
+            "boundary_onsets": at["onsets"],
             "true_boundaries": true_boundaries,
             "boundary_detector": detector_name,
             "boundary_scores": boundary_scores(at["boundaries"], true_boundaries, stream_s, tolerance_s),
@@ -167,14 +172,14 @@ class _Player:
         n = len(self.stream.known)
         self.at: dict[str, Any] = {
             "k": 0, "first": 0, "start": 0, "started": False, "last_adapt": 0, "task": 0, "segment": 0,
-            "task_map": 0, "version": 0, "rows": [], "adapt_s": [], "learned": [], "boundaries": [],
+            "task_map": 0, "version": 0, "rows": [], "adapt_s": [], "learned": [], "boundaries": [], "onsets": [],
             "train_s": 0.0, "score_s": 0.0, "eval_s": 0.0, "curve": recorder.curve,
             "errors": np.full(n, np.nan), "scored": np.full(n, -1),
             "signal": {"time": [], "error": [], "map_change": [], "errors": [], "baseline_errors": [], "boundary": [],
                        "adaptations": [], "statistics": {}}}
         saved = session.restore()
         if saved is not None:
-            self.at = {k: saved[k] for k in self.at}
+            self.at = {k: saved.get(k, v) for k, v in self.at.items()}  # onsets: not in older checkpoints
             self.at["errors"], self.at["scored"] = saved["errors"].numpy(), saved["scored"].numpy()
             trainer.eval_s += self.at["eval_s"]
             recorder.curve = self.at["curve"]
@@ -195,6 +200,17 @@ class _Player:
         at["train_s"] += at["adapt_s"][-1] - (trainer.eval_s - eval_started)
         at["started"] = True
         at["version"] += 1  # the serving model changed
+
+    def onset(self, k: int, hi: int) -> tuple[int, int]:
+        """The next task's first window and first example for a boundary said at window ``k`` (examples
+        known so far: ``[:hi]``): where the detector places the change's onset, if it can tell (the old
+        task keeps the examples whose labels were known before it), else ``k`` and ``hi``."""
+        found = onset(self.detector)
+        if found is None:
+            return k, hi
+        start = min(k, max(self.at["start"] + 1, round(found / DT)))
+        cut = int(np.searchsorted(self.stream.known, start, side="left"))
+        return (start, cut) if cut > self.at["first"] else (k, hi)
 
     def snapshot(self) -> None:
         """The errors on every validation set now: one row of the run result's matrices."""
@@ -249,11 +265,14 @@ class _Player:
             adapted = boundary or bool(self.window_adapt and k - at["last_adapt"] >= self.window_adapt
                                        and hi > at["first"])
             if boundary:
-                self.adapt(hi, consolidate=True)
-                at["learned"].append({"start": round(at["start"] * DT, 6), "end": t, "examples": hi - at["first"]})
+                start, cut = self.onset(k, hi)
+                self.adapt(cut, consolidate=True)
+                at["learned"].append({"start": round(at["start"] * DT, 6), "end": round(start * DT, 6),
+                                      "examples": cut - at["first"]})
                 at["boundaries"].append(t)
+                at["onsets"].append(round(start * DT, 6))
                 self.detector.reset()
-                at.update(first=hi, start=k, started=False, last_adapt=k, task=at["task"] + 1,
+                at.update(first=cut, start=start, started=False, last_adapt=k, task=at["task"] + 1,
                           task_map=at["segment"])
             elif adapted:
                 self.adapt(hi, consolidate=False)

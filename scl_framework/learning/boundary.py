@@ -53,7 +53,13 @@ class Observation:
 
 @runtime_checkable
 class BoundaryDetector(Protocol):
-    """Observe one window's signal, say whether the current task ends here; resettable, savable."""
+    """Observe one window's signal, say whether the current task ends here; resettable, savable.
+
+    Optional: ``onset() -> float | None``, asked right after :meth:`observe` said boundary: the
+    stream time where the change began (a detector sees a change seconds after it). The driver then
+    ends the old task with the examples whose labels were known before it, and the next task starts
+    there (:func:`~scl_framework.learning.boundary_factory.onset`; None or no such method: at the detection).
+    """
 
     def observe(self, observation: Observation) -> bool:
         """True: the current task ends at this window (the next one starts with the next window)."""

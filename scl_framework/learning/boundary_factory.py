@@ -1,6 +1,7 @@
 """Boundary detectors from a name: ``error-drift``, ``error-drift|map-change``, with task-length bounds.
 
-``a|b`` is a boundary whenever either part says so (:class:`AnyOf`); every
+``a|b`` is a boundary whenever either part says so (:class:`AnyOf`; its onset is the earliest
+of the parts that said so); every
 detector the drivers use is wrapped in :class:`Bounded`, which keeps tasks
 between a minimum length (a detector cannot make a task too short to learn
 from) and a maximum length (nor let one grow without bound). The detectors
@@ -32,10 +33,16 @@ class AnyOf:
 
     def __init__(self, parts: Sequence[BoundaryDetector]) -> None:
         self.parts = list(parts)
+        self._said = [False] * len(self.parts)
 
     def observe(self, observation: Observation) -> bool:
-        decisions = [part.observe(observation) for part in self.parts]  # every part, no short circuit
-        return any(decisions)
+        self._said = [bool(part.observe(observation)) for part in self.parts]  # every part, no short circuit
+        return any(self._said)
+
+    def onset(self) -> float | None:
+        """The earliest :func:`onset` of the parts that just said boundary."""
+        found = [t for part, said in zip(self.parts, self._said) if said and (t := onset(part)) is not None]
+        return min(found) if found else None
 
     def statistics(self) -> dict[str, float]:
         """Every part's ``statistics()`` (a detector may expose named numbers for the run's signal)."""
@@ -68,13 +75,27 @@ class Bounded:
                             f"max {max_task_s} s")
         self.detector, self.min_task_s, self.max_task_s = detector, float(min_task_s), max_task_s
         self.forced = 0
+        self._last: tuple[Observation, bool] | None = None
+        """The last observation and whether the inner detector said boundary there (for :meth:`onset`)."""
 
     def observe(self, observation: Observation) -> bool:
-        said = self.detector.observe(observation)
+        said = bool(self.detector.observe(observation))
+        self._last = (observation, said)
         if self.max_task_s is not None and observation.task_time >= self.max_task_s - 1e-9:
             self.forced += not said
             return True
         return said and observation.task_time >= self.min_task_s - 1e-9
+
+    def onset(self) -> float | None:
+        """The inner detector's :func:`onset` of the boundary just said, kept inside the task and at least
+        ``min_task_s`` after its start; None for a forced boundary or an inner detector without onsets."""
+        if self._last is None or not self._last[1]:
+            return None
+        observation = self._last[0]
+        found = onset(self.detector)
+        if found is None:
+            return None
+        return min(observation.time, max(found, observation.time - observation.task_time + self.min_task_s))
 
     def statistics(self) -> dict[str, float]:
         """The inner detector's ``statistics()``, if it has any."""
@@ -89,6 +110,13 @@ class Bounded:
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.detector.load_state_dict(state["detector"])
         self.forced = state["forced"]
+
+
+def onset(detector: BoundaryDetector) -> float | None:
+    """Where the change that ``detector`` just reported began (stream seconds), if it can tell
+    (:meth:`~scl_framework.learning.boundary.BoundaryDetector.onset` is optional); else None."""
+    found = getattr(detector, "onset", None)
+    return found() if callable(found) else None
 
 
 def detector_names(spec: str) -> list[str]:
