@@ -35,7 +35,7 @@ bound assumes values in [0, 1] and is conservative: on the measured error
 signals it found boundaries tens of seconds late or not at all, hence the
 default (docs/boundaries.md). At a boundary, :meth:`ErrorDrift.onset` says where the rise began:
 Page-Hinkley's estimate of the change point, the first block after the one where the
-cumulative sum was lowest (ADWIN's: the first block of the window it keeps), so that the
+cumulative sum was lowest (ADWIN: the least-squares split into a lower and a higher mean), so that the
 driver ends the old task there and not at the detection, seconds later. River is imported when the detector is built, not
 when the plugin is discovered (``import river.drift`` pulls scikit-learn, which
 is slow to import: docs/performance.md). The defaults were chosen by measurement (docs/boundaries.md).
@@ -149,12 +149,17 @@ class ErrorDrift:
     def onset(self) -> float | None:
         """Where the drift just detected began: the first window of the first block after the one where
         Page-Hinkley's cumulative sum was lowest (river's ``sum_increase``, recomputed from the blocks fed
-        since its statistics restarted), or of the first block of the window ADWIN keeps; None before any
-        drift."""
+        since its statistics restarted); with ADWIN, the least-squares split of those blocks into a lower
+        and a higher mean; None before any drift."""
         if not self._detector.drift_detected:
             return None
-        if self.method == "adwin":
-            return self._fed_times[max(len(self._fed_times) - self._detector.width, self._since)]
+        if self.method == "adwin":  # its kept window is no estimate (it drops the oldest blocks only): least squares
+            values = np.asarray(self._fed[self._since:], dtype=float)
+            n, k = len(values), np.arange(1, len(values))
+            before = np.cumsum(values)[:-1] / k
+            after = (values.sum() - before * k) / (n - k)
+            score = np.where(after > before, k * (n - k) * (after - before) ** 2, -1.0)
+            return self._fed_times[self._since + int(np.argmax(score)) + 1] if n > 1 else None
         mean, n, cusum, lowest, at = 0.0, 0, 0.0, math.inf, self._since
         for i in range(self._since, len(self._fed)):
             fed = min(self._fed[i], mean + self.cap) if self.cap is not None and n else self._fed[i]

@@ -14,7 +14,8 @@ from scl_framework.core.errors import UnknownNameError, UserError
 from scl_framework.core.map_change import map_change
 from scl_framework.core.maps import OccupancyMap
 from scl_framework.learning.boundary import BoundaryDetector, Observation
-from scl_framework.learning.boundary_factory import AnyOf, Bounded, build_detector
+from scl_framework.detectors.error_drift import ErrorDrift
+from scl_framework.learning.boundary_factory import AnyOf, Bounded, build_detector, onset
 from scl_framework.learning.boundary_scores import boundary_scores
 
 
@@ -114,6 +115,26 @@ def test_error_drift_over_the_cv_baseline_ignores_what_raises_both_errors_and_fi
         build_detector("error-drift", options={"error-drift": {"baseline": "lstm"}}, min_task_s=0)
 
 
+def test_error_drift_places_the_onset_where_the_rise_began_not_where_it_was_found():
+    rng = np.random.default_rng(4)
+    rise = np.r_[0.3 + 0.05 * rng.standard_normal(300), 0.8 + 0.05 * rng.standard_normal(300)]  # at 60 s
+    for method, latest in (("page-hinkley", 61.2), ("adwin", 64.0)):
+        detector = ErrorDrift(method=method, baseline=None)
+        assert detector.onset() is None
+        found = first_alarm(detector, windows(rise))
+        assert found is not None and 59.0 <= detector.onset() <= latest < found, method
+    flat = ErrorDrift(baseline=None)
+    assert first_alarm(flat, windows(rise[:300])) is None and flat.onset() is None
+    copy = ErrorDrift(baseline=None)  # a checkpoint keeps where each block began
+    detector = ErrorDrift(baseline=None)
+    observations = windows(rise)
+    for o in observations[:310]:
+        detector.observe(o)
+    copy.load_state_dict(detector.state_dict())
+    assert first_alarm(copy, observations[310:]) == first_alarm(detector, observations[310:])
+    assert copy.onset() == detector.onset()
+
+
 def test_error_drift_state_round_trips():
     detector = build_detector("error-drift", min_task_s=0)
     rng = np.random.default_rng(3)
@@ -175,6 +196,28 @@ def test_bounds_suppress_short_tasks_and_force_long_ones():
     assert first_alarm(forced, windows([0.1] * 100)) == pytest.approx(8.0) and forced.forced == 1
     with pytest.raises(UserError, match="0 <= min <= max"):
         Bounded(Once(1.0), min_task_s=10.0, max_task_s=5.0)
+
+
+class Late(Once):
+    """Fires once at ``at`` seconds of task time and says the change began at ``began`` (stream seconds)."""
+
+    def __init__(self, at: float, began: float | None) -> None:
+        super().__init__(at)
+        self.began = began
+
+    def onset(self):
+        return self.began
+
+
+def test_the_onset_is_the_earliest_of_the_parts_that_fired_kept_past_the_minimum_task_length():
+    assert onset(Once(1.0)) is None  # a detector without onsets: the boundary stays where it was said
+    either = AnyOf([Late(3.0, 1.0), Late(5.0, 0.5), Once(3.0)])
+    assert first_alarm(either, windows([0.1] * 30)) == pytest.approx(3.0) and either.onset() == 1.0
+    bounded = Bounded(Late(9.0, 2.0), min_task_s=5.0, max_task_s=None)
+    assert first_alarm(bounded, windows([0.1] * 100, start=10.0)) == pytest.approx(19.0)
+    assert bounded.onset() == pytest.approx(10.0 + 5.0)  # never a task shorter than the minimum
+    forced = Bounded(Late(99.0, 2.0), min_task_s=0.0, max_task_s=8.0)
+    assert first_alarm(forced, windows([0.1] * 100)) == pytest.approx(8.0) and forced.onset() is None
 
 
 def test_map_change_is_the_jaccard_distance_of_occupied_cells_and_the_detector_thresholds_it():

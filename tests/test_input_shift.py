@@ -82,6 +82,15 @@ def test_a_shift_in_every_column_is_found_and_a_stationary_stream_gives_none():
     assert not any(detector.observe(obs) for obs in observations(np.zeros(4), 300.0, 5, None, rng))
 
 
+def test_the_onset_is_the_best_split_of_the_rows_where_the_shift_began():
+    rng = np.random.default_rng(5)
+    detector = InputShift()
+    alarm = next(obs.time for obs in observations(np.zeros(4), 200.0, 5, 100.0, rng) if detector.observe(obs))
+    assert alarm > 105.0 and 100.0 <= detector.onset() <= 100.0 + DT + 1e-9
+    detector.reset()
+    assert detector.onset() is None
+
+
 def test_constant_columns_never_count_and_no_inputs_never_alarm():
     rng = np.random.default_rng(1)
     detector = InputShift()

@@ -75,6 +75,39 @@ def test_error_drift_finds_the_boundary_where_the_error_rises_and_logs_its_signa
     assert errors and max(m.value for m in errors) > 0.5
 
 
+class Onset(Recording):
+    """``Recording`` that says the change it reports began at ``began`` seconds (None: it cannot tell)."""
+
+    def __init__(self, at: float, began: float | None) -> None:
+        super().__init__(at)
+        self.began = began
+
+    def onset(self):
+        return self.began
+
+
+def test_a_boundary_found_late_ends_the_old_task_at_the_onset_the_detector_gives(write_stream, tmp_path):
+    from scl_framework.core.config import RunConfig
+    from scl_framework.drivers.task_free import run_task_free
+    from scl_framework.sources.recorded import recorded_tasks
+
+    write_stream(tmp_path / "a.csv", "straight", 40.0)
+    write_stream(tmp_path / "b.csv", "circles", 40.0)
+    segments, _ = recorded_tasks([tmp_path / "a.csv", tmp_path / "b.csv"], None)
+    config = RunConfig.resolve(predictor="cv", strategy="vanilla", tasks=["a", "b"], plugins=[])
+    results = {began: run_task_free(config, segments, Onset(44.0, began), "onset", adapt_every=0).result
+               for began in (None, 32.0)}
+    late, onset = results[None], results[32.0]
+    assert late["true_boundaries"] == onset["true_boundaries"] == [32.0]
+    assert late["boundaries"] == onset["boundaries"] == [44.0] and late["boundary_onsets"] == [44.0]
+    assert onset["boundary_onsets"] == [32.0]
+    n_first = onset["n_train"][0]  # every example of the first file is known by its end
+    assert onset["learned_tasks"][0] == {"start": 0.0, "end": 32.0, "examples": n_first}
+    assert onset["learned_tasks"][1]["start"] == 32.0
+    assert late["learned_tasks"][0]["examples"] > n_first  # at the detection: some of the second file too
+    assert sum(t["examples"] for t in late["learned_tasks"]) == sum(t["examples"] for t in onset["learned_tasks"])
+
+
 @pytest.mark.slow
 def test_map_change_ends_the_task_exactly_where_the_map_changes(write_stream, tmp_path):
     first = np.zeros((100, 100), bool)
@@ -120,6 +153,29 @@ def test_online_learner_hands_a_learning_model_the_constant_velocity_errors_of_t
     assert scored and all(len(o.baseline_errors) == o.n_errors == len(o.errors) for o in scored)
     assert max(float(o.baseline_errors.max()) for o in scored) < 1e-6  # a straight walk: constant velocity is exact
     assert max(float(o.errors.max()) for o in scored) > 1e-3  # the untrained LSTM is not
+
+
+def test_online_learner_hands_the_examples_known_after_the_onset_to_the_next_task(walk):
+    from scl_framework.core import schema
+    from scl_framework.core.config import RunConfig
+    from scl_framework.drivers.online_learner import OnlineLearner
+
+    config = RunConfig(predictor="cv", strategy="vanilla", task_length=1000.0, plugins=[])
+    label_delay = (config.t_tbptt + config.t_pred - 1) * 0.2
+    for began in (None, 20.0):
+        detector = Onset(30.0, began)
+        with OnlineLearner(config, boundaries=detector) as learner:
+            for frame in walk(152):  # through 30.2 s; the boundary is said at 30.0 s
+                learner.observe(frame)
+            examples = learner.task_examples()  # the next task's aggregator has no complete window yet
+            if began is None:
+                assert len(examples) == 0
+            else:  # the labels known at 20.0, 20.2, ..., 29.8 s (the boundary's frame opens the next task)
+                known = examples.get(schema.META_TIME).double() + label_delay
+                assert len(examples) == 50 and float(known.min()) == pytest.approx(20.0)
+                assert float(known.max()) == pytest.approx(29.8)
+            assert learner.wait(60) and learner.tasks_learned == 1
+        assert detector.seen[-1].task_time == pytest.approx(30.2 - (began or 30.0))  # the task began at the onset
 
 
 def test_online_learner_default_fixed_detector_keeps_the_task_length(walk):

@@ -11,7 +11,9 @@ Who ends a task is a boundary detector (``boundaries``, default ``fixed``: every
 third-party detector) or a detector object. Each frame gives it the live
 prediction error (each pedestrian's prediction scored in hindsight, t_pred
 later, against where it walked; :attr:`OnlineLearner.live_errors`), the change of
-the map since the task began, and the task's age. Task-length bounds
+the map since the task began, and the task's age. Where the detector can tell where
+the change began (``onset()``), the task ends there: the examples whose labels were
+known from then on open the next task, which starts there. Task-length bounds
 (``min_task_length``, ``max_task_length``) are off by default here. The
 signals of a task are handed to ``scl_boundary_signal`` from the worker thread,
 just before the task is learned, so that plugins are only ever called from one
@@ -68,6 +70,7 @@ from scl_framework.pipeline.aggregation import TaskAggregator, clean_frame
 from scl_framework.core.frame import DT, Frame
 from scl_framework.core.maps import OccupancyMap
 from scl_framework.core.types import TaskInfo
+from scl_framework.core import schema
 from scl_framework.core.config import RunConfig
 from scl_framework.drivers.checkpoint import Part
 from scl_framework.drivers.session import Session
@@ -75,7 +78,7 @@ from scl_framework.drivers.serving import StreamingPredictor
 from scl_framework.core.map_change import map_change
 from scl_framework.features.input_summary import input_summary
 from scl_framework.learning.boundary import BoundaryDetector, Observation
-from scl_framework.learning.boundary_factory import build_detector
+from scl_framework.learning.boundary_factory import build_detector, onset
 from scl_framework.learning.trainer import all_finite
 
 log = logging.getLogger(__name__)
@@ -167,6 +170,10 @@ class OnlineLearner:
         self._tasks_closed = self.tasks_learned
         self._aggregator = self._new_aggregator()
         self._task_start: float | None = None
+        self._carried: TensorDictBase | None = None
+        """Examples of the next task aggregated before its start was detected (known after the onset)."""
+        self._began: float | None = None
+        """Where the next task began (the onset the last task ended at, with ``_carried``)."""
         self._last_time: float | None = None
         self._last_seen: dict[int, np.ndarray] = {}
         self._predictions: dict[int, np.ndarray] = {}
@@ -203,9 +210,10 @@ class OnlineLearner:
         self._last_time = frame.time
         cleaned = clean_frame(frame, Counter())
         if self._task_start is not None and self._boundary(frame, cleaned):
-            self.end_task()  # the detector's boundary (fixed: start + task_length): this frame opens the next task
-        if self._task_start is None:
-            self._task_start = self._last_interim = frame.time
+            self.end_task(onset(self.detector))  # the detector's boundary (fixed: start + task_length)
+        if self._task_start is None:  # this frame opens the next task, which began at the onset, if one was given
+            self._task_start = frame.time if self._carried is None else min(self._began, frame.time)
+            self._last_interim = frame.time
             self._task_map = frame.occupancy
         completed = self._aggregator.observe(frame)
         if completed:
@@ -265,20 +273,28 @@ class OnlineLearner:
         return dict(self._predictions)
 
     def task_examples(self) -> TensorDictBase:
-        """The examples aggregated so far in the current task (what its adaptation will learn), [N]."""
-        return self._aggregator.examples()
+        """The examples aggregated so far in the current task (what its adaptation will learn), [N]:
+        those the previous task handed on (known after its onset), then the aggregator's."""
+        examples = self._aggregator.examples()
+        if self._carried is None:
+            return examples
+        return torch.cat([self._carried, examples]) if len(examples) else self._carried
 
     def set_map(self, occupancy: OccupancyMap) -> None:
         """Give or replace the occupancy map (a robot builds its map as it drives)."""
         self._occupancy = occupancy
 
-    def end_task(self) -> Future | None:
+    def end_task(self, at: float | None = None) -> Future | None:
         """Close the current task now and learn it in the background (None if it has no examples).
 
-        If the previous task is still waiting for the worker (adaptation slower than the
-        stream), both are learned as one task: the queue never holds more than one task.
+        ``at``: where the task ended (stream seconds; a detector's onset, before now): the examples
+        whose labels were known from then on open the next task instead, which starts there (unless
+        that would leave this task none). If the previous task is still waiting for the worker
+        (adaptation slower than the stream), both are learned as one task: the queue never holds
+        more than one task.
         """
-        examples = self._aggregator.examples()
+        examples, self._carried = self._split(self.task_examples(), at)
+        self._began = at
         self.stats.update(self._aggregator.stats)
         self._task_start = None
         self.detector.reset()
@@ -302,10 +318,21 @@ class OnlineLearner:
         self._queued = (future, index, examples)
         return future
 
+    def _split(self, examples: TensorDictBase, at: float | None) -> tuple[TensorDictBase, TensorDictBase | None]:
+        """(the examples whose labels were known before ``at``, the rest or None); all and None without
+        ``at`` or if none was known before it."""
+        if at is None or len(examples) == 0:
+            return examples, None
+        label_delay = (self._window["t_tbptt"] + self._window["t_pred"] - 1) * DT  # first step to last target
+        later = examples.get(schema.META_TIME).double() + label_delay >= at - DT / 2
+        if later.all() or not later.any():
+            return examples, None
+        return examples[~later], examples[later]
+
     def _adapt_so_far(self) -> bool:
         """Learn the current task's examples so far without consolidating (``adapt_every``); a
         waiting one is replaced (the worker never queues more than one). False: no examples yet."""
-        examples = self._aggregator.examples()
+        examples = self.task_examples()
         if len(examples) == 0:
             return False
         if self._interim is not None:
