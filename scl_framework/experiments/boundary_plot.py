@@ -22,11 +22,13 @@ def _smoothed(values: np.ndarray, width: int) -> np.ndarray:
 
 
 def plot_boundaries(signal: Any, true_boundaries: Sequence[float], path: str | Path, title: str = "",
-                    labels: Sequence[str] = (), smooth_s: float = 2.0, threshold: float | None = None) -> Path:
+                    labels: Sequence[str] = (), smooth_s: float = 2.0, threshold: float | None = None,
+                    onsets: Sequence[float] = ()) -> Path:
     """Draw ``signal`` (a :class:`~scl_framework.drivers.task_free.Signal`): the live error per window
     (light) and its ``smooth_s`` running mean, constant velocity's on the same predictions (where the
     signal holds them: ``error-drift``'s baseline), adaptations without consolidation (ticks), detected
-    boundaries (red) and true ones (black, dashed; ``labels``: the environments' names); a detector's own
+    boundaries (red; shaded back to ``onsets``, where each task was then ended) and true ones (black,
+    dashed; ``labels``: the environments' names); a detector's own
     statistics (``signal.statistics``, e.g. input-shift's score) on a second axis, with ``threshold``."""
     time = np.asarray(signal.time, float)
     error = np.asarray(signal.error, float)
@@ -45,6 +47,10 @@ def plot_boundaries(signal: Any, true_boundaries: Sequence[float], path: str | P
     detected = time[np.asarray(signal.boundary, bool)] if len(time) else []
     for i, t in enumerate(detected):
         ax.axvline(t, color="tab:red", linewidth=1.6, label="detected boundary" if i == 0 else None)
+    for i, (onset, t) in enumerate(zip(onsets, detected)):
+        if onset < t:
+            ax.axvspan(onset, t, color="tab:red", alpha=0.12, linewidth=0,
+                       label="back-dated to the onset" if i == 0 else None)
     if len(signal.adaptations):
         ax.plot(signal.adaptations, [top * 0.97] * len(signal.adaptations), "v", color="tab:green", markersize=4,
                 label="adapted, not consolidated")

@@ -243,7 +243,8 @@ def run_study(out: Path, seeds: Sequence[int], orders: Sequence[Sequence[str]], 
                     outcome = run_task_free(config, segments, boundary, name, adapt_every, cache=cache)
                     result = outcome.result
                     rows.append({**base, "strategy": strategy, "mode": mode,
-                                 "boundaries": result["boundaries"], "true_boundaries": result["true_boundaries"],
+                                 "boundaries": result["boundaries"], "boundary_onsets": result["boundary_onsets"],
+                                 "true_boundaries": result["true_boundaries"],
                                  **result["boundary_scores"],
                                  **{k: result[k] for k in ("forgotten_ade", "seq_end_ade", "bwt", "fwt", "stream_s")},
                                  "wall_s": round(time.perf_counter() - started, 1)})
@@ -256,7 +257,8 @@ def run_study(out: Path, seeds: Sequence[int], orders: Sequence[Sequence[str]], 
                     if mode == "detected" and not figure_done and strategy == strategies[-1]:
                         plot_boundaries(outcome.signal, result["true_boundaries"], out / "boundary_signal.png",
                                         title=f"{detector}: {strategy}, {predictor}, seed {seed}, maps: {map_mode}",
-                                        labels=order, threshold=_input_shift_threshold(boundary))
+                                        labels=order, threshold=_input_shift_threshold(boundary),
+                                        onsets=result["boundary_onsets"])
                         figure_done = True
     (out / "boundary_study.json").write_text(json.dumps(rows, indent=1))
     (out / "boundary_table.md").write_text(table(rows))

@@ -32,10 +32,12 @@ def run_task_free_stream(args) -> int:
         from scl_framework.experiments.boundary_plot import plot_boundaries
 
         plot_boundaries(outcome.signal, result["true_boundaries"], args.plot,
-                        title=f"{args.boundaries}: {config.strategy}, {config.predictor}")
+                        title=f"{args.boundaries}: {config.strategy}, {config.predictor}",
+                        onsets=result["boundary_onsets"])
     scores = result["boundary_scores"]
     delays = ", ".join("missed" if d is None else f"{d:.1f} s" for d in scores["delays_s"]) or "-"
-    lines = [f"boundaries ({args.boundaries}): detected {result['boundaries']}  true {result['true_boundaries']}",
+    lines = [f"boundaries ({args.boundaries}): detected {result['boundaries']}  tasks ended at "
+             f"{result['boundary_onsets']}  true {result['true_boundaries']}",
              f"delays {delays}; missed {scores['missed']}, false alarms {scores['false_alarms']} "
              f"({scores['false_alarms_per_hour']:.1f}/h)   bwt {result['bwt']:+.3f} m   fwt {result['fwt']:+.3f} m"]
     extra = [line for line in (compute_line(result), *lines, f"figure {args.plot}" if args.plot else "",
