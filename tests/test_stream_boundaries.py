@@ -156,12 +156,11 @@ def test_online_learner_hands_a_learning_model_the_constant_velocity_errors_of_t
 
 
 def test_online_learner_hands_the_examples_known_after_the_onset_to_the_next_task(walk):
-    from scl_framework.core import schema
     from scl_framework.core.config import RunConfig
     from scl_framework.drivers.online_learner import OnlineLearner
+    from scl_framework.pipeline.aggregation import label_known
 
     config = RunConfig(predictor="cv", strategy="vanilla", task_length=1000.0, plugins=[])
-    label_delay = (config.t_tbptt + config.t_pred - 1) * 0.2
     for began in (None, 20.0):
         detector = Onset(30.0, began)
         with OnlineLearner(config, boundaries=detector) as learner:
@@ -171,7 +170,7 @@ def test_online_learner_hands_the_examples_known_after_the_onset_to_the_next_tas
             if began is None:
                 assert len(examples) == 0
             else:  # the labels known at 20.0, 20.2, ..., 29.8 s (the boundary's frame opens the next task)
-                known = examples.get(schema.META_TIME).double() + label_delay
+                known = label_known(examples, config.t_tbptt, config.t_pred)
                 assert len(examples) == 50 and float(known.min()) == pytest.approx(20.0)
                 assert float(known.max()) == pytest.approx(29.8)
             assert learner.wait(60) and learner.tasks_learned == 1

@@ -66,11 +66,10 @@ import torch
 from tensordict import TensorDictBase
 
 from scl_framework.core import numerics
-from scl_framework.pipeline.aggregation import TaskAggregator, clean_frame
+from scl_framework.pipeline.aggregation import TaskAggregator, clean_frame, label_known
 from scl_framework.core.frame import DT, Frame
 from scl_framework.core.maps import OccupancyMap
 from scl_framework.core.types import TaskInfo
-from scl_framework.core import schema
 from scl_framework.core.config import RunConfig
 from scl_framework.drivers.checkpoint import Part
 from scl_framework.drivers.session import Session
@@ -323,8 +322,7 @@ class OnlineLearner:
         ``at`` or if none was known before it."""
         if at is None or len(examples) == 0:
             return examples, None
-        label_delay = (self._window["t_tbptt"] + self._window["t_pred"] - 1) * DT  # first step to last target
-        later = examples.get(schema.META_TIME).double() + label_delay >= at - DT / 2
+        later = label_known(examples, self._window["t_tbptt"], self._window["t_pred"]) >= at - DT / 2
         if later.all() or not later.any():
             return examples, None
         return examples[~later], examples[later]

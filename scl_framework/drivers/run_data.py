@@ -20,6 +20,7 @@ from scl_framework.core import schema
 from scl_framework.core.config import RunConfig
 from scl_framework.core.errors import UserError
 from scl_framework.core.frame import DT
+from scl_framework.pipeline.aggregation import label_known
 from scl_framework.pipeline.example_cache import ExampleCache
 from scl_framework.pipeline.examples import aggregate_task, validation_set
 from scl_framework.sources.tasks import TaskSpec, stream_seed
@@ -87,7 +88,6 @@ def play_back_to_back(segments: Sequence[TaskSpec], labels: Sequence[str], examp
                        config: RunConfig, data_stats: dict[str, Any]) -> BackToBack:
     """Every environment's training examples on one clock, sorted by when their labels are known."""
     window = dict(t_tbptt=config.t_tbptt, t_pred=config.t_pred)
-    label_delay = config.t_tbptt - 1 + config.t_pred  # windows from an example's first step to its last target
     parts, known, starts, maps, n_train = [], [], [], [], []
     offset = 0
     for index, (label, task) in enumerate(zip(labels, segments)):
@@ -103,7 +103,7 @@ def play_back_to_back(segments: Sequence[TaskSpec], labels: Sequence[str], examp
             data = data.clone()
             data.set(schema.META_TIME, data.get(schema.META_TIME) + shift * DT)
             parts.append(data)
-            known.append(np.round(data.get(schema.META_TIME).double().numpy() / DT).astype(np.int64) + label_delay)
+            known.append(np.round(label_known(data, config.t_tbptt, config.t_pred).numpy() / DT).astype(np.int64))
         n_train.append(len(data))
         starts.append(offset)
         maps.append(frames[0].occupancy)

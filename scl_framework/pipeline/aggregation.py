@@ -239,6 +239,12 @@ def _stacked(examples: Sequence[dict]) -> TensorDict:
     return TensorDict(_unflatten(stacked), batch_size=[len(examples)])
 
 
+def label_known(examples: TensorDict, t_tbptt: int, t_pred: int, dt: float = DT) -> torch.Tensor:
+    """[N] stream seconds at which each example's label is complete (its last target seen): its
+    first step (``("meta", "time")``) plus ``t_tbptt + t_pred - 1`` steps."""
+    return examples.get(schema.META_TIME).double() + (t_tbptt + t_pred - 1) * dt
+
+
 def aggregate(frames: Iterable[Frame], extractors: Sequence[FeatureExtractor] = (), **options) -> TensorDict:
     """Convenience: all examples of a finite stream."""
     return TaskAggregator(extractors, **options).extend(frames).examples()
