@@ -284,18 +284,20 @@ def run_false_alarms(out: Path, seeds: Sequence[int], envs: Sequence[str], senso
             started = time.perf_counter()
             if only_inputs:
                 found, _, statistics = inputs_only(segments, predictor, boundary, input_cache)
-                stream_s = statistics["stream_s"]
+                stream_s, onsets = statistics["stream_s"], None
             else:
                 config = RunConfig.resolve(predictor=predictor, strategy=strategy, tasks=[env], seed=seed,
                                            budget=budget, plugins=[])
                 outcome = run_task_free(config, segments, boundary, detector, adapt_every, cache=cache)
                 found, stream_s = outcome.result["boundaries"], outcome.result["stream_s"]
+                onsets = outcome.result["boundary_onsets"]
                 signal = out / "signals" / f"s{seed}-{env}-{sensor}-{map_mode}-{strategy}.json"
                 signal.parent.mkdir(parents=True, exist_ok=True)
                 signal.write_text(json.dumps(dataclasses.asdict(outcome.signal)))  # --replay other settings on it
             alarms = len(found) - boundary.forced
             rows.append({"seed": seed, "env": env, "sensor": sensor, "maps": map_mode,
                          "strategy": "(inputs only)" if only_inputs else strategy, "boundaries": found,
+                         "boundary_onsets": onsets,
                          "alarms": alarms, "forced": boundary.forced, "stream_s": stream_s,
                          "alarms_per_hour": alarms / (stream_s / 3600.0), "wall_s": round(time.perf_counter() - started, 1)})
             print(json.dumps(rows[-1]), flush=True)
