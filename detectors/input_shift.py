@@ -22,9 +22,11 @@ is left out): a move shifts several columns at once, while a chance stretch
 (three pedestrians meeting in a corner) shifts one or two. A boundary is
 reported when the score has exceeded ``threshold`` at ``persist`` consecutive
 checks. At a boundary, :meth:`InputShift.onset` says where the shift began: the split of the
-task's rows (before it: the earlier rows; from it on: the later ones) with the largest score, a
-Kolmogorov-Smirnov change-point estimate, so that the driver ends the old task there and not at
-the detection.
+task's rows (before it: the earlier rows; from it on: the later ones) with the largest score
+weighted by ``sqrt(n m / (n + m))``, the Kolmogorov-Smirnov change-point estimate (unweighted, a
+split that leaves a few seconds of unusual rows on the later side scored highest: onsets up to
+22 s late on the tuning seeds, docs/boundaries.md), so that the driver ends the old task there and not at the
+detection.
 
 The KS p-values are not used: consecutive examples of one pedestrian overlap in
 all but one step and move together, so the rows are far from independent and
@@ -124,9 +126,9 @@ class InputShift:
 
     def onset(self) -> float | None:
         """Where the shift just detected began: the time of the first row after the split of the kept rows
-        that scores highest (each side at least ``min_rows`` rows, the later side within the last
-        ``recent_s`` seconds and the checks since the score first passed the threshold); None without a
-        detection."""
+        that scores highest, the score times ``sqrt(n m / (n + m))`` for ``n`` rows before and ``m`` after
+        (each side at least ``min_rows`` rows, the later side within the last ``recent_s`` seconds and
+        the checks since the score first passed the threshold); None without a detection."""
         if self._above < self.persist:
             return None
         now = self._last_check
@@ -139,9 +141,11 @@ class InputShift:
         best, at = -1.0, None
         for split in np.unique(times[times > earliest + 1e-9]):
             later = times >= split - 1e-9
-            if later.sum() < self.min_rows or (~later).sum() < self.min_rows:
+            n, m = int((~later).sum()), int(later.sum())
+            if n < self.min_rows or m < self.min_rows:
                 continue
-            score = float(np.sort(ks_statistics(rows[~later], rows[later]))[-self.top:].mean())
+            statistic = float(np.sort(ks_statistics(rows[~later], rows[later]))[-self.top:].mean())
+            score = math.sqrt(n * m / (n + m)) * statistic  # the KS test's scaling: a few late rows cannot win
             if score > best:
                 best, at = score, float(split)
         return at

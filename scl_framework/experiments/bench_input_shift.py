@@ -5,7 +5,8 @@ for everything it does per window. The measured stream is a simulated hall of
 ``pedestrians`` with the ``lstm_grid`` features (grid embedding and social
 vector), played back to back with a square, so that the detector runs its
 tests on a full reference and finds the move; the time per window is the mean
-over every window (the KS tests run once per second, so their cost is spread).
+over every window (the KS tests run once per second, so their cost is spread, as is
+the onset's scan at the detection).
 """
 from __future__ import annotations
 
@@ -53,6 +54,7 @@ def input_shift_window_ms(quick: bool = False, seed: int = 0) -> dict[str, float
             t = round(k * DT, 6)
             if detector.observe(Observation(time=t, task_time=t, inputs=input_summary(part))):
                 detected += 1
+                detector.onset()  # where the driver ends the task: one scan of the kept rows per detection
                 detector.reset()
         measured.append(1e3 * (time.perf_counter() - started) / n_windows)
     return {"ms": measured, "windows": n_windows, "detected": detected / repeats}
