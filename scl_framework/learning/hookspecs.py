@@ -71,7 +71,10 @@ with ``scl_interim_adaptation`` instead of ``scl_after_task``,
 ``scl_evaluation`` and ``scl_task_end``; ``scl_before_task`` comes once,
 before the task's first adaptation. Only a boundary (the detector's, or the
 stream's end) consolidates, so a strategy consolidates exactly once per task
-whichever driver runs it::
+whichever driver runs it. At a detected boundary the ``task_data`` of
+``scl_after_task`` are the examples known before the change's onset, where the
+detector gives one (docs/boundaries.md, "Where a detected task ends"); the
+rest are the next task's first::
 
     for each window:
         scl_boundary_signal                    (the detector's signal and decision)
