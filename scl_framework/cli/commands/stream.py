@@ -33,7 +33,8 @@ def register(subparsers) -> None:
     parser.add_argument("--adapt-every", type=float,
                         help="with a detector: adapt without consolidating every this many seconds inside a task "
                              "(default 30; 0: only at boundaries)")
-    parser.add_argument("--plot", help="with a detector: draw its signal, detections and true boundaries to this PNG")
+    parser.add_argument("--plot", help="with a detector: draw its signal, detections (shaded back to the onsets where "
+                        "the tasks ended) and true boundaries to this PNG")
     parser.add_argument("--val-fraction", type=float, default=0.2,
                         help="last fraction of each task's time span held out for validation (default 0.2)")
     parser.add_argument("--val-stride", type=float, default=1.0,
