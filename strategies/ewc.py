@@ -34,8 +34,9 @@ Modes:
 The per-task penalty's kept pairs are folded into one quadratic once per task,
 sum_l F_l (theta - theta_l*)^2 = F (theta - theta_bar)^2 + C with F = sum_l F_l and
 theta_bar = sum_l F_l theta_l* / F, so a step costs the same after any number of tasks; the
-penalty itself is a :class:`~scl_framework.learning.quadratic_penalty.QuadraticPenalty` (fused,
-allocation-free passes over the parameters).
+penalty itself is a :class:`~scl_framework.learning.quadratic_penalty.QuadraticPenalty`: its
+gradient is added in closed form in one pass with its value (``scl_loss_penalty`` returns the value,
+without a graph).
 """
 from __future__ import annotations
 
@@ -116,8 +117,9 @@ class EWC:
             return None
         importance, anchor, constant = self.folded()
         params = trainable_parameters(model)
-        value = self._penalty(list(params.values()), [importance[n] for n in params], [anchor[n] for n in params])
-        return 0.5 * self.lam * (value + constant if constant else value)
+        value = self._penalty.add_gradient(list(params.values()), [importance[n] for n in params],
+                                           [anchor[n] for n in params], scale=0.5 * self.lam)
+        return value + 0.5 * self.lam * constant if constant else value
 
     def state_dict(self) -> dict[str, Any]:
         return {"mode": self.mode, "entries": self.entries, "generator": self.generator.get_state()}

@@ -11,7 +11,8 @@ lambda * sum Omega * (theta - theta*)^2 towards the weights theta* at the end
 of the last task. Unlike EWC's Fisher it needs no loss and no labels, which
 suits self-supervised adaptation; per-example gradients are computed as for
 EWC (:mod:`scl_framework.learning.per_example`). Importances accumulate over tasks. The
-penalty is a :class:`~scl_framework.learning.quadratic_penalty.QuadraticPenalty`, as EWC's and SI's.
+penalty is a :class:`~scl_framework.learning.quadratic_penalty.QuadraticPenalty`, as EWC's and SI's
+(its gradient added in closed form).
 """
 from __future__ import annotations
 
@@ -51,8 +52,8 @@ class MAS:
         if not self.omega:
             return None
         params = trainable_parameters(model)
-        return self.lam * self._penalty(list(params.values()), [self.omega[n] for n in params],
-                                        [self.anchor[n] for n in params])
+        return self._penalty.add_gradient(list(params.values()), [self.omega[n] for n in params],
+                                          [self.anchor[n] for n in params], scale=self.lam)
 
     def state_dict(self) -> dict[str, Any]:
         return {"omega": self.omega, "anchor": self.anchor}

@@ -18,7 +18,8 @@ device and is updated in place: no copy to the CPU per step (Avalanche's SI
 keeps ``.cpu()`` views of the live CPU parameters and is silently a no-op). The per-step work
 is four fused ``torch._foreach_*`` passes over the parameters (copy the gradient, copy theta;
 then -delta_theta and the product into w), and the penalty a
-:class:`~scl_framework.learning.quadratic_penalty.QuadraticPenalty`.
+:class:`~scl_framework.learning.quadratic_penalty.QuadraticPenalty` with its gradient added in
+closed form.
 """
 from __future__ import annotations
 
@@ -90,8 +91,8 @@ class SI:
         if not self.omega:
             return None
         params = trainable_parameters(model)
-        return self.c * self._penalty(list(params.values()), [self.omega[n] for n in params],
-                                      [self.anchor[n] for n in params])
+        return self._penalty.add_gradient(list(params.values()), [self.omega[n] for n in params],
+                                          [self.anchor[n] for n in params], scale=self.c)
 
     def state_dict(self) -> dict[str, Any]:
         return {"omega": self.omega, "anchor": self.anchor, "path": self.path, "start": self.start}

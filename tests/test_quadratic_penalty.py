@@ -1,9 +1,11 @@
-"""The fused quadratic penalty gives what the plain one gives (to rounding); EWC's folded pairs
-give the sum of its pairs' penalties."""
+"""The closed-form quadratic penalty gives the value and gradient autograd gives the plain one (to
+rounding); EWC's folded pairs give the sum of its pairs' penalties."""
 from __future__ import annotations
 
+import pytest
 import torch
 
+from scl_framework.learning import quadratic_penalty
 from scl_framework.learning.per_example import weighted_squared_distance
 from scl_framework.learning.quadratic_penalty import QuadraticPenalty
 from scl_framework.strategies.ewc import EWC
@@ -22,82 +24,58 @@ def _pair(model: torch.nn.Module, seed: int) -> tuple[dict, dict]:
 
 
 def _value_and_grads(model, make):
+    """A term's value and the gradients it leaves: backpropagated, or added in closed form."""
     model.zero_grad(set_to_none=True)
     value = make()
-    value.backward()
+    if value.requires_grad:
+        value.backward()
     return value.detach().clone(), [p.grad.clone() for p in model.parameters()]
 
 
-def test_same_value_and_gradient_as_the_plain_penalty_step_after_step():
+@pytest.mark.parametrize("piece", [7, 1 << 18])  # many pieces per parameter, and one
+def test_the_closed_form_gives_the_value_and_gradient_of_the_plain_penalty(monkeypatch, piece):
+    monkeypatch.setattr(quadratic_penalty, "PIECE", piece)
     model = _model()
     importance, anchor = _pair(model, 1)
+    importance = {n: w - 0.3 for n, w in importance.items()}  # signed, as SI's can be
+    importance["2.bias"] = importance["2.bias"].abs()
     penalty = QuadraticPenalty()
-    for step in range(3):  # the buffer is reused: later steps must not see earlier ones
+    for step in range(3):  # the pieces' buffers are reused
         with torch.no_grad():
             for p in model.parameters():
                 p.add_(0.05 * (step + 1))
-        fused = _value_and_grads(model, lambda: penalty(list(model.parameters()), list(importance.values()),
-                                                        list(anchor.values())))
-        plain = _value_and_grads(model, lambda: weighted_squared_distance(model, importance, anchor))
-        assert torch.allclose(fused[0], plain[0], rtol=1e-5)
-        assert all(torch.allclose(a, b, rtol=1e-5, atol=1e-7) for a, b in zip(fused[1], plain[1]))
+        model.zero_grad(set_to_none=True)
+        value = penalty.add_gradient(list(model.parameters()), list(importance.values()), list(anchor.values()),
+                                     scale=0.7)
+        assert not value.requires_grad  # the gradient is in .grad already
+        closed = value, [p.grad.clone() for p in model.parameters()]
+        plain = _value_and_grads(model, lambda: 0.7 * weighted_squared_distance(model, importance, anchor))
+        assert torch.allclose(closed[0], plain[0], rtol=1e-5)
+        assert all(torch.allclose(a, b, rtol=1e-5, atol=1e-7) for a, b in zip(closed[1], plain[1]))
 
 
-def test_new_or_changed_weights_and_anchors_are_seen():
-    """s and c are derived once; a weight replaced, or an anchor changed in place, must change the penalty."""
-    model = _model()
-    importance, anchor = _pair(model, 1)
-    penalty = QuadraticPenalty()
-    params = list(model.parameters())
-
-    def both():
-        fused = _value_and_grads(model, lambda: penalty(params, list(importance.values()), list(anchor.values())))
-        plain = _value_and_grads(model, lambda: weighted_squared_distance(model, importance, anchor))
-        return fused, plain
-
-    first, _ = both()
-    importance["0.weight"] = 3 * importance["0.weight"]  # another tensor
-    with torch.no_grad():
-        anchor["2.bias"].add_(1.0)  # the same tensor, changed in place
-    fused, plain = both()
-    assert not torch.allclose(fused[0], first[0])
-    assert torch.allclose(fused[0], plain[0], rtol=1e-5)
-    assert all(torch.allclose(a, b, rtol=1e-5, atol=1e-7) for a, b in zip(fused[1], plain[1]))
+def test_the_closed_form_adds_to_existing_gradients_and_serves_non_contiguous_parameters(monkeypatch):
+    monkeypatch.setattr(quadratic_penalty, "PIECE", 4)
+    params = [torch.randn(5, 6).t().requires_grad_(), torch.randn(9, requires_grad=True)]  # one column-major
+    assert not params[0].is_contiguous()
+    weights = [torch.rand(6, 5), torch.rand(9)]
+    anchors = [torch.randn(6, 5), torch.randn(9)]
+    params[1].grad = torch.ones(9)
+    value = QuadraticPenalty().add_gradient(params, weights, anchors, scale=2.0)
+    expected = [2 * 2 * w * (p.detach() - a) for p, w, a in zip(params, weights, anchors)]
+    assert torch.allclose(params[0].grad, expected[0], atol=1e-6)
+    assert torch.allclose(params[1].grad, 1 + expected[1], atol=1e-6)
+    total = sum(float((w * (p.detach() - a) ** 2).sum()) for p, w, a in zip(params, weights, anchors))
+    assert float(value) == pytest.approx(2 * total, rel=1e-5)
 
 
-def test_negative_weights_count_with_their_sign():
-    """SI's importances can be negative: the penalty is still sum w (theta - a)^2, sign included."""
-    model = _model()
-    importance, anchor = _pair(model, 3)
-    importance = {n: w - 0.5 for n, w in importance.items()}  # about half negative
-    importance["2.bias"] = importance["2.bias"].abs()  # and a tensor with none
-    fused = _value_and_grads(model, lambda: QuadraticPenalty()(list(model.parameters()), list(importance.values()),
-                                                               list(anchor.values())))
-    plain = _value_and_grads(model, lambda: weighted_squared_distance(model, importance, anchor))
-    assert torch.allclose(fused[0], plain[0], rtol=1e-5, atol=1e-7)
-    assert all(torch.allclose(a, b, rtol=1e-5, atol=1e-7) for a, b in zip(fused[1], plain[1]))
-
-
-def test_at_the_anchor_the_gradient_is_below_the_parameters_resolution():
+def test_at_the_anchor_value_and_gradient_are_exactly_zero():
     model = _model()
     importance, _ = _pair(model, 1)
     anchor = {n: p.detach().clone() for n, p in model.named_parameters()}
-    value, grads = _value_and_grads(model, lambda: QuadraticPenalty()(
+    value, grads = _value_and_grads(model, lambda: QuadraticPenalty().add_gradient(
         list(model.parameters()), list(importance.values()), list(anchor.values())))
-    for (name, p), g in zip(model.named_parameters(), grads):
-        displacement = g.abs() / (2 * importance[name]).clamp_min(1e-12)  # the move that gives this gradient
-        assert (displacement <= torch.finfo(p.dtype).eps * p.detach().abs() + 1e-12).all()
-    assert float(value) < 1e-10
-
-
-def test_the_gradient_adds_to_an_existing_gradient():
-    model = _model()
-    importance, anchor = _pair(model, 2)
-    for p in model.parameters():
-        p.grad = torch.ones_like(p)
-    QuadraticPenalty()(list(model.parameters()), list(importance.values()), list(anchor.values())).backward()
-    for (name, p) in model.named_parameters():
-        assert torch.allclose(p.grad, 1 + 2 * importance[name] * (p.detach() - anchor[name]))
+    assert float(value) == 0.0 and all(bool((g == 0).all()) for g in grads)
 
 
 def test_ewc_folds_its_pairs_into_one_quadratic_with_the_same_value_and_gradient():

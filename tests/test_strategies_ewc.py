@@ -54,7 +54,7 @@ def test_penalty_and_its_gradient_on_a_tiny_linear_model():
     penalty = ewc.scl_loss_penalty(model=model)
     # (lam/2) * [1*1^2 + 2*1^2 + 3*2^2  +  0.5*(1-2)^2]
     assert penalty.item() == pytest.approx(15.5)
-    penalty.backward()
+    assert not penalty.requires_grad  # its gradient is added in closed form, with the value:
     # lam * F * (theta - anchor), summed over the entries
     assert model.fc.weight.grad[0].tolist() == pytest.approx([2 * (1 * 1 + 0.5 * -1), 2 * 2 * -1])
     assert model.fc.bias.grad.tolist() == pytest.approx([2 * 3 * 2])

@@ -276,7 +276,14 @@ def scl_before_batch(task: "TaskInfo", step: int, batch: TensorDictBase) -> None
 
 @hookspec
 def scl_loss_penalty(task: "TaskInfo", model: torch.nn.Module) -> torch.Tensor | None:
-    """A regularisation term; the results of all implementations are summed into the loss."""
+    """A regularisation term; the results of all implementations are summed into the loss.
+
+    The task loss's gradients are in ``param.grad``. A differentiable result is backpropagated
+    with the others; a term whose gradient is known in closed form may add that gradient to
+    ``param.grad`` itself and return its value without a graph (``requires_grad=False``), which
+    the trainer adds to the logged loss only: EWC's, SI's and MAS's quadratic penalties do
+    (:meth:`~scl_framework.learning.quadratic_penalty.QuadraticPenalty.add_gradient`, one pass
+    over the parameters instead of a forward and a backward)."""
 
 
 @hookspec
