@@ -69,13 +69,55 @@ def test_the_closed_form_adds_to_existing_gradients_and_serves_non_contiguous_pa
     assert float(value) == pytest.approx(2 * total, rel=1e-5)
 
 
-def test_at_the_anchor_value_and_gradient_are_exactly_zero():
+def test_pieces_change_no_bit_of_the_gradient(monkeypatch):
+    """Each value's gradient comes from the same operations however the parameters are cut."""
+    model = _model()
+    importance, anchor = _pair(model, 2)
+    importance["0.weight"] = importance["0.weight"] - 0.5  # signed
+    grads = []
+    for piece in (3, 1 << 18):
+        monkeypatch.setattr(quadratic_penalty, "PIECE", piece)
+        for p in model.parameters():
+            p.grad = torch.full_like(p, 0.25)
+        QuadraticPenalty().add_gradient(list(model.parameters()), list(importance.values()), list(anchor.values()),
+                                        scale=0.5e6)
+        grads.append([p.grad.clone() for p in model.parameters()])
+    assert all(torch.equal(a, b) for a, b in zip(*grads))
+
+
+def test_at_the_anchor_the_gradient_is_below_the_parameters_resolution():
     model = _model()
     importance, _ = _pair(model, 1)
     anchor = {n: p.detach().clone() for n, p in model.named_parameters()}
     value, grads = _value_and_grads(model, lambda: QuadraticPenalty().add_gradient(
         list(model.parameters()), list(importance.values()), list(anchor.values())))
-    assert float(value) == 0.0 and all(bool((g == 0).all()) for g in grads)
+    for (name, p), g in zip(model.named_parameters(), grads):
+        displacement = g.abs() / (2 * importance[name]).clamp_min(1e-12)  # the move that gives this gradient
+        assert (displacement <= torch.finfo(p.dtype).eps * p.detach().abs() + 1e-12).all()
+    assert float(value) < 1e-10
+
+
+def test_new_or_changed_weights_and_anchors_are_seen():
+    """s and c are derived once; a weight replaced, or an anchor changed in place, must change the penalty."""
+    model = _model()
+    importance, anchor = _pair(model, 1)
+    penalty = QuadraticPenalty()
+    params = list(model.parameters())
+
+    def both():
+        closed = _value_and_grads(model, lambda: penalty.add_gradient(params, list(importance.values()),
+                                                                      list(anchor.values())))
+        plain = _value_and_grads(model, lambda: weighted_squared_distance(model, importance, anchor))
+        return closed, plain
+
+    first, _ = both()
+    importance["0.weight"] = 3 * importance["0.weight"]  # another tensor
+    with torch.no_grad():
+        anchor["2.bias"].add_(1.0)  # the same tensor, changed in place
+    closed, plain = both()
+    assert not torch.allclose(closed[0], first[0])
+    assert torch.allclose(closed[0], plain[0], rtol=1e-5)
+    assert all(torch.allclose(a, b, rtol=1e-5, atol=1e-7) for a, b in zip(closed[1], plain[1]))
 
 
 def test_ewc_folds_its_pairs_into_one_quadratic_with_the_same_value_and_gradient():
