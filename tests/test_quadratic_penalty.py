@@ -40,7 +40,7 @@ def test_the_closed_form_gives_the_value_and_gradient_of_the_plain_penalty(monke
     importance = {n: w - 0.3 for n, w in importance.items()}  # signed, as SI's can be
     importance["2.bias"] = importance["2.bias"].abs()
     penalty = QuadraticPenalty()
-    for step in range(3):  # the pieces' buffers are reused
+    for step in range(3):  # the piece's buffer is reused
         with torch.no_grad():
             for p in model.parameters():
                 p.add_(0.05 * (step + 1))
