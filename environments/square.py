@@ -1,95 +1,71 @@
-"""``square``: the paper's square: pedestrians walk round a 16 m square, waypoint to waypoint, both ways.
+"""``square``: the paper's square: a ring corridor 4.2 m wide round a solid block, walked both ways.
 
-As in the paper's data: six pedestrians by default, three clockwise and three
-anticlockwise, walk from corner to corner of a 16 m x 16 m square in open
-space, lap after lap, moved by the social force model with cooperative evasion
-(two approaching pedestrians both veer to their right). A pedestrian heads
-straight for its next corner and switches to the one after when it comes
-within ``SWITCH`` of it, so the edges are straight and the corners are cut on
-a diagonal. Preferred speeds are stratified over their range, so that even a
-small crowd has the intended mean speed.
+As in the paper's map: the outer walls form a 20.2 m square and a solid block
+11.8 m across stands at its centre, so the corridor is 4.2 m wide all round;
+everything outside the outer walls is occupied as far as an 8 m patch round a
+pedestrian reaches. Six pedestrians by default, three clockwise and three
+anticlockwise, walk lap after lap nearer the inner wall (the paper's walkers
+keep a median 7.2 m from the centre clockwise and 7.8 m anticlockwise, the
+larger of |dx| and |dy|), with the dynamics of ``square-open``: corner to
+corner, cutting the corners on a diagonal, social force with cooperative
+evasion, the walls' edges repelling. Ours aim at corners 7.5 +- 0.5 m from the
+centre (+-0.3 m each) and keep a median 7.0 m clockwise and 8.0 m anticlockwise.
 """
 from __future__ import annotations
 
+import dataclasses
 from functools import cache
-from typing import Iterator
 
 import numpy as np
 
-from scl_framework.core.frame import DT
-from scl_framework.sources.simulation.base import SimulatedEnvironment
-from scl_framework.sources.simulation.geometry import rasterise
-from scl_framework.sources.simulation.placement import place
-from scl_framework.sources.simulation.social_force import SocialForce, SocialForceParameters
+from scl_framework.environments.square_open import PARAMETERS, SquareOpen
+from scl_framework.sources.simulation.geometry import exposed_edges, rasterise, rectangle
+from scl_framework.sources.simulation.social_force import SocialForceParameters
 
-HALF = 8.0  # m: the corners are at (+-HALF, +-HALF)
-CORNERS = np.array([(HALF, -HALF), (HALF, HALF), (-HALF, HALF), (-HALF, -HALF)])  # anticlockwise order
-EXTENT = (-HALF - 3.0, HALF + 3.0, -HALF - 3.0, HALF + 3.0)
-RADIUS = 0.25  # body radius
-SPEEDS = (1.2, 1.9)  # preferred speeds (m/s), stratified
-SWITCH = 1.0  # m: a corner this close counts as reached
-LANE = 1.0  # m: anticlockwise walkers aim this far outside the corners, clockwise ones this far inside (both keep right)
-LANE_JITTER = 0.3  # m: each pedestrian's own offset on top, uniform +-
-WOBBLE = 0.04  # rad: the std of the slow sway of a pedestrian's heading
-WOBBLE_TIME = 2.0  # s: its correlation time
-START_BAND = 1.0  # m: pedestrians start within this distance of the square's edges
-PARAMETERS = SocialForceParameters(relaxation_time=0.6, cooperation=1.0)
+BLOCK = 5.9  # m: half the inner block's width (11.8 m across)
+OUTER = 10.1  # m: half the outer walls' inner width (20.2 m across)
+DENSE = 10  # pedestrians: a dense crowd (the paper's dense variants have 10 and 20)
+REACH = 15.0  # m: the map, and the solid beyond the outer walls, reach this far from the centre
+
+
+@cache
+def polygons() -> list[np.ndarray]:
+    """The inner block and the solid round the outer walls (four slabs), counter-clockwise."""
+    o, r = OUTER, REACH
+    return [rectangle(-BLOCK, -BLOCK, BLOCK, BLOCK),
+            rectangle(-r, -r, r, -o), rectangle(-r, o, r, r), rectangle(-r, -o, -o, o), rectangle(o, -o, r, o)]
+
+
+@cache
+def walls() -> np.ndarray:
+    """The edges facing the corridor: what the social force model avoids."""
+    return exposed_edges(polygons(), (-OUTER, OUTER, -OUTER, OUTER))
 
 
 @cache
 def occupancy():
-    return rasterise([], EXTENT)
+    return rasterise(polygons(), (-REACH, REACH, -REACH, REACH))
 
 
-def stratified(rng: np.random.Generator, low: float, high: float, n: int) -> np.ndarray:
-    """``n`` values, one uniform in each of ``n`` equal slices of [low, high], in random order."""
-    return rng.permutation(low + (high - low) * (np.arange(n) + rng.uniform(0.0, 1.0, n)) / n)
-
-
-class Square(SimulatedEnvironment):
-    """The paper's square walked corner to corner both ways (social force, cooperative)."""
+class Square(SquareOpen):
+    """The paper's ring corridor walked corner to corner both ways (social force, cooperative)."""
 
     name = "square"
-    default_agents = 6
+    half = 7.5  # m: the walkers' corners, in the corridor nearer the block
+    lane = 0.5  # m: anticlockwise walkers aim this much farther out, clockwise ones this much farther in
+    wobble = 0.03  # rad: a steadier heading than in open space
+    switch = 0.6  # m: a corner this close counts as reached: the inner lane's cut clears the block's corner
+    parameters: SocialForceParameters = dataclasses.replace(PARAMETERS, pedestrian_strength=2.0, pedestrian_range=0.35)
+    """The two lanes lie 1 m apart (2 m in open space): a softer, shorter-range repulsion lets them pass."""
+    dense_parameters: SocialForceParameters = dataclasses.replace(parameters, substeps=2)
+    """From ``DENSE`` pedestrians on, two 0.1 s sub-steps a frame keep the bodies apart."""
 
     def __init__(self, agents: int | None = None, seed: int = 0, **options: float):
         super().__init__(agents, seed, **options)
-        self.polygons = []
+        self.polygons = polygons()
         self.occupancy = occupancy()
+        if self.agents >= DENSE:
+            self.parameters = self.dense_parameters
 
-    def _simulate(self, steps: int, rng: np.random.Generator) -> Iterator[tuple[np.ndarray, np.ndarray, np.ndarray]]:
-        n = self.agents
-
-        def sample(k: int) -> np.ndarray:
-            side = rng.integers(0, 4, k)
-            start, end = CORNERS[side], CORNERS[(side + 1) % 4]
-            along = rng.uniform(0.0, 1.0, (k, 1))
-            normal = (end - start)[:, ::-1] * (1.0, -1.0) / (2 * HALF)  # outward
-            return start + along * (end - start) + rng.uniform(-START_BAND, START_BAND, (k, 1)) * normal
-
-        pos = place(n, sample, 2 * RADIUS + 0.2, "the square")
-        turn = np.where(np.arange(n) % 2 == 0, -1, 1)  # alternate clockwise / anticlockwise
-        # the next corner: the first one past the pedestrian's bearing, in its direction of travel
-        bearing = np.arctan2(pos[:, 1], pos[:, 0])
-        corner_bearing = np.arctan2(CORNERS[:, 1], CORNERS[:, 0])
-        ahead = np.mod(turn[:, None] * (corner_bearing[None] - bearing[:, None]), 2 * np.pi)
-        target = np.argmin(ahead, axis=1)
-        speed = stratified(rng, *SPEEDS, n)
-        radius = np.full(n, RADIUS)
-        ids = np.arange(n)
-        engine = SocialForce(np.zeros((0, 2, 2)), PARAMETERS)
-        scale = (HALF + turn * LANE + rng.uniform(-LANE_JITTER, LANE_JITTER, n)) / HALF  # own corners
-        sway = rng.normal(0.0, WOBBLE, n)
-        decay = np.exp(-DT / WOBBLE_TIME)
-
-        def desired(pos: np.ndarray) -> np.ndarray:
-            offset = (CORNERS[target] * scale[:, None] - pos).view(np.complex128)[:, 0] * np.exp(1j * sway)
-            return (speed * offset / (np.abs(offset) + 1e-9)).view(np.float64).reshape(-1, 2)
-
-        vel = desired(pos)
-        for _ in range(steps):
-            yield ids, pos, vel
-            pos, vel = engine.step(pos, vel, desired(pos), radius, DT)
-            reached = np.hypot(*(CORNERS[target] * scale[:, None] - pos).T) < SWITCH
-            target = np.where(reached, (target + turn) % 4, target)
-            sway = sway * decay + rng.normal(0.0, WOBBLE * np.sqrt(1.0 - decay**2), n)
+    def walls(self) -> np.ndarray:
+        return walls()

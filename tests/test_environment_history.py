@@ -1,8 +1,10 @@
-"""``square-ring``, ``obstacle-walled`` and ``hall-lanes`` give the streams that ``square``, ``obstacle``
-and ``hall`` gave before the paper's environments took those names, bit for bit.
+"""Renamed environments give the streams their old names gave, bit for bit: ``square-ring``,
+``obstacle-walled`` and ``hall-lanes`` those of the first round's ``square``, ``obstacle`` and ``hall``,
+``square-open`` and ``obstacle-wide`` those of the third round's ``square`` and ``obstacle``.
 
 The digests are of the tracks.csv that ``scl simulate --env E [--agents 10] --duration 20 --seed S``
-wrote at commit 1a0840c (and one with the sensor on, which wraps the stream in the CLI).
+wrote at commit 1a0840c (first round; and one with the sensor on, which wraps the stream in the CLI)
+and at 6ac8b96 (third round).
 """
 from __future__ import annotations
 
@@ -22,6 +24,12 @@ OLD_STREAMS = [  # (environment, agents, seed, sha256 of tracks.csv)
     ("hall-lanes", None, 0, "20d1a29824afdac71b7268c70601e8069878d89d09aabd2d0bbb6432f49c549a"),
     ("hall-lanes", None, 3, "8a89b3f4533aefb2e45e99acc93e0cc58348ff29cfec9b256ec04b9dc689bd07"),
     ("hall-lanes", 10, 0, "fbb9154233b5dcc13367bb6a48e49cbc0cde7a7035625ed8b5b8eefd9c0087e0"),
+    ("square-open", None, 0, "9b9234bf87b8b19af17d4e6e4c0fbb97aa069e6600e954223dd719fc42498d10"),
+    ("square-open", None, 3, "c5c1ac469976ab0b2f5902719030cbf5f559aedf426567f2bde16a6cf13ac6a7"),
+    ("square-open", 10, 0, "cb42b0e89692b8050c3b894553ced56600a550b6e8bf338b405ed884cd56339a"),
+    ("obstacle-wide", None, 0, "c441ef552fb61160c8781427a3efa4bbe5416fbe9fc423b78a2005d82af22ae9"),
+    ("obstacle-wide", None, 3, "86b45ffd6187752dcfc11b3dcf444865e437dfdf37626fadf0971c05cd5f82c6"),
+    ("obstacle-wide", 10, 0, "f5d974102410b06535578402b278384ddfcf9cf99f33eba7633eaf4e98dbd6a2"),
 ]
 
 
@@ -44,6 +52,7 @@ def test_renamed_environment_with_sensor_gives_the_old_stream(tmp_path):
     assert digest == "8ab075919130e68a0808c631cbf4d420cb16d6b63d1b10aa666bb64df15fb352"
 
 
-@pytest.mark.parametrize("new,old", [("square", "square-ring"), ("obstacle", "obstacle-walled"), ("hall", "hall-lanes")])
+@pytest.mark.parametrize("new,old", [("square", "square-ring"), ("obstacle", "obstacle-walled"), ("hall", "hall-lanes"),
+                                     ("square", "square-open"), ("obstacle", "obstacle-wide")])
 def test_the_paper_environments_are_new_streams(tmp_path, new, old):
     assert _digest(tmp_path / "new", new, None, 0) != _digest(tmp_path / "old", old, None, 0)

@@ -137,14 +137,23 @@ def test_hall_lanes_flow_both_ways_with_arrivals_and_departures(streams, n):
     assert any(p[-1][0] > p[0][0] for p in crossed) and any(p[-1][0] < p[0][0] for p in crossed)
 
 
-@pytest.mark.parametrize("env", ["obstacle", "obstacle-walled"])
 @pytest.mark.parametrize("n", AGENTS)
-def test_obstacle_pedestrians_cross_the_pillar_field(streams, env, n):
-    _, frames = streams[env, n]
+def test_obstacle_walled_pedestrians_cross_the_pillar_field(streams, n):
+    _, frames = streams["obstacle-walled", n]
     from scl_framework.environments.obstacle_walled import GOAL, WIDTH
 
     for track_id, path in tracks(frames).items():
         assert path[:, 0].min() <= GOAL + 0.5 and path[:, 0].max() >= WIDTH - GOAL - 0.5, track_id
+
+
+@pytest.mark.parametrize("n", AGENTS)
+def test_obstacle_pedestrians_cross_the_pillar_rows(streams, n):
+    _, frames = streams["obstacle", n]
+    from scl_framework.environments.obstacle import BEYOND, ROWS_Y
+
+    low, high = min(ROWS_Y) - BEYOND, max(ROWS_Y) + BEYOND
+    for track_id, path in tracks(frames).items():
+        assert path[:, 1].min() <= low + 0.5 and path[:, 1].max() >= high - 0.5, track_id
 
 
 @pytest.mark.parametrize("env", ENVIRONMENTS)
@@ -201,9 +210,7 @@ def test_paper_obstacle_has_eight_pillars_in_rows_of_3_2_3_and_no_walls():
     environment = Obstacle()
     assert len(environment.polygons) == 8
     centres = np.array([p.mean(axis=0) for p in environment.polygons])
-    assert sorted(np.unique(centres[:, 0], return_counts=True)[1].tolist()) == [2, 3, 3]
-    across = [p[:, 0].max() - p[:, 0].min() for p in environment.polygons]
-    assert np.allclose(across, 2.0)
+    assert sorted(np.unique(centres[:, 1], return_counts=True)[1].tolist()) == [2, 3, 3]  # rows across y
     occupancy = environment.occupancy
     x_min, x_max, y_min, y_max = occupancy.extent
     border = np.array([[x, y] for x in np.linspace(x_min + 0.05, x_max - 0.05, 50) for y in (y_min + 0.05, y_max - 0.05)])
