@@ -48,7 +48,7 @@ def test_the_run_is_in_the_sqlite_store(tracked_run, tmp_path):
     assert [r.info.run_id for r in runs] == [result["mlflow_run_id"]]
     run = runs[0]
     assert run.data.params["strategy"] == "vanilla" and run.data.params["train.steps"] == "4"
-    assert run.data.params["train.lr"] == "0.002" and run.data.tags["seed"] == "3"
+    assert run.data.params["train.lr"] == "0.001" and run.data.tags["seed"] == "3"
     assert "git_commit" in run.data.tags
     assert run.data.tags["method"] == "vanilla" and run.info.run_name.startswith("vanilla s3 ")
     assert not any("tracking" in key or "experiment" in key for key in run.data.params)  # where, not what

@@ -28,8 +28,12 @@ class TrainConfig:
     steps: int = 250
     """Optimiser steps per task (the authors' driver: 250 steps of batch 20)."""
     batch_size: int = 20
-    lr: float = 2e-3
-    weight_decay: float = 5e-4
+    lr: float = 1e-3
+    weight_decay: float = 0.0
+    """The optimiser of the authors' experiment driver, which made the paper's tables: Adam, lr 1e-3,
+    no weight decay. The paper's hyperparameter table (lr 2e-3, L2 5e-4, their ROS node's training
+    routine) is ``examples/configs/paper_table.toml``; under Adam its L2 shrinks most of a
+    pre-trained model's weights within one paper-budget run (docs/reproduction.md)."""
     decoupled_weight_decay: bool | None = None
     """False: the paper's L2 term, added to the gradient (``torch.optim.Adam``). True: AdamW's
     decoupled decay. None: the predictor's default (its ``decoupled_weight_decay`` attribute,

@@ -6,8 +6,8 @@ task boundary (consolidation) is decided by the strategies registered in the
 plugin manager; tracking and progress bars are plugins too. See
 :mod:`scl_framework.learning.hookspecs` for the order of the calls.
 
-Defaults follow the paper and its authors' code: Adam, lr 2e-3, weight decay
-5e-4, gradient-norm clipping 0.5, batches of 20. A fresh optimiser is created
+Defaults follow the authors' experiment driver: Adam, lr 1e-3, no weight
+decay, gradient-norm clipping 0.5, batches of 20. A fresh optimiser is created
 for every task (torch's fused Adam: the same update in one kernel;
 docs/performance.md), unless the caller owns one (pre-training: one AdamW over
 all epochs, saved in its state file).
