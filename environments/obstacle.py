@@ -50,6 +50,7 @@ RELAXATION = 0.8  # s: the preferred velocity follows the route with this lag
 KEEP_RIGHT = 0.15  # rad: preferred velocities turn this much to the right of the route
 SWAY, SWAY_TIME = 0.04, 2.0  # rad, s: the slow sway of a walker's heading
 COMFORT = 0.5  # the extra cost of route edges near pillars
+ROUTE_MARGIN = 0.1  # m: routes keep this much more than ORCA's radius from a pillar, so the 0.95 m gaps stay open
 PATIENCE = 3.0  # s: a pedestrian who got less than IMPATIENT_DISTANCE in this time ...
 IMPATIENT_DISTANCE = 0.75  # m: ... picks another goal spot, i.e. usually another gap
 
@@ -98,7 +99,7 @@ def routes(key: int) -> NavigationField:
     low, high = min(ROWS_Y) - BEYOND - PAST, max(ROWS_Y) + BEYOND + PAST
     spots = [np.array((x, y)) for y in (low, high) for x in spots_x(key)]
     goals = [lambda p, s=s: np.hypot(*(p - s).T) < 1.0 for s in spots]
-    return NavigationField(occupancy(key), goals, ORCA_RADIUS + 0.2, comfort=COMFORT)
+    return NavigationField(occupancy(key), goals, ORCA_RADIUS + ROUTE_MARGIN, comfort=COMFORT)
 
 
 class Obstacle(SimulatedEnvironment):

@@ -63,3 +63,10 @@ def test_the_obstacle_crowd_turns_smoothly():
     stats = stream_stats(build_environment("obstacle", seed=0).frames(100.0))
     assert stats["heading_change_median"] <= 0.10 and stats["heading_change_p90"] <= 0.8
     assert stats["speed_mean"] > 1.0  # nobody is stuck
+
+
+def test_the_obstacle_crowd_walks_through_the_rows_gaps():
+    frames = list(build_environment("obstacle", seed=0).frames(100.0))
+    positions = np.concatenate([f.positions for f in frames])
+    between_outer_pillars = (np.abs(positions[:, 0]) < 3.0) & (np.abs(positions[:, 1] - 7.0) < 0.5)
+    assert between_outer_pillars.sum() >= 5  # not only round the field: its 0.95 m gaps are walked through
