@@ -79,3 +79,24 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys):
     assert "bad.csv" in err and "row 2" in err and len(err.splitlines()) == 1
     assert not (tmp_path / "out.json").exists()
     assert main([str(tmp_path / "missing.csv")]) == 2
+
+
+def test_the_grid_shares_see_the_map_beside_the_file_or_the_given_one(tmp_path, capsys):
+    from scl_framework.core.maps import OccupancyMap, save_ros_map
+
+    _write(tmp_path / "tracks.csv")
+    assert main([str(tmp_path / "tracks.csv"), "--json", str(tmp_path / "none.json")]) == 0
+    got = json.loads((tmp_path / "none.json").read_text())[str(tmp_path / "tracks.csv")]
+    assert got["grid_occupied_share"] == 0.0 and got["grid_wall_share"] == 0.0  # no map: an empty grid
+    solid = OccupancyMap(np.ones((400, 400), bool), 0.1, (-10.0, -10.0))  # covers every patch of the stream
+    save_ros_map(solid, tmp_path / "map.yaml")  # beside the file: used by default
+    assert main([str(tmp_path / "tracks.csv"), "--json", str(tmp_path / "solid.json")]) == 0
+    got = json.loads((tmp_path / "solid.json").read_text())[str(tmp_path / "tracks.csv")]
+    assert got["grid_occupied_share"] == 1.0 and got["grid_wall_share"] == 1.0
+    far = OccupancyMap(np.ones((10, 10), bool), 0.1, (500.0, 500.0))  # no patch reaches it
+    save_ros_map(far, tmp_path / "far.yaml")
+    assert main([str(tmp_path / "tracks.csv"), "--maps", str(tmp_path / "far.yaml"), "--json",
+                 str(tmp_path / "far.json")]) == 0
+    assert json.loads((tmp_path / "far.json").read_text())[str(tmp_path / "tracks.csv")]["grid_wall_share"] == 0.0
+    assert main([str(tmp_path / "tracks.csv"), "--maps", f"{tmp_path / 'far.yaml'},{tmp_path / 'map.yaml'}"]) == 2
+    assert "one per file" in capsys.readouterr().err
