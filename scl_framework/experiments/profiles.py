@@ -2,8 +2,10 @@
 
 ``paper`` is the paper's setting (T = 200 s per task, 100 validation examples
 per environment, every example of a track (stride 1), the authors' driver's
-250 optimiser steps per task, evaluated every 50 on the validation sets seen so
-far, as the authors' driver did; the matrix after each task covers every set).
+250 optimiser steps of batch 20 per task with its optimiser, Adam at lr 1e-3
+without weight decay (``TrainConfig``'s defaults), evaluated every 50 on the
+validation sets seen so far, as the authors' driver did; the matrix after each
+task covers every set).
 EWC's importances, the mean of per-example squared gradients over the task's
 ~5,800 examples, are estimated on 300 of them drawn at random (seeded), and not
 after the sequence's last task, which no later task uses: over all examples they
@@ -20,7 +22,7 @@ earlier quick profile, did not: the error on the task being learned rose).
 Adam steps of the full model dominate a cell (docs/performance.md), so the
 training steps per task are the lever: 100 steps of batch 20 on 60 s of each
 environment (every third window), 60 validation windows from a separate 60 s
-stream, EWC importances on 500 examples; the paper's learning rate is kept.
+stream, EWC importances on 500 examples; the optimiser is the paper profile's.
 ``scl demo`` runs it on one order (square -> obstacle -> hall) and one seed.
 """
 from __future__ import annotations
