@@ -11,7 +11,9 @@ recordings (coordinates in metres from the field's centre):
 
 (fewer than 10 pedestrians get the first layout, 10-19 the second, 20 or more the third).
 Half the pedestrians start below the field and head for a spot beyond its far
-side, half the other way, and turn back when they arrive. Moved by ORCA (RVO2)
+side, half the other way; one who arrives leaves, and a newcomer enters there,
+bound the other way (a U-turn in open space, where the learner's 8 m patch
+shows nothing, could not be foreseen). Moved by ORCA (RVO2)
 with shortest-route guidance (:class:`NavigationField`), as smoothly as people
 walk: the preferred velocity keeps the walker's momentum (it relaxes towards
 the route over ``RELAXATION`` seconds) and sways slowly, so that a walker
@@ -38,10 +40,10 @@ LAYOUTS = {  # pedestrians -> the x of the outer rows' pillars, of the middle ro
     10: ((-6.0, -3.0, 0.0, 3.0, 6.0), (-6.0, -2.0, 2.0, 6.0)),
     20: ((-6.0, -3.0, 0.0, 3.0, 6.0), (-8.0, -3.0, 3.0, 8.0)),
 }
-BEYOND = 6.0  # m: the walkers turn back this far beyond the outer rows
-START = 3.0  # m: ... and start within this distance of their turning line
+BEYOND = 6.0  # m: the walkers leave this far beyond the outer rows
+START = 3.0  # m: ... and start within this distance of that line
 SPOTS = 5  # goal spots on each side, spread across the field's width ...
-PAST = 1.5  # m: ... this far past the turning line, so that a walker turns before it nears its spot
+PAST = 1.5  # m: ... this far past the leaving line, so that a walker leaves before it nears its spot
 MARGIN = 5.0  # m of open space the map shows round the walking area
 RADIUS = 0.25  # body radius
 ORCA_RADIUS = 0.3  # what ORCA keeps clear: the body plus a small comfort margin
@@ -114,9 +116,20 @@ class Obstacle(SimulatedEnvironment):
         self.polygons = polygons(self.layout)
         self.occupancy = occupancy(self.layout)
 
+    @staticmethod
+    def _entry(rng: np.random.Generator, pos: np.ndarray, i: int, line: float, half_width: float) -> np.ndarray:
+        """Where a newcomer enters beyond the leaving ``line``, clear of everyone else (else where ``i`` left)."""
+        outward = np.sign(line)
+        others = np.delete(pos, i, axis=0)
+        for _ in range(20):
+            point = np.array([rng.uniform(-half_width, half_width), line + outward * rng.uniform(0.0, START)])
+            if not len(others) or np.min(np.sum((others - point) ** 2, axis=1)) >= (2 * ORCA_RADIUS + 0.1) ** 2:
+                return point
+        return pos[i]
+
     def _simulate(self, steps: int, rng: np.random.Generator) -> Iterator[tuple[np.ndarray, np.ndarray, np.ndarray]]:
         n, key = self.agents, self.layout
-        low, high = min(ROWS_Y) - BEYOND, max(ROWS_Y) + BEYOND  # the turning lines
+        low, high = min(ROWS_Y) - BEYOND, max(ROWS_Y) + BEYOND  # the leaving lines
         half_width = spots_x(key)[-1]
         upward = np.arange(n) % 2 == 0
 
@@ -134,7 +147,7 @@ class Obstacle(SimulatedEnvironment):
         goal = rng.integers(0, SPOTS, n) + np.where(upward, SPOTS, 0)
         crowd = OrcaCrowd(self.polygons, ORCA_RADIUS, float(SPEEDS[1]), DT, time_horizon=2.0)
         crowd.add(pos, speed * 1.2)
-        ids = np.arange(n)
+        ids, next_id = np.arange(n), n
         sway = rng.normal(0.0, SWAY, n)
         decay = np.exp(-DT / SWAY_TIME)
         follow = 1.0 - np.exp(-DT / RELAXATION)
@@ -162,7 +175,13 @@ class Obstacle(SimulatedEnvironment):
                 waited[blocked] = 0
             past[slot] = pos
             arrived = np.where(upward, pos[:, 1] >= high, pos[:, 1] <= low)
-            if arrived.any():  # turn round and head for a new spot on the other side
-                upward = upward ^ arrived
-                goal = np.where(arrived, rng.integers(0, SPOTS, n) + np.where(upward, SPOTS, 0), goal)
-                waited[arrived] = 0
+            if arrived.any():
+                ids = ids.copy()  # the frame just yielded keeps its ids
+            for i in np.flatnonzero(arrived):  # it leaves; a newcomer enters there, bound the other way
+                upward[i] = not upward[i]
+                goal[i] = rng.integers(0, SPOTS) + (SPOTS if upward[i] else 0)
+                pos[i] = self._entry(rng, pos, i, low if upward[i] else high, half_width)
+                vel[i] = desired(pos)[i:i + 1].view(np.float64)
+                crowd.move(i, pos[i], vel[i])
+                ids[i], waited[i], past[:, i] = next_id, 0, pos[i]
+                next_id += 1

@@ -152,8 +152,14 @@ def test_obstacle_pedestrians_cross_the_pillar_rows(streams, n):
     from scl_framework.environments.obstacle import BEYOND, ROWS_Y
 
     low, high = min(ROWS_Y) - BEYOND, max(ROWS_Y) + BEYOND
-    for track_id, path in tracks(frames).items():
-        assert path[:, 1].min() <= low + 0.5 and path[:, 1].max() >= high - 0.5, track_id
+    paths = tracks(frames)
+    gone = [i for i in paths if i not in set(frames[-1].ids.tolist())]
+    assert len(gone) >= n  # walkers leave at the far side and newcomers take their place
+    from scl_framework.environments.obstacle import START
+
+    for track_id in gone:  # every walker who left had crossed the field from its start to the far line
+        y = paths[track_id][:, 1]
+        assert (y.max() >= high - 0.5 or y.min() <= low + 0.5) and np.ptp(y) >= high - low - START - 0.5, track_id
 
 
 @pytest.mark.parametrize("env", ENVIRONMENTS)

@@ -36,6 +36,11 @@ class OrcaCrowd:
         for _ in range(steps):
             self.sim.do_step()
 
+    def move(self, agent: int, position: np.ndarray, velocity: np.ndarray) -> None:
+        """Put ``agent`` at ``position`` [2] with ``velocity`` [2] (someone leaves, a newcomer enters)."""
+        self.sim.set_agent_position(agent, tuple(map(float, position)))
+        self.sim.set_agent_velocity(agent, tuple(map(float, velocity)))
+
     def positions(self) -> np.ndarray:
         """Agent positions [n, 2]."""
         return np.array([self.sim.get_agent_position(a).to_tuple() for a in range(self.sim.get_num_agents())])
