@@ -41,6 +41,7 @@ from typing import Any, Iterable, Mapping
 
 import numpy as np
 
+from scl_framework.core.atomic import publish
 from scl_framework.learning.hookspecs import hookimpl
 
 PAST_S = 2.0
@@ -164,7 +165,7 @@ class FoxgloveScene:
                 self._writer.close()
                 self._writer = None
                 if keep:
-                    self._partial.replace(self.mcap)
+                    publish(self._partial, self.mcap)
                 else:
                     self._partial.unlink(missing_ok=True)
             if self.server is not None:

@@ -48,6 +48,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from scl_framework.core.atomic import write_atomic
 from scl_framework.learning.hookspecs import hookimpl
 
 DEFAULT_TRACKING_URI = "sqlite:///mlflow.db"
@@ -281,7 +282,7 @@ class MlflowTracking:
             self._client.set_terminated(self._run_id, payload)
 
     def _write_spool(self) -> None:
-        """The unsent outbox on disk, written atomically (temporary file, rename)."""
+        """The unsent outbox on disk, written atomically (:func:`write_atomic`)."""
         if self._spool_path is None:
             return
         entries = []
@@ -291,10 +292,8 @@ class MlflowTracking:
             elif kind == "params":
                 payload = [[p.key, p.value] for p in payload]
             entries.append([kind, payload])
-        temporary = self._spool_path.with_name(f".{self._spool_path.name}.tmp")
-        temporary.write_text(json.dumps({"run_id": self._run_id, "tracking_uri": self.tracking_uri,
-                                         "outbox": entries}, default=str))
-        os.replace(temporary, self._spool_path)
+        write_atomic(self._spool_path, json.dumps({"run_id": self._run_id, "tracking_uri": self.tracking_uri,
+                                                   "outbox": entries}, default=str))
 
     @classmethod
     def resend(cls, path: str | Path, tracking_uri: str | None = None) -> str:

@@ -51,6 +51,7 @@ from torch import nn
 
 import scl_framework
 from scl_framework.core import schema
+from scl_framework.core.atomic import save_torch
 from scl_framework.core.checkpoint_io import warn_if_dead
 from scl_framework.core.errors import UserError
 from scl_framework.features.ego_coordinates import heading_torch, rotate_torch
@@ -262,7 +263,4 @@ class AttentionPredictor(Predictor):
         return data
 
     def save(self, path: str | Path, **meta: Any) -> Path:
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        torch.save(self.checkpoint(**meta), path)
-        return path
+        return save_torch(self.checkpoint(**meta), path)

@@ -3,16 +3,13 @@
 A checkpoint is a plain nested structure of tensors, numbers, strings, lists
 and dicts (TensorDicts are stored as their plain dict and batch size, numpy
 arrays as tensors, numpy scalars as Python numbers), written
-with ``torch.save`` to a temporary file in the same folder, flushed to disk and
-renamed over the previous one (``os.replace`` is atomic): a reader sees the old
-checkpoint or the new one, never half of one. Loading uses
+with ``torch.save`` through :func:`scl_framework.core.atomic.write_atomic`: a
+reader sees the old checkpoint or the new one, never half of one. Loading uses
 ``torch.load(weights_only=True)``, which refuses to unpickle arbitrary objects.
 """
 from __future__ import annotations
 
-import os
 import warnings
-import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -20,6 +17,7 @@ import numpy as np
 import torch
 from tensordict import TensorDict, TensorDictBase
 
+from scl_framework.core.atomic import save_torch
 from scl_framework.core.errors import UserError
 
 _TD = "__tensordict__"
@@ -57,25 +55,8 @@ def from_plain(value: Any) -> Any:
 
 
 def save_atomic(state: dict[str, Any], path: str | Path) -> Path:
-    """Write ``state`` to ``path`` atomically (temporary file, fsync, rename)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    handle, temporary = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    try:
-        with os.fdopen(handle, "wb") as stream:
-            torch.save(to_plain(state), stream)
-            stream.flush()
-            os.fsync(stream.fileno())
-        os.replace(temporary, path)
-    except BaseException:
-        Path(temporary).unlink(missing_ok=True)
-        raise
-    directory = os.open(path.parent, os.O_RDONLY)
-    try:
-        os.fsync(directory)  # make the rename itself durable
-    finally:
-        os.close(directory)
-    return path
+    """Write ``state`` to ``path`` atomically (:func:`scl_framework.core.atomic.save_torch`)."""
+    return save_torch(to_plain(state), path)
 
 
 def load(path: str | Path) -> dict[str, Any]:

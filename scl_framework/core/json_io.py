@@ -6,6 +6,8 @@ import math
 from pathlib import Path
 from typing import Any
 
+from scl_framework.core.atomic import write_atomic
+
 
 def json_safe(value: Any) -> Any:
     if isinstance(value, float) and not math.isfinite(value):
@@ -21,8 +23,6 @@ def write_json(path: str | Path | None, data: dict[str, Any]) -> None:
     """Write ``data`` as JSON (NaN/inf as null) to ``path``, if one is given."""
     if path is None:
         return
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(json_safe(data), indent=2) + "\n")
+    write_atomic(path, json.dumps(json_safe(data), indent=2) + "\n")
 
 

@@ -46,6 +46,7 @@ import torch
 from tensordict import TensorDict
 
 from scl_framework.core import registry, schema
+from scl_framework.core.atomic import write_atomic
 from scl_framework.core.frame import DT
 from scl_framework.drivers.pretraining import pretrain_tracked, save_pretrained
 from scl_framework.experiments.bootstrap import CONFIDENCE, RESAMPLES, cluster_bootstrap_means
@@ -96,10 +97,7 @@ def split_files(data_dir: str | Path, files: Sequence[str], out: str | Path) -> 
         for part, keep in (("train", rows[:, 0] < cut), ("val", rows[:, 0] >= cut)):
             target = out / f"{name}.{part}.txt"
             if not target.is_file():
-                text = "\n".join("\t".join(f"{v:.10g}" for v in row) for row in rows[keep]) + "\n"
-                tmp = target.with_suffix(".tmp")
-                tmp.write_text(text)
-                tmp.replace(target)
+                write_atomic(target, "\n".join("\t".join(f"{v:.10g}" for v in row) for row in rows[keep]) + "\n")
     return out
 
 
@@ -289,16 +287,9 @@ def run_eth_ucy(predictors: Sequence[str], data: str | Path, out: str | Path, sa
                 label = row["predictor"]
                 rows.append(mean_row(label, k, [r for r in rows if r["predictor"] == label and r["fold"] != "mean"],
                                      [reps[name, f] for f in folds]))
-            _write(out / "eth_ucy.json", json.dumps(result, indent=1))
-            _write(out / "eth_ucy.md", markdown(result))
+            write_atomic(out / "eth_ucy.json", json.dumps(result, indent=1))
+            write_atomic(out / "eth_ucy.md", markdown(result))
     return result
-
-
-def _write(path: Path, text: str) -> None:
-    """Replace ``path`` whole (a kill mid-write leaves the previous table)."""
-    temporary = path.with_name(f".{path.name}.tmp")
-    temporary.write_text(text)
-    temporary.replace(path)
 
 
 def _shipped_extra(name: str, fold: str) -> dict[str, Any]:
@@ -328,7 +319,7 @@ def _fold_model(name, data, fold, out, split, recipe, resume, seed, encoder_step
     save_pretrained(model, checkpoint, fold=fold, best_epoch=outcome.best_epoch)
     best = outcome.best
     extra = {"val_ade": best.val_ade if best else None, "best_epoch": outcome.best_epoch}
-    done.write_text(json.dumps({"fingerprint": spec.fingerprint(), **extra}))
+    write_atomic(done, json.dumps({"fingerprint": spec.fingerprint(), **extra}))
     return model.to(device), extra
 
 

@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 import re
 import shutil
 import time
@@ -26,20 +25,10 @@ from typing import Any
 
 import numpy as np
 
+from scl_framework.core.atomic import write_atomic
 from scl_framework.core.errors import UserError
 from scl_framework.experiments.cell import CellResult
 from scl_framework.experiments.grid import Cell
-
-
-def _savez(path: Path, arrays: dict[str, np.ndarray]) -> None:
-    with open(path, "wb") as file:  # a file, not a name: numpy would append ".npz" to the temporary name
-        np.savez(file, **arrays)
-
-
-def _write_atomic(path: Path, write) -> None:
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    write(tmp)
-    os.replace(tmp, path)
 
 
 class CellStore:
@@ -72,7 +61,7 @@ class CellStore:
         return self.directory / "examples"
 
     def write_state(self) -> None:
-        _write_atomic(self.state_path, lambda p: p.write_text(json.dumps(self.state, indent=1)))
+        write_atomic(self.state_path, json.dumps(self.state, indent=1))
 
     def _stem(self, cell: Cell) -> Path:
         readable = re.sub(r"[^\w.-]+", "_", cell.name)
@@ -86,14 +75,14 @@ class CellStore:
         arrays |= {f"trajectory_{key}": values for key, values in cell_result.trajectories.items()}
         arrays |= {f"tracks_{j}": values for j, values in enumerate(cell_result.val_tracks)}
         arrays |= {f"before_ade_{j}": values for j, values in enumerate(cell_result.before_ade)}
-        _write_atomic(stem.with_suffix(".npz"), lambda p: _savez(p, arrays))
+        write_atomic(stem.with_suffix(".npz"), lambda stream: np.savez(stream, **arrays))
         cell = cell_result.cell
         record = {"cell": {"order": list(cell.order), "method": cell.method, "seed": cell.seed,
                            "agents": cell.agents, **({} if cell.predictor is None else {"predictor": cell.predictor})},
                   "tasks": len(cell_result.after_ade), "wall_s": cell_result.wall_s,
                   **({"shared_tasks": cell_result.shared_tasks} if cell_result.shared_tasks else {}),
                   "result": cell_result.result}
-        _write_atomic(stem.with_suffix(".json"), lambda p: p.write_text(json.dumps(record)))
+        write_atomic(stem.with_suffix(".json"), json.dumps(record))
         if self._started is not None:
             self._update_session(cells_run=1)
 

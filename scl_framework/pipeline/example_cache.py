@@ -14,7 +14,6 @@ code), so worker processes of one reproduction share them and none holds them al
 from __future__ import annotations
 
 import hashlib
-import os
 from pathlib import Path
 from typing import Callable
 
@@ -22,6 +21,7 @@ import torch
 from tensordict import TensorDict
 
 from scl_framework.core import schema
+from scl_framework.core.atomic import save_torch
 
 Examples = tuple[TensorDict, dict[str, int]]
 
@@ -63,8 +63,6 @@ class ExampleCache:
         if self.directory is None:
             self._memory[digest] = entry
             return
-        self.directory.mkdir(parents=True, exist_ok=True)
-        tmp = self.directory / f"{digest}.{os.getpid()}.tmp"
         examples, stats = entry
-        torch.save({"examples": examples.to_dict(), "size": len(examples), "stats": dict(stats)}, tmp)
-        os.replace(tmp, self.directory / f"{digest}.pt")
+        save_torch({"examples": examples.to_dict(), "size": len(examples), "stats": dict(stats)},
+                   self.directory / f"{digest}.pt")

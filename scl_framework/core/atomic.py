@@ -1,0 +1,59 @@
+"""Files written whole: a kill at any point leaves the old file or the new one, never half of one.
+
+Every file the project writes goes through :func:`write_atomic`: the content goes to a temporary
+file in the target's folder, is flushed to disk (``fsync``), renamed over the target (``os.replace``
+is atomic) and the folder is flushed too, so that the rename itself survives a power cut. A file
+that another library streams (a Foxglove scene) is written under a temporary name and made the
+target with :func:`publish`, the same last three steps.
+"""
+from __future__ import annotations
+
+import os
+import uuid
+from pathlib import Path
+from typing import Any, BinaryIO, Callable
+
+import torch
+
+Content = str | bytes | Callable[[BinaryIO], None]
+"""Text (UTF-8), bytes, or a function that writes the content to a binary stream."""
+
+
+def write_atomic(path: str | Path, content: Content) -> Path:
+    """Replace ``path`` with ``content`` atomically (temporary file, fsync, rename, fsync of the folder)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    temporary = path.with_name(f".{path.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp")
+    try:
+        with open(temporary, "xb") as stream:
+            if callable(content):
+                content(stream)
+            else:
+                stream.write(content.encode() if isinstance(content, str) else content)
+        publish(temporary, path)
+    except BaseException:
+        temporary.unlink(missing_ok=True)
+        raise
+    return path
+
+
+def save_torch(value: Any, path: str | Path) -> Path:
+    """``torch.save(value)`` to ``path`` through :func:`write_atomic`."""
+    return write_atomic(path, lambda stream: torch.save(value, stream))
+
+
+def publish(temporary: str | Path, path: str | Path) -> Path:
+    """Make the finished file ``temporary`` (in ``path``'s folder) the file ``path``: fsync, rename,
+    fsync of the folder."""
+    descriptor = os.open(temporary, os.O_RDONLY)
+    try:
+        os.fsync(descriptor)
+    finally:
+        os.close(descriptor)
+    os.replace(temporary, path)
+    folder = os.open(Path(path).parent, os.O_RDONLY)
+    try:
+        os.fsync(folder)
+    finally:
+        os.close(folder)
+    return Path(path)
