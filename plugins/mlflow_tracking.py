@@ -15,11 +15,12 @@
   metrics and output files; its cells are runs nested under it.
 
 A run resumed from a checkpoint (``scl stream --resume``) continues the MLflow
-run it was interrupted in. A task's metrics are sent at its end, before the
-checkpoint is written, and never before: after a kill the tasks before the
-checkpoint are all there, and the task being learned is sent once, by the
+run it was interrupted in. Everything logged is sent before each checkpoint is
+written (``scl_before_checkpoint``: after every task, and after a task-free
+stream's interim adaptations) and at each task's end: after a kill everything
+before the checkpoint is there, and what came after it is sent once, by the
 resumed run (only a kill between that send and the checkpoint write repeats
-one task's metrics).
+what was logged since the checkpoint before).
 
 A relative sqlite store is made absolute when the plugin is configured, so
 that the worker processes of a reproduction agree on it; an experiment the
@@ -165,7 +166,12 @@ class MlflowTracking:
 
     @hookimpl
     def scl_task_end(self) -> None:
-        """Send the task's metrics before the driver writes its checkpoint."""
+        """Send the task's metrics."""
+        self.flush()
+
+    @hookimpl
+    def scl_before_checkpoint(self) -> None:
+        """Send what was logged since the last send: the resumed run continues after the checkpoint."""
         self.flush()
 
     @hookimpl

@@ -164,6 +164,7 @@ def pretrain(model: torch.nn.Module, examples: TensorDict, epochs: int, hooks, s
                 result.best_state = {k: v.detach().cpu().clone() for k, v in model.state_dict().items()}
         result.steps = trainer.step
         if state_path is not None:
+            hooks.scl_before_checkpoint(path=Path(state_path))
             checkpoints.write(state_path, "pretrain", MODEL_KEY, fingerprint, parts, len(result.history), {})
     if result.best_state is not None:
         model.load_state_dict(result.best_state)

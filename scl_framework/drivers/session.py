@@ -17,7 +17,7 @@ The lifecycle is the session's: :meth:`Session.running` flushes subnormal floats
 the tracked run (:class:`~scl_framework.drivers.tracked.TrackedRun`) and
 reports a failure to the plugins; inside it a driver calls
 :meth:`Session.restore` (once its starting model has been evaluated),
-:meth:`Session.checkpoint` after every task and :meth:`Session.end` with its
+:meth:`Session.checkpoint` after every task (trackers flushed first) and :meth:`Session.end` with its
 result. The checkpoint format is :mod:`scl_framework.drivers.checkpoint`.
 """
 from __future__ import annotations
@@ -169,9 +169,11 @@ class Session:
                 **self._saved["progress"]}
 
     def checkpoint(self, tasks_learned: int, progress: Mapping[str, Any]) -> Path | None:
-        """Write every registered part and the driver's position (no-op without a checkpoint path)."""
+        """Write every registered part and the driver's position (no-op without a checkpoint path),
+        after the plugins sent what they tracked (``scl_before_checkpoint``)."""
         if self._path is None:
             return None
+        self.hooks.scl_before_checkpoint(path=Path(self._path))
         return checkpoints.write(self._path, self._driver, self.model_key, self._fingerprint, self.parts,
                                  tasks_learned, progress, self.run.info)
 

@@ -50,6 +50,7 @@ Order of calls in one run::
         scl_after_task                         (the task boundary: consolidation)
         scl_evaluation                         (after the task, on every validation set)
         scl_task_end                           (the task is over, with its results)
+        scl_before_checkpoint                  (with a checkpoint path: trackers send, then it is written)
         scl_stream_frames                      (sequence driver: the task's frames and the adapted model)
         scl_log_metrics                        (any time: metrics for trackers)
     scl_run_end                                (-> fields for the run result), or scl_run_failed
@@ -78,8 +79,10 @@ rest are the next task's first::
 
     for each window:
         scl_boundary_signal                    (the detector's signal and decision)
-        every adapt_every s inside a task:     [scl_before_task], training loop, scl_interim_adaptation
-        at a boundary:                         [scl_before_task], training loop, scl_after_task, scl_task_end
+        every adapt_every s inside a task:     [scl_before_task], training loop, scl_interim_adaptation,
+                                               scl_before_checkpoint
+        at a boundary:                         [scl_before_task], training loop, scl_after_task, scl_task_end,
+                                               scl_before_checkpoint
 
 The live learner hands a task's ``scl_boundary_signal`` calls to its worker
 thread, just before learning the task, so that plugins are called from one
@@ -188,6 +191,14 @@ def scl_log_metrics(metrics: Mapping[str, float], step: int) -> None:
 
 
 @hookspec
+def scl_before_checkpoint(path: Path) -> None:
+    """A checkpoint of the run is about to be written to ``path`` (only where the run has a
+    checkpoint path): after every task, after a task-free stream's interim adaptations, after every
+    pre-training epoch. Send everything tracked so far: a run resumed from this checkpoint replays
+    nothing before it, so what is sent here is logged once, and what is held back is lost."""
+
+
+@hookspec
 def scl_report_lines(result: Mapping[str, Any]) -> list[str] | None:
     """Lines for the person at the terminal about ``result`` (a run result or a reproduction's
     data), e.g. where it was recorded and how to browse it."""
@@ -254,7 +265,7 @@ def scl_boundary_signal(time: float, signal: Mapping[str, float], boundary: bool
 def scl_task_end(task: "TaskInfo", results: Mapping[str, "EvalResult"]) -> None:
     """The task is over: consolidated and evaluated. ``results`` holds the errors on every
     validation set after it (empty where there is no validation, as in the live learner).
-    The drivers write their checkpoint right after this hook."""
+    A driver's checkpoint comes right after this hook (:func:`scl_before_checkpoint` first)."""
 
 
 # --- training loop --------------------------------------------------------------------------
