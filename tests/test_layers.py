@@ -73,3 +73,22 @@ def test_every_remapped_extension_package_is_linked_into_the_package():
         if name != "scl_framework":
             link = ROOT.joinpath(*name.split("."))
             assert link.is_symlink() and link.resolve() == (ROOT / folder).resolve(), name
+
+
+def test_the_no_circle_contract_is_there_and_can_fail(tmp_path):
+    importlinter = tomllib.loads(PYPROJECT.read_text())["tool"]["importlinter"]
+    [contract] = [c for c in importlinter["contracts"] if c["type"] == "acyclic_siblings"]
+    assert contract["ancestors"] == ["scl_framework"]
+    package = tmp_path / "circled"
+    (package / "inner").mkdir(parents=True)
+    (package / "__init__.py").write_text("")
+    (package / "inner" / "__init__.py").write_text("")
+    (package / "inner" / "a.py").write_text("from circled.inner import b\n")
+    (package / "inner" / "b.py").write_text("def f():\n    from circled.inner import a\n")  # a lazy import counts
+    config = tmp_path / "circled.toml"
+    config.write_text(toml_config({"root_package": "circled", "contracts": [{**contract, "ancestors": ["circled"]}]}))
+    done = subprocess.run([str(LINT_IMPORTS), "--no-cache", "--no-logo", str(config)], cwd=tmp_path,
+                          capture_output=True, text=True, env={**os.environ, "COLUMNS": "200", "PYTHONPATH": str(tmp_path)},
+                          timeout=120)
+    assert done.returncode != 0 and "BROKEN" in done.stdout, done.stdout + done.stderr
+    assert "circled.inner" in done.stdout, done.stdout

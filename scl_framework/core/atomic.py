@@ -13,8 +13,6 @@ import uuid
 from pathlib import Path
 from typing import Any, BinaryIO, Callable
 
-import torch
-
 Content = str | bytes | Callable[[BinaryIO], None]
 """Text (UTF-8), bytes, or a function that writes the content to a binary stream."""
 
@@ -39,6 +37,8 @@ def write_atomic(path: str | Path, content: Content) -> Path:
 
 def save_torch(value: Any, path: str | Path) -> Path:
     """``torch.save(value)`` to ``path`` through :func:`write_atomic`."""
+    import torch  # here: writing a JSON file must not import torch (``scl --help`` stays fast)
+
     return write_atomic(path, lambda stream: torch.save(value, stream))
 
 

@@ -1,4 +1,4 @@
-"""Output helpers shared by several sub-commands (their shared flags: :mod:`scl_framework.cli.options`).
+"""Output and argument helpers shared by several sub-commands (their shared flags: :mod:`scl_framework.cli.options`).
 
 Everything here is light: the command modules import it while the parser is
 built, which must not import torch (``scl --help`` and ``scl list`` stay
@@ -11,6 +11,9 @@ from typing import Any
 
 from scl_framework.cli.options import add_plugin_options, plugin_options  # noqa: F401  (where commands found them)
 from scl_framework.core.json_io import write_json  # noqa: F401  (the commands' one JSON writer)
+
+EVAL_STRIDE = 5
+"""Steps between two evaluated windows of a pedestrian (``scl evaluate --stride``, ``scl pretrain``'s test)."""
 
 
 def announce(args: argparse.Namespace, config: Any = None) -> str:
@@ -103,3 +106,34 @@ def validation_lines(result: dict[str, Any]) -> list[str]:
         lines.append(f"warning: small validation set for {', '.join(small)} (fewer than 30 tracks or 100 windows):"
                      " its mean errors are noisy (more pedestrians or a longer held-out stream would help)")
     return lines
+
+
+def parse_scales(text: str) -> tuple[float, ...]:
+    """``--scales 0.9,1.1``: the factors, checked (one-line error)."""
+    from scl_framework.core.errors import UserError
+
+    try:
+        factors = tuple(float(x) for x in split_names(text))
+    except ValueError:
+        raise UserError(f"--scales: expected comma-separated numbers, got '{text}'") from None
+    if any(not 0 < f < 10 for f in factors):
+        raise UserError(f"--scales: factors must be between 0 and 10, got '{text}'")
+    return factors
+
+
+def parse_options(pairs: list[str]) -> tuple[tuple[str, object], ...]:
+    """``--option NAME=VALUE`` pairs: VALUE as JSON, a bare word as a string."""
+    import json
+
+    from scl_framework.core.errors import UserError
+
+    out = []
+    for pair in pairs:
+        name, sep, value = pair.partition("=")
+        if not sep or not name.strip():
+            raise UserError(f"--option: expected NAME=VALUE, got '{pair}'")
+        try:
+            out.append((name.strip(), json.loads(value)))
+        except json.JSONDecodeError:
+            out.append((name.strip(), value))  # a bare word: a string
+    return tuple(out)

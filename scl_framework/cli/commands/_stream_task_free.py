@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 from scl_framework.cli.commands._common import print_run_summary, write_json
+from scl_framework.cli.commands._recorded import checkpoint_path, recorded_stream, stream_config, with_ingest
 from scl_framework.cli.commands.run import compute_line
 from scl_framework.cli.options import command_plugins
 from scl_framework.core.config import RunConfig
@@ -9,7 +10,6 @@ from scl_framework.core.config import RunConfig
 
 def run_task_free_stream(args) -> int:
     """Build the detector (one-line error for a bad ``--boundaries``), the environments, run, report."""
-    from scl_framework.cli.commands.stream import checkpoint_path, recorded_stream, stream_config, with_ingest
     from scl_framework.drivers.task_free import run_task_free
     from scl_framework.learning.boundary_factory import DEFAULT_MAX_TASK_S, DEFAULT_MIN_TASK_S, build_detector
 

@@ -17,11 +17,9 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from scl_framework.cli.commands._common import split_names, write_json
+from scl_framework.cli.commands._common import EVAL_STRIDE, parse_options, parse_scales, split_names, write_json
 from scl_framework.cli.options import add_compute_args, add_plugin_options, command_plugins
 from scl_framework.sources.eth_ucy import DATA_DIR
-
-DEFAULT_STRIDE = 5
 
 
 def register(subparsers) -> None:
@@ -64,8 +62,8 @@ def register(subparsers) -> None:
     loo.add_argument("--resume", action="store_true", help="continue the per-fold state files in --out")
     loo.add_argument("--folds", help="only these folds (default: ETH,HOTEL,UNIV,ZARA1,ZARA2)")
     parser.add_argument("--json", dest="json_out", help="write {ade, fde, ade_std, fde_std, n} here")
-    parser.add_argument("--stride", type=int, default=DEFAULT_STRIDE,
-                        help=f"steps between two evaluated windows of a pedestrian (default {DEFAULT_STRIDE})")
+    parser.add_argument("--stride", type=int, default=EVAL_STRIDE,
+                        help=f"steps between two evaluated windows of a pedestrian (default {EVAL_STRIDE})")
     parser.add_argument("--threads", type=int, help="torch CPU threads (default: torch's; 1 is much faster "
                         "on a machine shared with other jobs)")
     add_compute_args(parser)
@@ -146,7 +144,6 @@ def _run_loo(args, device) -> int:
 
 def recipe_overrides(args) -> dict:
     """The ``scl pretrain`` recipe options given on the command line (the rest: the shipped recipe's)."""
-    from scl_framework.cli.commands.pretrain import _options, _scales
     from scl_framework.core.errors import UserError
 
     given = {"epochs": args.epochs, "stride": args.train_stride, "mirror": args.mirror, "reverse": args.reverse,
@@ -158,9 +155,9 @@ def recipe_overrides(args) -> dict:
     if args.train_stride is not None and args.train_stride < 1:
         raise UserError(f"--train-stride must be >= 1, got {args.train_stride}")
     if args.scales is not None:
-        recipe["scales"] = _scales(args.scales)
+        recipe["scales"] = parse_scales(args.scales)
     if args.option:
-        recipe["options"] = dict(_options(args.option))
+        recipe["options"] = dict(parse_options(args.option))
     return recipe
 
 

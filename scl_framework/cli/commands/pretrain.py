@@ -16,8 +16,7 @@ import dataclasses
 import sys
 from pathlib import Path
 
-from scl_framework.cli.commands._common import split_names, write_json
-from scl_framework.cli.commands.evaluate import DEFAULT_STRIDE as EVAL_STRIDE
+from scl_framework.cli.commands._common import EVAL_STRIDE, parse_options, parse_scales, split_names, write_json
 from scl_framework.cli.options import add_compute_args, add_plugin_options, command_plugins
 from scl_framework.sources.eth_ucy import DATA_DIR, PRETRAIN_SCENES, TEST_SCENES, VALIDATION_SCENES
 
@@ -94,7 +93,7 @@ def _run(args) -> int:
     spec = PretrainSpec(args.predictor, str(args.data), tuple(split_names(args.scenes)),
                         tuple(split_names(args.val_scenes)), args.epochs, args.seed, args.stride, args.mirror,
                         DEFAULT_VAL_STRIDE, args.encoder_steps, args.loss, args.schedule, train,
-                        _scales(args.scales), args.reverse, args.average, _options(args.option))
+                        parse_scales(args.scales), args.reverse, args.average, parse_options(args.option))
     overlap = sorted(set(test_scenes) & (set(spec.scenes) | set(spec.val_scenes)))
     if overlap:
         raise UserError(f"scene(s) {', '.join(overlap)} are test scenes: they cannot be trained or validated on")
@@ -115,32 +114,3 @@ def _run(args) -> int:
     print(f"saved {args.out}: epoch {summary['best_epoch']} of {len(summary['history'])} (best validation ADE), "
           f"{summary['steps']} steps; {test}; {summary['dead_share']:.1%} of the parameters zero or subnormal")
     return 0
-
-
-def _scales(text: str) -> tuple[float, ...]:
-    from scl_framework.core.errors import UserError
-
-    try:
-        factors = tuple(float(x) for x in split_names(text))
-    except ValueError:
-        raise UserError(f"--scales: expected comma-separated numbers, got '{text}'") from None
-    if any(not 0 < f < 10 for f in factors):
-        raise UserError(f"--scales: factors must be between 0 and 10, got '{text}'")
-    return factors
-
-
-def _options(pairs: list[str]) -> tuple[tuple[str, object], ...]:
-    import json
-
-    from scl_framework.core.errors import UserError
-
-    out = []
-    for pair in pairs:
-        name, sep, value = pair.partition("=")
-        if not sep or not name.strip():
-            raise UserError(f"--option: expected NAME=VALUE, got '{pair}'")
-        try:
-            out.append((name.strip(), json.loads(value)))
-        except json.JSONDecodeError:
-            out.append((name.strip(), value))  # a bare word: a string
-    return tuple(out)
