@@ -32,7 +32,6 @@ the same times) is shifted to begin just after it, so times never go back.
 """
 from __future__ import annotations
 
-import copy
 import json
 import threading
 from collections import deque
@@ -85,7 +84,7 @@ class FoxgloveScene:
         self._last_time: float | None = None
         self._map_id: int | None = None
         self._history: dict[int, deque] = {}
-        self._recent: deque = deque()
+        self._hindsight = None  # a drivers.serving.Hindsight, made at the first frame
 
     @property
     def active(self) -> bool:
@@ -184,19 +183,21 @@ class FoxgloveScene:
 
     @hookimpl
     def scl_before_task(self, model) -> None:
+        from scl_framework.drivers.serving import frozen_copy
+
         if self.active and self._pretrained is None:
             with self._lock:
-                self._pretrained = _frozen(model)
+                self._pretrained = frozen_copy(model)
 
     @hookimpl
     def scl_stream_frames(self, task, frames: Iterable, model) -> None:
         if not self.active or not self._channels:
             return
-        from scl_framework.drivers.serving import StreamingPredictor
+        from scl_framework.drivers.serving import StreamingPredictor, frozen_copy
 
         with self._lock:
             if self._pretrained is None:
-                self._pretrained = _frozen(model)
+                self._pretrained = frozen_copy(model)
             key = (task.index, id(model))
             boundary = key != self._key
             if boundary:  # a new task, or a new serving model: recurrent states start afresh
@@ -218,12 +219,13 @@ class FoxgloveScene:
         if self._last_time is not None and time <= self._last_time:
             self._shift = self._last_time + 2 * DT - time
             self._history.clear()
-            self._recent.clear()
+            self._hindsight = None
         else:
             self._shift = 0.0
 
     def _frame(self, frame, task_index: int, boundary: bool) -> None:
         from scl_framework.core.frame import DT
+        from scl_framework.drivers.serving import future_positions
 
         t = frame.time + self._shift
         stamp = _ns(t)
@@ -241,46 +243,28 @@ class FoxgloveScene:
         futures: dict[str, dict[int, np.ndarray]] = {}
         for name, predictor in self._serving.items():
             if ids:
-                velocity = predictor(frame).double().numpy()
-                futures[name] = dict(zip(ids, positions[:, None, :] + np.cumsum(velocity, axis=1) * DT))
+                futures[name] = dict(zip(ids, future_positions(positions, predictor(frame).double().numpy())))
             else:
                 predictor.reset()
                 futures[name] = {}
         self._channels["pedestrians"].log(_scene(ids, positions, self._history, futures, stamp), log_time=stamp)
-        errors = self._hindsight(t, dict(zip(ids, positions)), futures)
+        errors = self._hindsight_errors(t, dict(zip(ids, positions)), futures)
         self._channels["live_error"].log({"time": t, **errors, "task": int(task_index), "boundary": bool(boundary)},
                                          log_time=stamp)
 
-    def _hindsight(self, t: float, seen: dict[int, np.ndarray], futures: dict[str, dict[int, np.ndarray]]
-                   ) -> dict[str, float | None]:
+    def _hindsight_errors(self, t: float, seen: dict[int, np.ndarray], futures: dict[str, dict[int, np.ndarray]]
+                          ) -> dict[str, float | None]:
         """Each model's mean ADE of the predictions made t_pred ago, against the positions seen since."""
-        from scl_framework.core.frame import DT
+        from scl_framework.drivers.serving import Hindsight
 
-        horizon = next((len(f) for p in futures.values() for f in p.values()), 15) if futures else 15
-        self._recent.append((t, seen, futures))
-        while len(self._recent) > horizon + 1:
-            self._recent.popleft()
+        if self._hindsight is None:
+            self._hindsight = Hindsight(15)
+        self._hindsight.horizon = next((len(f) for p in futures.values() for f in p.values()), 15)
+        scores = self._hindsight.score(t, seen) or {}
+        self._hindsight.add(t, seen, futures)
         out: dict[str, float | None] = {"pretrained": None, "adapted": None}
-        if len(self._recent) <= horizon:
-            return out
-        made_at, _, predicted = self._recent[0]
-        if abs(t - made_at - horizon * DT) > 0.5 * DT:
-            return out
-        later = [entry[1] for entry in list(self._recent)[1:]]
-        for name, paths in predicted.items():
-            errors = [float(np.linalg.norm(future - np.stack([step[a] for step in later]), axis=-1).mean())
-                      for a, future in paths.items() if all(a in step for step in later)]
-            out[name] = float(np.mean(errors)) if errors else None
+        out.update({name: float(np.mean(errors)) if len(errors) else None for name, errors in scores.items()})
         return out
-
-
-def _frozen(model):
-    """A frozen copy of ``model`` that shares its feature extractors (they hold no trained weights)."""
-    shared = {id(e): e for e in model.feature_extractors()} if hasattr(model, "feature_extractors") else {}
-    frozen = copy.deepcopy(model, shared).eval()
-    for parameter in frozen.parameters():
-        parameter.requires_grad_(False)
-    return frozen
 
 
 def _grid(occupancy, stamp: int):

@@ -80,3 +80,20 @@ def test_velocity_lstm_carries_its_state_from_frame_to_frame():
     with torch.no_grad():
         expected = m(window).get(schema.PRED_VEL)[:, -1]  # the whole past through the LSTM
     torch.testing.assert_close(pred, expected, rtol=1e-5, atol=1e-6)
+
+
+def test_hindsight_scores_a_prediction_once_its_horizon_has_been_seen():
+    import numpy as np
+
+    from scl_framework.core.frame import DT
+    from scl_framework.drivers.serving import Hindsight, future_positions
+
+    scorer, horizon = Hindsight(3), 3
+    for k in range(6):
+        now, here = k * DT, np.array([[k * DT, 0.0]])  # walks at 1 m/s along x
+        scores = scorer.score(now, {7: here[0]})
+        assert (scores is None) == (k < horizon)
+        if scores is not None:  # exact for the walked velocity, off by 1 m/s * mean(dt, 2 dt, 3 dt) for standing
+            assert np.allclose(scores["walk"], [0.0]) and np.allclose(scores["stand"], [2 * DT])
+        scorer.add(now, {7: here[0]}, {"walk": {7: future_positions(here, np.ones((1, horizon, 2)) * [1, 0])[0]},
+                                       "stand": {7: future_positions(here, np.zeros((1, horizon, 2)))[0]}})

@@ -50,7 +50,6 @@ thereby read at 5 Hz), and the aggregator's counts are in :attr:`stats`.
 """
 from __future__ import annotations
 
-import copy
 import logging
 import os
 import sys
@@ -73,7 +72,7 @@ from scl_framework.core.types import TaskInfo
 from scl_framework.core.config import RunConfig
 from scl_framework.drivers.checkpoint import Part
 from scl_framework.drivers.session import Session
-from scl_framework.drivers.serving import StreamingPredictor
+from scl_framework.drivers.serving import Hindsight, StreamingPredictor, frozen_copy, future_positions
 from scl_framework.core.map_change import map_change
 from scl_framework.features.input_summary import input_summary
 from scl_framework.learning.boundary import BoundaryDetector, Observation
@@ -128,9 +127,8 @@ class OnlineLearner:
         self.live_errors: deque[tuple[float, float]] = deque(maxlen=10000)
         """(time, mean ADE) of the predictions whose horizon ended at that frame (the detector's signal)."""
         self._signals: list[tuple[float, dict[str, float], bool]] = []
-        self._recent: deque[tuple[float, dict[int, np.ndarray], dict[int, np.ndarray], dict[int, np.ndarray]]] = \
-            deque(maxlen=config.t_pred + 1)
-        """Per frame: time, positions, the model's predicted futures and constant velocity's (``error-drift``'s baseline)."""
+        self._hindsight = Hindsight(config.t_pred)
+        """The model's predicted futures and constant velocity's (``error-drift``'s baseline), scored."""
         self._task_map: OccupancyMap | None = None
         self._inputs: np.ndarray | None = None
         """The input summaries of the examples the last frame completed: ``input-shift``'s rows."""
@@ -165,7 +163,7 @@ class OnlineLearner:
         if position is not None:
             self.tasks_learned = position["tasks_learned"]
             self._detector_state = self.detector.state_dict()
-        self._serving = StreamingPredictor(self._frozen_copy(model))
+        self._serving = StreamingPredictor(frozen_copy(model))
         self._tasks_closed = self.tasks_learned
         self._aggregator = self._new_aggregator()
         self._task_start: float | None = None
@@ -222,14 +220,16 @@ class OnlineLearner:
         self._serve(cleaned)
         self.session.hooks.scl_stream_frames(task=TaskInfo(index=self.tasks_learned, name=f"task-{self.tasks_learned}",
                                                            n_tasks=0, steps=0), frames=(cleaned,), model=self.model)
-        self._recent.append((frame.time, dict(zip(cleaned.ids.tolist(), cleaned.positions)), self._predictions,
-                             self._baseline_predictions))
+        self._hindsight.add(frame.time, dict(zip(cleaned.ids.tolist(), cleaned.positions)),
+                            {"model": self._predictions, **({"baseline": self._baseline_predictions}
+                                                            if self._baseline_predictions else {})})
 
     def _boundary(self, frame: Frame, cleaned: Frame) -> bool:
         """Ask the detector about this frame: live error (scored in hindsight), map change, task age,
         and the inputs of the examples completed since the last frame (an example is complete when
         its future is seen, so its inputs arrive ``t_pred`` later than ``scl stream`` gives them)."""
-        errors, baseline = self._hindsight_errors(frame.time, dict(zip(cleaned.ids.tolist(), cleaned.positions)))
+        scores = self._hindsight.score(frame.time, dict(zip(cleaned.ids.tolist(), cleaned.positions))) or {}
+        errors, baseline = scores.get("model", np.empty(0)), scores.get("baseline")
         error, n = (float(errors.mean()) if len(errors) else float("nan")), len(errors)
         if n:
             self.live_errors.append((frame.time, error))
@@ -245,27 +245,6 @@ class OnlineLearner:
         if boundary:
             self.boundaries.append(frame.time)
         return boundary
-
-    def _hindsight_errors(self, now: float, positions: Mapping[int, np.ndarray]) -> tuple[np.ndarray, np.ndarray | None]:
-        """ADE of each prediction made t_pred ago, against the positions seen since (and now), and of
-        constant velocity's prediction for the same pedestrians: ([n], [n] or None for a model that
-        does not learn)."""
-        horizon = self._recent.maxlen - 1
-        if len(self._recent) < horizon:
-            return np.empty(0), None
-        made_at, _, predicted, baseline = self._recent[-horizon] if horizon else (now, {}, {}, {})
-        seen = [entry[1] for entry in list(self._recent)[-horizon + 1:]] + [positions] if horizon > 1 else [positions]
-        if abs(now - made_at - horizon * DT) > 0.5 * DT:  # a gap: the horizon does not line up with frames
-            return np.empty(0), None
-        errors, baseline_errors = [], []
-        for agent, future in predicted.items():
-            path = [step.get(agent) for step in seen]
-            if all(p is not None for p in path):
-                path = np.stack(path)
-                errors.append(float(np.linalg.norm(np.asarray(future[:len(path)]) - path, axis=-1).mean()))
-                if baseline:  # the same pedestrians: constant velocity's prediction made with the model's
-                    baseline_errors.append(float(np.linalg.norm(baseline[agent][:len(path)] - path, axis=-1).mean()))
-        return np.asarray(errors, dtype=float), np.asarray(baseline_errors, dtype=float) if baseline else None
 
     def predict(self) -> dict[int, np.ndarray]:
         """Predicted future positions [H, 2] (at t + dt, ..., t + H dt) of each pedestrian of the last frame."""
@@ -402,8 +381,7 @@ class OnlineLearner:
             torch.set_num_threads(self._serving_threads)
         if len(frame):
             velocity = serving(frame).double().numpy()  # [n, H, 2]
-            future = frame.positions[:, None, :] + np.cumsum(velocity, axis=1) * DT
-            predictions = dict(zip(frame.ids.tolist(), future))
+            predictions = dict(zip(frame.ids.tolist(), future_positions(frame.positions, velocity)))
             if self._with_baseline:  # constant velocity: error-drift's baseline for a model that learns
                 steps = np.arange(1, velocity.shape[1] + 1)[None, :, None] * DT
                 baseline = dict(zip(frame.ids.tolist(), frame.positions[:, None, :] + frame.velocities[:, None, :] * steps))
@@ -414,20 +392,6 @@ class OnlineLearner:
     def _new_aggregator(self) -> TaskAggregator:
         extractors = self._trainer.model.feature_extractors()
         return TaskAggregator(extractors, task_index=self._tasks_closed, **self._window)
-
-    @staticmethod
-    def _frozen_copy(model: torch.nn.Module) -> torch.nn.Module:
-        """A frozen deep copy of ``model`` that shares its feature extractors.
-
-        Extractors hold no trained parameters (the grid encoder is frozen), and sharing
-        them lets serving reuse the grid embeddings the aggregator computed for the same
-        frame (see :meth:`~scl_framework.features.grid.GridFeatures.embed`).
-        """
-        shared = {id(extractor): extractor for extractor in model.feature_extractors()}
-        frozen = copy.deepcopy(model, shared).eval()
-        for parameter in frozen.parameters():
-            parameter.requires_grad_(False)
-        return frozen
 
     def _lower_worker_priority(self) -> None:
         """Raise the worker thread's niceness by ``training_nice`` (Linux; runs once in the worker).
@@ -472,7 +436,7 @@ class OnlineLearner:
             log.warning("adaptation to %s left a non-finite model: rolled back", info.name)
             model.load_state_dict(self._serving.predictor.state_dict())
         else:
-            fresh = StreamingPredictor(self._frozen_copy(model))
+            fresh = StreamingPredictor(frozen_copy(model))
             with self._lock:
                 self._serving = fresh
         if not consolidate:

@@ -6,15 +6,24 @@ recurrent states of the ids seen before (new ids start from the predictor's
 ``initial_state``, zeros for an LSTM), runs one ``step`` and stores the new
 states under the frame's ids. States of ids absent from the frame are
 dropped: a track that ends and comes back starts afresh, as in aggregation.
+
+What is served is also scored, in hindsight: :class:`Hindsight` keeps the
+predictions of the last frames and scores each against the positions seen
+during its horizon (the live learner's detector signal, the Foxglove scene's
+live error). :func:`frozen_copy` is the model that serves while another learns.
 """
 from __future__ import annotations
+
+import copy
+from collections import deque
+from typing import Mapping
 
 import numpy as np
 import torch
 from tensordict import TensorDictBase
 
 from scl_framework.features.extractor import extract
-from scl_framework.core.frame import Frame
+from scl_framework.core.frame import DT, Frame
 from scl_framework.learning.predictor import Predictor
 
 
@@ -64,3 +73,69 @@ class StreamingPredictor:
         if known.any():
             state[torch.from_numpy(np.flatnonzero(known))] = self._state[torch.from_numpy(order[slot[known]])]
         return state
+
+
+def future_positions(positions: np.ndarray, velocity: np.ndarray) -> np.ndarray:
+    """Positions [n, H, 2] at t + dt, ..., t + H dt of pedestrians at ``positions`` [n, 2] that move
+    with the predicted velocities ``velocity`` [n, H, 2]."""
+    return positions[:, None, :] + np.cumsum(velocity, axis=1) * DT
+
+
+def frozen_copy(model: torch.nn.Module) -> torch.nn.Module:
+    """A frozen deep copy of ``model`` (eval mode, no gradients) that shares its feature extractors.
+
+    Extractors hold no trained parameters (the grid encoder is frozen), and sharing them lets
+    serving reuse the grid embeddings the aggregator computed for the same frame (see
+    :meth:`~scl_framework.features.grid.GridFeatures.embed`).
+    """
+    shared = {id(e): e for e in model.feature_extractors()} if hasattr(model, "feature_extractors") else {}
+    frozen = copy.deepcopy(model, shared).eval()
+    for parameter in frozen.parameters():
+        parameter.requires_grad_(False)
+    return frozen
+
+
+Predictions = Mapping[int, np.ndarray]
+"""Predicted future positions [H, 2] by pedestrian id."""
+
+
+class Hindsight:
+    """Predictions of the last ``horizon`` frames, scored once their future has been seen.
+
+    Per frame, :meth:`score` first (the predictions made ``horizon`` frames before, against the
+    positions seen since, this frame's included), then :meth:`add` of this frame's positions and
+    named sets of predictions (e.g. the model's and constant velocity's)."""
+
+    def __init__(self, horizon: int) -> None:
+        self.horizon = horizon
+        self._recent: deque[tuple[float, Mapping[int, np.ndarray], Mapping[str, Predictions]]] = deque()
+
+    def clear(self) -> None:
+        self._recent.clear()
+
+    def score(self, now: float, positions: Mapping[int, np.ndarray]) -> dict[str, np.ndarray] | None:
+        """Per set of predictions made ``horizon`` frames before ``now``: the ADE [n] of each pedestrian
+        seen in every frame since; None until that frame is held, or where a gap in the frames makes
+        the horizon not line up with them."""
+        horizon = self.horizon
+        if len(self._recent) < horizon:
+            return None
+        made_at, _, predicted = self._recent[-horizon]
+        if abs(now - made_at - horizon * DT) > 0.5 * DT:
+            return None
+        seen = [entry[1] for entry in list(self._recent)[len(self._recent) - horizon + 1:]] + [positions]
+        scores = {}
+        for name, futures in predicted.items():
+            errors = []
+            for agent, future in futures.items():
+                path = [step.get(agent) for step in seen]
+                if all(p is not None for p in path):
+                    path = np.stack(path)
+                    errors.append(float(np.linalg.norm(np.asarray(future[:len(path)]) - path, axis=-1).mean()))
+            scores[name] = np.asarray(errors, dtype=float)
+        return scores
+
+    def add(self, time: float, positions: Mapping[int, np.ndarray], predictions: Mapping[str, Predictions]) -> None:
+        self._recent.append((time, positions, predictions))
+        while len(self._recent) > self.horizon + 1:
+            self._recent.popleft()
