@@ -35,3 +35,27 @@ def test_the_architecture_page_names_every_module_of_every_layer():
     gone = sorted(n for n in named if "/" in n and n.split("/")[0] in {m.split("/")[0] for m in modules}
                   and n not in modules)
     assert not gone, f"docs/architecture.md names modules that do not exist: {', '.join(gone)}"
+
+
+def test_every_schema_key_is_defined_once_in_core_schema():
+    """No module spells a key ``("obs", "grid")`` of its own: one written twice can drift (they were three times)."""
+    import ast
+    import os
+
+    from scl_framework.core import schema
+
+    groups = {schema.OBS, schema.TARGET, schema.META, schema.PRED}
+    defined = [value for value in vars(schema).values() if isinstance(value, tuple)]
+    assert len(defined) == len(set(defined)), "a key is defined twice in core/schema.py"
+    spelled = []
+    for folder, _, files in os.walk(ROOT / "scl_framework", followlinks=True):
+        for name in files:
+            path = Path(folder) / name
+            if not name.endswith(".py") or path.resolve() == Path(schema.__file__).resolve():
+                continue
+            for node in ast.walk(ast.parse(path.read_text())):
+                if (isinstance(node, ast.Tuple) and len(node.elts) == 2
+                        and all(isinstance(e, ast.Constant) and isinstance(e.value, str) for e in node.elts)
+                        and node.elts[0].value in groups):
+                    spelled.append(f"{path.relative_to(ROOT)}:{node.lineno}")
+    assert not spelled, "use the keys of scl_framework/core/schema.py: " + ", ".join(spelled)

@@ -34,6 +34,8 @@ PRED = "pred"
 
 OBS_POS = (OBS, "pos")
 OBS_VEL = (OBS, "vel")
+OBS_GRID = (OBS, "grid")
+OBS_SOCIAL = (OBS, "social")
 TARGET_VEL = (TARGET, "vel")
 META_TASK = (META, "task")
 META_AGENT = (META, "agent")

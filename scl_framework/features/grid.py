@@ -34,13 +34,14 @@ import numpy as np
 import torch
 from tensordict import TensorDict
 
+from scl_framework.core import schema
 from scl_framework.features.ego_coordinates import heading
 from scl_framework.features.social import FRAMES
 from scl_framework.core.frame import Frame
 from scl_framework.features.grid_encoder import GridEncoder, LookupGridEncoder
 from scl_framework.core.maps import OccupancyMap
 
-GRID = ("obs", "grid")
+GRID = schema.OBS_GRID
 
 
 class GridPatches:

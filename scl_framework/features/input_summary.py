@@ -32,8 +32,7 @@ import torch
 from scl_framework.core import schema
 from scl_framework.core.frame import DT
 
-GRID = ("obs", "grid")
-SOCIAL = ("obs", "social")
+GRID, SOCIAL = schema.OBS_GRID, schema.OBS_SOCIAL
 MOVING = 0.2
 """Speed (m/s) below which a step's heading is noise and is left out of ``turn``."""
 

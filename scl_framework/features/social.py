@@ -25,10 +25,11 @@ import numpy as np
 import torch
 from tensordict import TensorDict
 
+from scl_framework.core import schema
 from scl_framework.features.ego_coordinates import heading, to_ego
 from scl_framework.core.frame import Frame
 
-SOCIAL = ("obs", "social")
+SOCIAL = schema.OBS_SOCIAL
 NEUTRAL_DISTANCE = 8.0
 NEUTRAL = (-NEUTRAL_DISTANCE, 0.0, 0.0, 0.0)
 FRAMES = ("ego", "world")
