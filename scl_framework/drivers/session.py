@@ -1,10 +1,11 @@
 """One session: the objects of a run, its lifecycle, and every stateful part in one checkpoint.
 
-Every driver runs through a :class:`Session`: the sequence driver
+Three drivers run through a :class:`Session`: the sequence driver
 (:func:`~scl_framework.drivers.sequence.run_sequence`: ``scl run``, ``scl stream``,
 the cells of ``scl reproduce``), the task-free driver
 (:func:`~scl_framework.drivers.task_free.run_task_free`: ``scl stream --boundaries``)
-and the live learner (:class:`~scl_framework.drivers.online_learner.OnlineLearner`).
+and the live learner (:class:`~scl_framework.drivers.online_learner.OnlineLearner`);
+pre-training keeps its own lifecycle (:mod:`scl_framework.drivers.pretraining`).
 From a :class:`~scl_framework.core.config.RunConfig` it builds the predictor, the
 strategies, the plugin manager that joins them with the command's plugins
 (:class:`~scl_framework.learning.plugin_set.PluginSet`) and the trainer, and

@@ -1,9 +1,10 @@
-"""Every extension point of the framework, as pluggy hookspecs, in one module.
+"""The hooks through which strategies and plugins extend a run, as pluggy hookspecs, in one module.
 
 Strategies (EWC, coreset, SI, A-GEM, ...) and plugins (MLflow tracking,
 progress bars, ...) are plain objects whose ``scl_*`` methods implement these
 hooks; the trainer and the drivers call the hooks and know no strategy or
-plugin by name. ``docs/hooks.md`` is generated from this module
+plugin by name. (Predictors, environments and boundary detectors extend the framework
+otherwise: as classes registered under entry points.) ``docs/hooks.md`` is generated from this module
 (``python -m scl_framework.learning.hook_reference``).
 
 Rules for implementations:
@@ -17,7 +18,9 @@ Rules for implementations:
   matches no hook, or that asks for an argument its hook does not have, is a
   one-line ``UserError`` naming the plugin and the hook (with the closest hook
   name as a hint), raised when the plugin manager is built, before anything runs.
-- Hooks never mutate their arguments: what a hook contributes, it returns.
+- What a hook contributes, it returns, and it leaves its arguments as they are, with one
+  exception: ``scl_loss_penalty`` may add its term's closed-form gradient to ``param.grad``
+  of the ``model`` it is handed (instead of returning a term to backpropagate).
 - The strategies of a run (the parts of ``a+b``), the command's plugins and the
   run's own recorders are registered in one plugin manager. Where a hook
   returns something, every implementation's result is collected (penalties

@@ -1,4 +1,4 @@
-"""The predictor protocol: TensorDict in, TensorDict out, declared keys.
+"""The base class of every predictor: TensorDict in, TensorDict out, declared keys.
 
 A predictor is a ``tensordict.nn.TensorDictModuleBase`` (so an ``nn.Module``)
 that reads ``in_keys`` of a batch of examples with batch size [B] and time
