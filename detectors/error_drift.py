@@ -196,7 +196,7 @@ class ErrorDrift:
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         fed = state["fed"]
-        times = state.get("fed_times", [math.nan] * len(fed))  # checkpoints from before onsets were kept
+        times = state.get("fed_times", [math.nan] * len(fed))  # a state without the blocks' times
         self.reset()
         for block, first_time in zip(fed, times):
             self._feed(float(block), float(first_time))

@@ -47,7 +47,7 @@ from scl_framework.learning.boundary import Observation
 def ks_statistics(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """[d] two-sample Kolmogorov-Smirnov statistics of the columns of ``a`` [n, d] and ``b`` [m, d]:
     ``scipy.stats.ks_2samp(a, b, axis=0).statistic``, all columns in one sort (scipy's axis form
-    loops over the columns in Python, tens of times slower for these sizes)."""
+    loops over the columns in Python: docs/performance.md)."""
     n, m = len(a), len(b)
     pooled = np.concatenate([a, b])
     order = np.argsort(pooled, axis=0, kind="stable")

@@ -32,7 +32,7 @@ Why this shape:
   bias), not zero: a fresh model is within a few mm/s of constant velocity, yet
   every layer gets a gradient from the first step. (A zero last layer blocks the
   gradient to every earlier layer; with coupled weight decay those layers then
-  decay to subnormal floats: the dead ``lstm_grid`` checkpoint of issue 15.)
+  decay to subnormal floats, docs/pretraining.md.)
 
 Checkpoints (``save``/``checkpoint``, read with ``torch.load(weights_only=True)``)
 hold ``options``, the model's ``state_dict``, the frozen grid ``encoder``'s (when

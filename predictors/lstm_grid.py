@@ -48,7 +48,7 @@ STREAMS = ("ego", "grid", "social", "joint")
 PREV_VEL = "prev_vel"
 RESIDUAL_INIT_STD = 1e-3
 """Std of the last head layer of a fresh residual model. Not zero: a zero last layer passes no
-gradient to the layers before it, and the old checkpoint collapsed that way (docs/pretraining.md)."""
+gradient to the layers before it, and they collapse under weight decay (docs/pretraining.md)."""
 
 
 class _Network(nn.Module):

@@ -179,7 +179,7 @@ class _Player:
                        "adaptations": [], "statistics": {}}}
         saved = session.restore()
         if saved is not None:
-            self.at = {k: saved.get(k, v) for k, v in self.at.items()}  # onsets: not in older checkpoints
+            self.at = {k: saved.get(k, v) for k, v in self.at.items()}  # a key the checkpoint lacks keeps its start
             self.at["errors"], self.at["scored"] = saved["errors"].numpy(), saved["scored"].numpy()
             trainer.eval_s += self.at["eval_s"]
             recorder.curve = self.at["curve"]

@@ -328,8 +328,8 @@ def replay(signal: dict[str, Any], spec: str, options: dict[str, dict[str, Any]]
     detection and see another error afterwards; for a first detection the two agree."""
     detector = build_detector(spec, {}, options, min_task_s, max_task_s)
     start, found = 0.0, []
-    errors = signal.get("errors") or [None] * len(signal["time"])  # signals saved before 071d1e0 hold means only
-    baselines = signal.get("baseline_errors") or [None] * len(signal["time"])  # and before 2026-12-21, no baseline
+    errors = signal.get("errors") or [None] * len(signal["time"])  # a signal may hold means only
+    baselines = signal.get("baseline_errors") or [None] * len(signal["time"])  # and no baseline
     for t, error, change, each, baseline in zip(signal["time"], signal["error"], signal["map_change"], errors, baselines):
         finite = error is not None and error == error
         if detector.observe(Observation(t, round(t - start, 6), error if finite else float("nan"), change,

@@ -78,7 +78,7 @@ LITERATURE: tuple[tuple[str, int, float, float, str], ...] = (
     ("EqMotion", 20, 0.21, 0.35, "Xu et al., CVPR 2023"),
     ("CV, sampled headings (OUR-S, 25 deg)", 20, 0.28, 0.56, "Schöller et al., RA-L 2020, repository"),
 )
-"""(method, K, ADE, FDE, source): the five-fold averages commonly cited (metres), as issue 26 gives them."""
+"""(method, K, ADE, FDE, source): the five-fold averages commonly cited (metres), each with its source."""
 
 
 def training_files(fold: str) -> tuple[str, ...]:

@@ -34,7 +34,7 @@ def shipped_recipe(name: str) -> dict[str, Any]:
     recipe: dict[str, Any] = {k: flat[k] for k in ("epochs", "stride", "mirror", "loss", "schedule", "reverse",
                                                    "average") if k in flat}
     if "schedule" not in flat and "--schedule constant" in str(flat.get("command", "")):
-        recipe["schedule"] = "constant"  # a JSON written before the schedule was recorded: its command says
+        recipe["schedule"] = "constant"  # a JSON without the field: its command says
     if "scales" in flat:
         recipe["scales"] = tuple(float(x) for x in str(flat["scales"]).split(",") if x)
     recipe["options"] = {k.split(".", 1)[1]: v for k, v in flat.items() if k.startswith("options.")}

@@ -280,7 +280,7 @@ def fingerprint(job: Reproduction, run_options: dict[str, Any]) -> dict[str, Any
     """What a finished cell's result depends on beyond its (order, method, seed, agents)."""
     from scl_framework import __version__
 
-    extra = {"precision": job.precision} if job.precision != "fp32" else {}  # fp32 stores from before it resume
+    extra = {"precision": job.precision} if job.precision != "fp32" else {}  # fp32: the key a store without the field has
     if len(job.learned_predictors) > 1:  # cells name their predictor; the keys of a one-predictor store stay
         extra["predictors"] = job.learned_predictors
     if job.study is not None:

@@ -138,7 +138,7 @@ class LookupGridEncoder:
         return [p for layer in (self.encoder.conv[0], self.encoder.conv[2]) for p in layer.parameters()]
 
     def _check_weights(self) -> None:
-        """Rebuild the tables if the weights they were built from changed (a few microseconds a call)."""
+        """Rebuild the tables if the weights they were built from changed (a cheap check: docs/performance.md)."""
         current = self._tabled_parameters()
         if len(current) != len(self._weights_seen) or not all(
                 torch.equal(a, b) for a, b in zip(current, self._weights_seen)):

@@ -55,9 +55,9 @@ MEMORY_BUDGET = 2 ** 28
 
 ACTIVATION_CHUNK = 128
 """Examples per batched forward of the activations path. Its memory is that of a
-training batch of that size (lstm_grid: ~1.3 MB an example); per-example gradients
-are held one cache block at a time. Larger chunks make the forward's matrix products
-more efficient; beyond ~100 examples the gain is a few per cent (lstm_grid)."""
+training batch of that size; per-example gradients are held one cache block at a time.
+Larger chunks make the forward's matrix products more efficient, with little gain beyond
+about a hundred examples (docs/performance.md)."""
 
 CACHE_BLOCK = 2 ** 22
 """Bytes of per-example weight gradients the activations path computes, transforms and sums

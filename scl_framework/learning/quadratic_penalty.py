@@ -11,9 +11,9 @@ The weights and anchors change at task boundaries only, so it derives ``s = sqrt
 cost is memory traffic, so the parameters are walked in pieces of :data:`PIECE` values: a piece's
 ``e = s theta + c`` is made (``torch.addcmul``), squared into the value and used for the gradient
 ``grad += 2 sign(w) s e`` while it is in the caches, and memory sees theta, s, c and the gradient
-read and the gradient written once (five passes; the autograd version before, 2026-12-21, made nine).
-The gradient is the same, bit for bit, as that version's: the same operations on every value, so
-runs give the same results. A weight may be negative (SI's path integral can be): there the value
+read and the gradient written once (five passes; autograd's chain of elementwise operations makes nine).
+The gradient is the same, bit for bit, as autograd's of the same form on ``s`` and ``c``: the same
+operations on every value, so runs give the same results. A weight may be negative (SI's path integral can be): there the value
 of a piece is ``e . sign(w) e``. ``s theta + c`` is ``s (theta - a)`` up to the rounding of ``s a``:
 at the anchor the gradient is that of moving the parameter by less than its float32 resolution.
 For a differentiable penalty, use :func:`~scl_framework.learning.per_example.weighted_squared_distance`.

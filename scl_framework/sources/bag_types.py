@@ -114,7 +114,7 @@ def shipped_definitions() -> dict[str, Any]:
 def build_typestore(ros1: bool, stored: dict[str, Any]):
     """A rosbags type store: the definitions stored in the bag (``stored``) first, then the shipped
     tracker types, then the distribution's standard ones (ROS 1 Noetic or ROS 2 Humble). Kept per
-    set of definitions (generating a store's code takes ~0.1 s; bags of one robot share theirs)."""
+    set of definitions (generating a store's code is not free, docs/performance.md; bags of one robot share theirs)."""
     key = (ros1, repr(sorted(stored.items())))
     if key not in _STORES:
         if len(_STORES) >= 8:
