@@ -18,6 +18,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
@@ -498,140 +499,137 @@ def run_bench(quick: bool = False, predictor: str | None = None, steps: int | No
         return measure(quick, predictor, steps, demo)
 
 
-def measure(quick: bool = False, predictor: str | None = None, steps: int | None = None,
-            demo: bool | None = None) -> dict[str, Any]:
-    """Every key of docs/cli-contract.md's benchmark result, plus the absolute figures behind the ratios.
+@dataclass
+class _Bench:
+    """What the phases of one :func:`measure` share: the set-up, the budgets and the result they fill."""
 
-    ``predictor`` (default: the paper's ``lstm_grid``, random weights) and ``steps`` per measurement
-    (default 20 quick, 100 full: enough that one-off setup is amortised as in a task) are for tests;
-    ``demo`` (default: the full bench only) whether to time a cold ``scl demo``.
-    """
-    started = time.perf_counter()
-    default_steps, repeats = (20, 2) if quick else (100, 3)
-    min_rounds, max_rounds, ratio_budget_s = (3, 10, 40.0) if quick else (3, 12, 240.0)
-    unstable: list[str] = []
-    steps = steps or default_steps
-    demo = (not quick) if demo is None else demo
-    flush_supported = numerics.flushing()  # run_bench flushes, as every model computes
-    predictor_name, model, shipped, data = _setup(quick, predictor)
-    config = TrainConfig(steps=steps, eval_every=0)
-    result: dict[str, Any] = {"predictor": predictor_name, "examples": len(data), "steps": steps,
-                              "machine": machine(), "absolute": {}}
-    result["machine"]["flush_denormal"] = flush_denormal_state() | {"supported": flush_supported}
-    absolute = result["absolute"]
-    phases: dict[str, float] = {"setup": time.perf_counter() - started}
-    absolute["phase_s"] = phases
-    last = [time.perf_counter()]
+    quick: bool
+    steps: int
+    repeats: int
+    rounds: tuple[int, int, float]
+    """``_rotate_until_stable``'s min and max rounds and seconds per ratio."""
+    predictor: str
+    model: nn.Module
+    shipped: nn.Module | None
+    data: Any
+    config: TrainConfig
+    result: dict[str, Any]
+    initial: dict = field(default_factory=dict)
+    shipped_weights: dict | None = None
+    vanilla_steps: list[float] = field(default_factory=list)
+    unstable: list[str] = field(default_factory=list)
 
-    def phase(name: str) -> None:
-        """Wall seconds of the part of the bench that just ended (``absolute.phase_s``)."""
-        now = time.perf_counter()
-        phases[name] = now - last[0]
-        last[0] = now
+    def __post_init__(self) -> None:
+        self.absolute: dict[str, Any] = self.result["absolute"]
 
-    initial = {k: v.detach().clone() for k, v in model.state_dict().items()}
+    def until_stable(self, key: str, measures: Sequence[Callable[[], float]],
+                     ratios: Callable[[list[list[float]]], list[list[float]]]) -> list[list[float]]:
+        times, stable = _rotate_until_stable(measures, ratios, *self.rounds)
+        if not stable:
+            self.unstable.append(key)
+        return times
 
-    # first use of every kernel (oneDNN primitives, allocator, torchrl), untimed
-    bare_loop(model, data, 3, config)
-    _fresh_step_s(model, initial, data, 3, config)
-
-    def trainer_run(weights: dict) -> float:
+    def trainer_run(self, weights: dict) -> float:
         """Seconds per step of the whole adaptation (vanilla, a first task from ``weights``)."""
-        model.load_state_dict(weights)
-        trainer = Trainer(model, plugin_manager(build_strategies("vanilla")).hook, config,
+        self.model.load_state_dict(weights)
+        trainer = Trainer(self.model, plugin_manager(build_strategies("vanilla")).hook, self.config,
                           generator=torch.Generator().manual_seed(0))
-        return _timed(lambda: trainer.adapt(TaskInfo(0, "bench", 1, steps=steps), data)) / steps
+        return _timed(lambda: trainer.adapt(TaskInfo(0, "bench", 1, steps=self.steps), self.data)) / self.steps
 
-    def bare_run() -> float:
-        model.load_state_dict(initial)
-        return _timed(lambda: bare_loop(model, data, steps, config)) / steps
+    def bare_run(self) -> float:
+        self.model.load_state_dict(self.initial)
+        return _timed(lambda: bare_loop(self.model, self.data, self.steps, self.config)) / self.steps
 
-    # the trainer against a bare loop, and (lstm_grid) the shipped checkpoint against random weights:
-    # a run's first task from each; the trainer's run on random weights is in both ratios
-    measures = [lambda: trainer_run(initial), bare_run]
-    if shipped is not None:
-        shipped_weights = {k: v.detach().clone() for k, v in shipped.state_dict().items()}
-        measures.append(lambda: trainer_run(shipped_weights))
-    (trainer_s, bare_s, *shipped_s), stable = _rotate_until_stable(
-        measures, lambda t: [_pairwise(t[0], t[1])] + ([_pairwise(t[2], t[0])] if len(t) > 2 else []),
-        min_rounds, max_rounds, ratio_budget_s)
-    if not stable:
-        unstable.append("trainer_vs_bare_loop")
+
+def _trainer_phase(b: _Bench) -> None:
+    """The trainer against a bare loop, and (lstm_grid) the shipped checkpoint against random weights:
+    a run's first task from each; the trainer's run on random weights is in both ratios."""
+    result, absolute = b.result, b.absolute
+    b.initial = {k: v.detach().clone() for k, v in b.model.state_dict().items()}
+    bare_loop(b.model, b.data, 3, b.config)  # first use of every kernel (oneDNN, allocator, torchrl), untimed
+    _fresh_step_s(b.model, b.initial, b.data, 3, b.config)
+    measures = [lambda: b.trainer_run(b.initial), b.bare_run]
+    if b.shipped is not None:
+        b.shipped_weights = {k: v.detach().clone() for k, v in b.shipped.state_dict().items()}
+        measures.append(lambda: b.trainer_run(b.shipped_weights))
+    trainer_s, bare_s, *shipped_s = b.until_stable("trainer_vs_bare_loop", measures, lambda t: [
+        _pairwise(t[0], t[1])] + ([_pairwise(t[2], t[0])] if len(t) > 2 else []))
     _put_ratio(result, "trainer_vs_bare_loop", _pairwise(trainer_s, bare_s))
     absolute |= {"trainer_step_ms": 1e3 * statistics.median(trainer_s),
                  "bare_loop_step_ms": 1e3 * statistics.median(bare_s),
                  "step_ms_random": 1e3 * statistics.median(trainer_s)}
-    if shipped is not None:
+    if b.shipped is not None:
         _put_ratio(result, "shipped_step_vs_random", _pairwise(shipped_s[0], trainer_s))
         absolute |= {"step_ms_shipped": 1e3 * statistics.median(shipped_s[0]),
-                     "shipped_subnormal_fraction": _subnormal_fraction(shipped_weights)}
+                     "shipped_subnormal_fraction": _subnormal_fraction(b.shipped_weights)}
     else:
         result["shipped_step_vs_random"] = None
         absolute["step_ms_shipped"] = None
 
-    phase("trainer_bare_shipped")
 
-    # each strategy against vanilla, both on their second task, measured alternately
-    timed = _subset(data, TIMED_EXAMPLES)
+def _strategies_phase(b: _Bench) -> None:
+    """Each strategy against vanilla, both on their second task, measured alternately."""
+    result, absolute, steps = b.result, b.absolute, b.steps
+    timed = _subset(b.data, TIMED_EXAMPLES)
     first_steps = min(5, steps)  # gives a strategy its state; how long the first task trains costs nothing later
-    vanilla = _Side(model, "vanilla", config, data, initial, first_steps)
-    vanilla_steps: list[float] = []
+    vanilla = _Side(b.model, "vanilla", b.config, b.data, b.initial, first_steps)
     for name in ("ewc", "si", "coreset"):
         key = f"{name}_step_vs_vanilla"
         if name not in registry.names("strategies"):
             result[key] = None
             continue
-        side = _Side(model, name, config, data, initial, first_steps)
-        (strategy_s, vanilla_s), stable = _rotate_until_stable(
-            [lambda: side.step_s(timed, steps), lambda: vanilla.step_s(timed, steps)],
-            lambda t: [_pairwise(t[0], t[1])], min_rounds, max_rounds, ratio_budget_s)
-        if not stable:
-            unstable.append(key)
-        vanilla_steps += vanilla_s
+        side = _Side(b.model, name, b.config, b.data, b.initial, first_steps)
+        strategy_s, vanilla_s = b.until_stable(key, [lambda: side.step_s(timed, steps), lambda: vanilla.step_s(
+            timed, steps)], lambda t: [_pairwise(t[0], t[1])])
+        b.vanilla_steps += vanilla_s
         _put_ratio(result, key, _pairwise(strategy_s, vanilla_s))
         absolute[f"{name}_step_ms"] = 1e3 * statistics.median(strategy_s)
         if name == "ewc":
-            epochs = [v * len(data) / config.batch_size for v in vanilla_s]
+            epochs = [v * len(b.data) / b.config.batch_size for v in vanilla_s]
             _put_ratio(result, "fisher_vs_epoch", [side.consolidation_s / e for e in epochs])
             absolute |= {"fisher_s": side.consolidation_s, "epoch_s": statistics.median(epochs)}
     result.setdefault("fisher_vs_epoch", None)
-    if not vanilla_steps:
-        vanilla_steps = [vanilla.step_s(timed, steps) for _ in range(repeats)]
-    vanilla_step = statistics.median(vanilla_steps)
-    absolute["vanilla_step_ms"] = 1e3 * vanilla_step
-    phase("strategies")
+    if not b.vanilla_steps:
+        b.vanilla_steps = [vanilla.step_s(timed, steps) for _ in range(b.repeats)]
+    absolute["vanilla_step_ms"] = 1e3 * statistics.median(b.vanilla_steps)
 
+
+def _adapt_flops_phase(b: _Bench) -> None:
+    """One task's adaptation at the default budget against the stream's time, and the training
+    step's share of the machine's matrix-product peak."""
     paper_steps, task_length = TrainConfig().steps, 200.0
-    if quick:  # estimated from the step times
-        adapt = [v * paper_steps for v in vanilla_steps]
-    else:  # measured: one task's adaptation at the default budget
-        model.load_state_dict(initial)
-        trainer = Trainer(model, plugin_manager(build_strategies("vanilla")).hook,
+    if b.quick:  # estimated from the step times
+        adapt = [v * paper_steps for v in b.vanilla_steps]
+    else:  # measured
+        b.model.load_state_dict(b.initial)
+        trainer = Trainer(b.model, plugin_manager(build_strategies("vanilla")).hook,
                           TrainConfig(steps=paper_steps, eval_every=0), generator=torch.Generator().manual_seed(0))
-        adapt = [_timed(lambda: trainer.adapt(TaskInfo(0, "bench", 1, steps=paper_steps), data))]
-    _put_ratio(result, "adapt_realtime_factor", [a / task_length for a in adapt])
-    absolute |= {"adapt_s": statistics.median(adapt), "adapt_measured": not quick}
-
-    flops = _train_flops_per_step(model, data, config.batch_size)
+        adapt = [_timed(lambda: trainer.adapt(TaskInfo(0, "bench", 1, steps=paper_steps), b.data))]
+    _put_ratio(b.result, "adapt_realtime_factor", [a / task_length for a in adapt])
+    b.absolute |= {"adapt_s": statistics.median(adapt), "adapt_measured": not b.quick}
+    flops = _train_flops_per_step(b.model, b.data, b.config.batch_size)
     peak = _matmul_flops_per_s()
-    _put_ratio(result, "train_flops_fraction_of_peak", [(flops / v) / peak for v in vanilla_steps])
-    absolute |= {"matmul_gflops": peak / 1e9, "train_gflops": flops / vanilla_step / 1e9}
-    phase("adapt_flops")
+    _put_ratio(b.result, "train_flops_fraction_of_peak", [(flops / v) / peak for v in b.vanilla_steps])
+    b.absolute |= {"matmul_gflops": peak / 1e9, "train_gflops": flops / statistics.median(b.vanilla_steps) / 1e9}
 
-    bf16 = bf16_step_vs_fp32(model, initial, data, config, steps=max(3, steps // 3), repeats=repeats + 1)
+
+def _bf16_phase(b: _Bench) -> None:
+    bf16 = bf16_step_vs_fp32(b.model, b.initial, b.data, b.config, steps=max(3, b.steps // 3), repeats=b.repeats + 1)
     if bf16 is None:
-        result["bf16_step_vs_fp32"] = None
+        b.result["bf16_step_vs_fp32"] = None
     else:
-        _put_ratio(result, "bf16_step_vs_fp32", bf16)
-    phase("bf16")
+        _put_ratio(b.result, "bf16_step_vs_fp32", bf16)
 
-    # evaluation against training time, on the paper's budget
-    if quick:  # one task on the paper's schedule, from the model a run starts from
-        eval_model, eval_weights = (shipped, shipped_weights) if shipped is not None else (model, initial)
-        tasks = eval_fraction_quick(eval_model, eval_weights, data)
+
+def _eval_fraction_phase(b: _Bench) -> None:
+    """Evaluation against training time, on the paper's budget."""
+    result, absolute = b.result, b.absolute
+    if b.quick:  # one task on the paper's schedule, from the model a run starts from
+        eval_model, eval_weights = (b.shipped, b.shipped_weights) if b.shipped is not None else (b.model, b.initial)
+        tasks = eval_fraction_quick(eval_model, eval_weights, b.data)
         run_fraction = None
     else:
-        paper_run = eval_fraction_run(predictor_name)
+        paper_run = eval_fraction_run(b.predictor)
         tasks = paper_run["tasks"]
         run_fraction = _run_timing_fraction(paper_run["timing"])
         absolute["paper_run_adapt_s"] = paper_run["timing"].get("adapt_s")
@@ -641,74 +639,112 @@ def measure(quick: bool = False, predictor: str | None = None, steps: int | None
         result["eval_fraction"] = run_fraction
     absolute["eval_fraction_tasks"] = [{k: (round(v, 4) if isinstance(v, float) else v) for k, v in t.items()}
                                        for t in tasks]
-    absolute["eval_fraction_measured"] = ("a paper-budget scl run" if not quick else
+    absolute["eval_fraction_measured"] = ("a paper-budget scl run" if not b.quick else
                                           "one task of 50 steps, 3 validation sets of 100, scaled to the paper's budget")
+    b.model.load_state_dict(b.initial)
 
-    model.load_state_dict(initial)
-    phase("eval_fraction")
 
-    # one paper-budget cell of the grid, in parts (quick: 25 steps a task, training scaled to 250)
+def _paper_cell_phase(b: _Bench) -> None:
+    """One paper-budget cell of the grid, in parts (quick: 25 steps a task, training scaled to 250)."""
     from scl_framework.experiments.bench_cell import PAPER_STEPS, paper_cell_parts
 
-    cell = paper_cell_parts(predictor_name, steps=min(steps, 25) if quick else PAPER_STEPS,
-                            min_rounds=min_rounds if quick else 2, max_rounds=max_rounds if quick else 3,
-                            budget_s=ratio_budget_s, tolerance=STABLE)
-    result["paper_cell_non_training_fraction"] = cell["non_training_fraction"]
-    result["paper_cell_non_training_fraction_spread"] = _spread(cell["non_training_fraction_rounds"])
+    min_rounds, max_rounds, budget_s = b.rounds
+    cell = paper_cell_parts(b.predictor, steps=min(b.steps, 25) if b.quick else PAPER_STEPS,
+                            min_rounds=min_rounds if b.quick else 2, max_rounds=max_rounds if b.quick else 3,
+                            budget_s=budget_s, tolerance=STABLE)
+    b.result["paper_cell_non_training_fraction"] = cell["non_training_fraction"]
+    b.result["paper_cell_non_training_fraction_spread"] = _spread(cell["non_training_fraction_rounds"])
     if not cell["stable"]:
-        unstable.append("paper_cell_non_training_fraction")
-    absolute["paper_cell"] = cell
-    phase("paper_cell")
+        b.unstable.append("paper_cell_non_training_fraction")
+    b.absolute["paper_cell"] = cell
 
-    try:
-        from scl_framework.experiments.bench_simulation import aggregate_realtime_factors, sim_realtime_factors
-    except ImportError:
-        result["sim_realtime_factor"] = None
-        result["aggregate_realtime_factor"] = None
-    else:
-        factors = {str(n): sim_realtime_factors(n, seconds=50.0 if quick else 200.0) for n in (6, 10, 20)}
-        result["sim_realtime_factor"] = {n: max(f) for n, f in factors.items()}
-        result["sim_realtime_factor_spread"] = {n: _spread(f) for n, f in factors.items()}
-        phase("simulation")
-        seconds = 20.0 if quick else 200.0
-        aggregate = aggregate_realtime_factors(seconds=seconds, budget_s=10.0 if quick else 60.0)
-        _put_ratio(result, "aggregate_realtime_factor", aggregate)
-        absolute |= {"aggregate_stream_s": seconds, "aggregate_s": statistics.median(aggregate) * seconds}
-        phase("aggregation")
-    try:
-        from scl_framework.experiments.bench_latency import predict_latency_ms
-    except ImportError:
-        result["predict_latency_ms"] = None
-    else:
-        result["predict_latency_ms"] = predict_latency_ms(quick=quick)
-        if not quick:
-            absolute["predict_latency_ms_idle"] = predict_latency_ms(adapting=False)
-        phase("latency")
 
+def _simulation_phase(b: _Bench) -> None:
+    from scl_framework.experiments.bench_simulation import sim_realtime_factors
+
+    factors = {str(n): sim_realtime_factors(n, seconds=50.0 if b.quick else 200.0) for n in (6, 10, 20)}
+    b.result["sim_realtime_factor"] = {n: max(f) for n, f in factors.items()}
+    b.result["sim_realtime_factor_spread"] = {n: _spread(f) for n, f in factors.items()}
+
+
+def _aggregation_phase(b: _Bench) -> None:
+    from scl_framework.experiments.bench_simulation import aggregate_realtime_factors
+
+    seconds = 20.0 if b.quick else 200.0
+    aggregate = aggregate_realtime_factors(seconds=seconds, budget_s=10.0 if b.quick else 60.0)
+    _put_ratio(b.result, "aggregate_realtime_factor", aggregate)
+    b.absolute |= {"aggregate_stream_s": seconds, "aggregate_s": statistics.median(aggregate) * seconds}
+
+
+def _latency_phase(b: _Bench) -> None:
+    from scl_framework.experiments.bench_latency import predict_latency_ms
+
+    b.result["predict_latency_ms"] = predict_latency_ms(quick=b.quick)
+    if not b.quick:
+        b.absolute["predict_latency_ms_idle"] = predict_latency_ms(adapting=False)
+
+
+def _bag_read_phase(b: _Bench) -> None:
     from scl_framework.experiments.bench_bag import bag_read_rows_per_s
 
-    _put_ratio(result, "bag_read_rows_per_s", bag_read_rows_per_s(20_000 if quick else 100_000))
-    phase("bag_read")
+    _put_ratio(b.result, "bag_read_rows_per_s", bag_read_rows_per_s(20_000 if b.quick else 100_000))
 
+
+def _input_shift_phase(b: _Bench) -> None:
     from scl_framework.experiments.bench_input_shift import input_shift_window_ms
 
-    shift = input_shift_window_ms(quick=quick)
-    _put_ratio(result, "input_shift_window_ms", shift["ms"])
-    absolute |= {"window_ms": 200.0, "input_shift_window_fraction": result["input_shift_window_ms"] / 200.0}
-    phase("input_shift")
+    _put_ratio(b.result, "input_shift_window_ms", input_shift_window_ms(quick=b.quick)["ms"])
+    b.absolute |= {"window_ms": 200.0, "input_shift_window_fraction": b.result["input_shift_window_ms"] / 200.0}
 
-    starts = cli_start_s(3 if quick else 5)
-    result["cli_start_s"] = float(statistics.median(starts))
-    result["cli_start_s_spread"] = _spread(starts)
-    absolute["cli_start_best_s"] = min(starts)
-    phase("cli_start")
 
-    if demo:
-        result["demo_cold_s"], error = demo_cold_s()
-        if error:
-            absolute["demo_error"] = error
-        phase("demo")
-    result["unstable"] = unstable
+def _cli_start_phase(b: _Bench) -> None:
+    starts = cli_start_s(3 if b.quick else 5)
+    b.result["cli_start_s"] = float(statistics.median(starts))
+    b.result["cli_start_s_spread"] = _spread(starts)
+    b.absolute["cli_start_best_s"] = min(starts)
+
+
+def _demo_phase(b: _Bench) -> None:
+    b.result["demo_cold_s"], error = demo_cold_s()
+    if error:
+        b.absolute["demo_error"] = error
+
+
+PHASES: tuple[tuple[str, Callable[[_Bench], None]], ...] = (
+    ("trainer_bare_shipped", _trainer_phase), ("strategies", _strategies_phase), ("adapt_flops", _adapt_flops_phase),
+    ("bf16", _bf16_phase), ("eval_fraction", _eval_fraction_phase), ("paper_cell", _paper_cell_phase),
+    ("simulation", _simulation_phase), ("aggregation", _aggregation_phase), ("latency", _latency_phase),
+    ("bag_read", _bag_read_phase), ("input_shift", _input_shift_phase), ("cli_start", _cli_start_phase),
+    ("demo", _demo_phase))
+"""The bench's measurements in order (``absolute.phase_s`` times each); ``demo`` only with ``demo``."""
+
+
+def measure(quick: bool = False, predictor: str | None = None, steps: int | None = None,
+            demo: bool | None = None) -> dict[str, Any]:
+    """Every key of docs/cli-contract.md's benchmark result, plus the absolute figures behind the ratios:
+    the :data:`PHASES`, each timed.
+
+    ``predictor`` (default: the paper's ``lstm_grid``, random weights) and ``steps`` per measurement
+    (default 20 quick, 100 full: enough that one-off setup is amortised as in a task) are for tests;
+    ``demo`` (default: the full bench only) whether to time a cold ``scl demo``.
+    """
+    started = time.perf_counter()
+    demo = (not quick) if demo is None else demo
+    flush_supported = numerics.flushing()  # run_bench flushes, as every model computes
+    predictor_name, model, shipped, data = _setup(quick, predictor)
+    steps = steps or (20 if quick else 100)
+    result: dict[str, Any] = {"predictor": predictor_name, "examples": len(data), "steps": steps,
+                              "machine": machine(), "absolute": {}}
+    result["machine"]["flush_denormal"] = flush_denormal_state() | {"supported": flush_supported}
+    bench = _Bench(quick, steps, 2 if quick else 3, (3, 10, 40.0) if quick else (3, 12, 240.0), predictor_name,
+                   model, shipped, data, TrainConfig(steps=steps, eval_every=0), result)
+    phases = bench.absolute["phase_s"] = {"setup": time.perf_counter() - started}
+    for name, run in PHASES:
+        if name != "demo" or demo:
+            began = time.perf_counter()
+            run(bench)
+            phases[name] = time.perf_counter() - began
+    result["unstable"] = bench.unstable
     result["machine"]["load_average_end"] = machine().get("load_average")
     result["bench_s"] = time.perf_counter() - started
     return result
