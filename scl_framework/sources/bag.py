@@ -28,7 +28,7 @@ import sys
 from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Iterator, Sequence
+from typing import Any, Callable, Iterator, Sequence
 
 import numpy as np
 
@@ -174,6 +174,95 @@ def read_bag_rows(path: str | Path, tracks_topic: str | None = None, map_topic: 
             pass
 
 
+class _Collected:
+    """What the messages of one bag give, in the order read: per tracker message its stamp, frame and
+    row count (apart for the messages the fast decoder read, as structured records), their rows, the
+    maps and the transforms."""
+
+    def __init__(self, path: Path, ros1: bool) -> None:
+        self.path, self.ros1 = path, ros1
+        self.messages: tuple[list[int], list[str], list[int]] = ([], [], [])
+        self.fast_messages: tuple[list[int], list[str], list[int]] = ([], [], [])
+        self.ids: list[Any] = []
+        self.chunks: list[np.ndarray] = []
+        self.records: list[bytes] = []
+        self.maps: list[tuple[int, Any]] = []
+        self.tf = TransformBuffer(str(path))
+        self.zero_topics: set[str] = set()
+        self.stats: Counter = Counter()
+        self.epoch: int | None = None  # transforms are looked up in seconds from here: Unix seconds in float lose the ns
+
+    def tracks(self, topic: str, bag_time: int, raw: bytes, message: Callable[[], Any], tracker: Any,
+               fast: bool) -> None:
+        parsed = bag_types.fast_tracked_persons(raw, self.ros1) if fast else None
+        if parsed is not None:
+            sec, nsec, frame, n, payload = parsed
+            stamp = sec * 1_000_000_000 + nsec
+            self.records.append(payload)
+            into = self.fast_messages
+        else:
+            msg = message()
+            stamp, frame = _stamp(msg.header), msg.header.frame_id
+            rows = list(tracker.rows(msg))
+            self.ids.extend(r[0] for r in rows)
+            self.chunks.append(np.array([r[1:] for r in rows], np.float64).reshape(-1, 6))
+            into, n = self.messages, len(rows)
+        if stamp == 0:
+            stamp = bag_time
+            self.zero_topics.add(topic)
+            self.stats["stamp_from_bag_time"] += 1
+        for column, value in zip(into, (stamp, frame, n)):
+            column.append(value)
+
+    def transforms(self, msg: Any, bag_time: int, static: bool) -> None:
+        for transform in msg.transforms:
+            stamp = _stamp(transform.header) or bag_time
+            t, r = transform.transform.translation, transform.transform.rotation
+            if self.epoch is None:
+                self.epoch = stamp
+            self.tf.add(transform.header.frame_id, transform.child_frame_id, (stamp - self.epoch) * 1e-9,
+                        (t.x, t.y, t.z), (r.x, r.y, r.z, r.w), static=static)
+
+    def joined(self) -> tuple[list[int], list[str], list[int], list[Any], list[np.ndarray]]:
+        """(stamps, frames, counts, ids, value chunks): the fast decoder's first, then the generic ones
+        (rows are keyed by their stamps)."""
+        (stamps, frames, counts), ids, chunks = self.messages, self.ids, self.chunks
+        if self.records:
+            joined = bag_types.tracked_person_records(b"".join(self.records), self.ros1)
+            ids = joined["id"].tolist() + ids
+            chunks = [np.stack([joined[k] for k in ("px", "py", "pz", "vx", "vy", "vz")], 1), *chunks]
+            stamps, frames, counts = (fast + generic for fast, generic in zip(self.fast_messages, self.messages))
+        return stamps, frames, counts, ids, chunks
+
+
+def _collect(path: Path, reader: Any, ros1: bool, store: Any, topics: dict[str, str], tracks_topic: str,
+             map_topic: str | None) -> _Collected:
+    """Every message of the tracker, map and transform topics of the bag, decoded."""
+    msgtype = topics[tracks_topic]
+    tracker = bag_types.TRACKER_TYPES[msgtype]
+    wanted = {tracks_topic, *([map_topic] if map_topic else []), *(t for t in TF_TOPICS if t in topics
+                                                                    and topics[t] == bag_types.TF_MESSAGE)}
+    connections = [c for c in reader.connections if c.topic in wanted]
+    decode = store.deserialize_ros1 if ros1 else store.deserialize_cdr
+    fast = bag_types.fast_decoder_fits(store, msgtype, ros1)
+    collected = _Collected(path, ros1)
+    try:
+        for connection, bag_time, raw in reader.messages(connections=connections):
+            topic = connection.topic
+            if topic == tracks_topic:
+                collected.tracks(topic, bag_time, raw, lambda: decode(raw, connection.msgtype), tracker, fast)
+            elif topic == map_topic:
+                msg = decode(raw, connection.msgtype)
+                collected.maps.append((_stamp(msg.header) or bag_time, msg))
+            else:
+                collected.transforms(decode(raw, connection.msgtype), bag_time, TF_TOPICS[topic])
+    except UserError:
+        raise
+    except Exception as exc:
+        raise _fail(path, f"unreadable or truncated bag ({_reason(exc)})") from None
+    return collected
+
+
 def _read(path: Path, reader: Any, ros1: bool, tracks_topic: str | None, map_topic: str | None) -> BagRows:
     topics = _topics(reader)
     tracks_topic, map_topic = choose_topics(path, topics, tracks_topic, map_topic)
@@ -182,76 +271,12 @@ def _read(path: Path, reader: Any, ros1: bool, tracks_topic: str | None, map_top
     if msgtype not in store.fielddefs:
         raise _fail(path, f"topic {tracks_topic}: unknown message type {msgtype} (no definition in the bag)")
     tracker = bag_types.TRACKER_TYPES[msgtype]
-    wanted = {tracks_topic, *([map_topic] if map_topic else []), *(t for t in TF_TOPICS if t in topics
-                                                                    and topics[t] == bag_types.TF_MESSAGE)}
-    connections = [c for c in reader.connections if c.topic in wanted]
-    decode = store.deserialize_ros1 if ros1 else store.deserialize_cdr
-    fast = bag_types.fast_decoder_fits(store, msgtype, ros1)
-    stats: Counter = Counter()
-    # per message (stamp, frame, rows), apart for the messages the fast decoder read (structured records)
-    stamps: list[int] = []
-    frames: list[str] = []
-    counts: list[int] = []
-    ids: list[Any] = []
-    chunks: list[np.ndarray] = []
-    fast_stamps: list[int] = []
-    fast_frames: list[str] = []
-    fast_counts: list[int] = []
-    records: list[bytes] = []
-    maps: list[tuple[int, Any]] = []
-    tf = TransformBuffer(str(path))
-    zero_topics: set[str] = set()
-    epoch: int | None = None  # transforms are looked up in seconds from here: Unix seconds in float lose the ns
-    try:
-        for connection, bag_time, raw in reader.messages(connections=connections):
-            topic = connection.topic
-            if topic == tracks_topic:
-                parsed = bag_types.fast_tracked_persons(raw, ros1) if fast else None
-                if parsed is not None:
-                    sec, nsec, frame, n, payload = parsed
-                    stamp = sec * 1_000_000_000 + nsec
-                    records.append(payload)
-                    into = (fast_stamps, fast_frames, fast_counts)
-                else:
-                    msg = decode(raw, connection.msgtype)
-                    stamp, frame = _stamp(msg.header), msg.header.frame_id
-                    rows = list(tracker.rows(msg))
-                    ids.extend(r[0] for r in rows)
-                    chunks.append(np.array([r[1:] for r in rows], np.float64).reshape(-1, 6))
-                    into = (stamps, frames, counts)
-                    n = len(rows)
-                if stamp == 0:
-                    stamp = bag_time
-                    zero_topics.add(topic)
-                    stats["stamp_from_bag_time"] += 1
-                into[0].append(stamp)
-                into[1].append(frame)
-                into[2].append(n)
-            elif topic == map_topic:
-                msg = decode(raw, connection.msgtype)
-                stamp = _stamp(msg.header) or bag_time
-                maps.append((stamp, msg))
-            else:
-                msg = decode(raw, connection.msgtype)
-                for transform in msg.transforms:
-                    stamp = _stamp(transform.header) or bag_time
-                    t, r = transform.transform.translation, transform.transform.rotation
-                    if epoch is None:
-                        epoch = stamp
-                    tf.add(transform.header.frame_id, transform.child_frame_id, (stamp - epoch) * 1e-9,
-                           (t.x, t.y, t.z), (r.x, r.y, r.z, r.w), static=TF_TOPICS[topic])
-    except UserError:
-        raise
-    except Exception as exc:
-        raise _fail(path, f"unreadable or truncated bag ({_reason(exc)})") from None
-    if zero_topics:
-        print(f"{path}: {stats['stamp_from_bag_time']} messages on {', '.join(sorted(zero_topics))} have a zero "
-              "header.stamp: the bag's time of those messages is used", file=sys.stderr)
-    if records:  # the fast decoder's rows first, then the generic ones: rows are keyed by their stamps
-        joined = bag_types.tracked_person_records(b"".join(records), ros1)
-        ids = joined["id"].tolist() + ids
-        chunks.insert(0, np.stack([joined[k] for k in ("px", "py", "pz", "vx", "vy", "vz")], 1))
-        stamps, frames, counts = fast_stamps + stamps, fast_frames + frames, fast_counts + counts
+    collected = _collect(path, reader, ros1, store, topics, tracks_topic, map_topic)
+    stats, maps, epoch, tf = collected.stats, collected.maps, collected.epoch, collected.tf
+    if collected.zero_topics:
+        print(f"{path}: {stats['stamp_from_bag_time']} messages on {', '.join(sorted(collected.zero_topics))} have "
+              "a zero header.stamp: the bag's time of those messages is used", file=sys.stderr)
+    stamps, frames, counts, ids, chunks = collected.joined()
     stats["messages"] = len(stamps)
     if map_topic is not None and not maps:
         raise _fail(path, f"map topic {map_topic} has no message")
