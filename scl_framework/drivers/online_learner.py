@@ -83,7 +83,22 @@ log = logging.getLogger(__name__)
 
 
 class OnlineLearner:
-    """Feed frames with :meth:`observe`, read :meth:`predict`; adaptation runs in the background."""
+    """Feed frames with :meth:`observe`, read :meth:`predict`; adaptation runs in the background.
+
+    ``config``: what learns and how (predictor, strategy, task length, training budget, windows,
+    seed; default: :class:`RunConfig`'s). ``predictor``: a model to serve and adapt instead of
+    building ``config.predictor``. ``plugins``: objects registered after the configured plugins
+    (``config.plugins``; None = every installed one), with ``plugin_options``. ``checkpoint``: a
+    file the state is saved to after every task, and continued from if it exists (also a
+    ``scl stream`` checkpoint of the same predictor and strategy). ``boundaries``: the detector that
+    ends tasks (a name as ``scl stream --boundaries`` takes, or an object with the
+    :class:`~scl_framework.learning.boundary.BoundaryDetector` methods), kept between
+    ``min_task_length`` and ``max_task_length`` seconds (None: unbounded). ``adapt_every``: seconds
+    of stream time between adaptations without consolidation inside a task (``scl_interim_adaptation``,
+    as ``scl stream --adapt-every``), so that the serving model follows the environment it is in
+    (None or 0: adapt only at boundaries). The checkpoint carries the detector's state as it was
+    at the last task boundary. ``mcap``: write what is served as a Foxglove scene to this file
+    (the ``foxglove`` plugin's ``mcap`` option)."""
 
     def __init__(self, config: RunConfig | None = None, *, predictor: torch.nn.Module | None = None,
                  plugins: Sequence[Any] = (), plugin_options: Mapping[str, Any] | None = None,
@@ -92,20 +107,6 @@ class OnlineLearner:
                  boundaries: str | BoundaryDetector = "fixed", min_task_length: float = 0.0,
                  max_task_length: float | None = None, adapt_every: float | None = None,
                  mcap: str | Path | None = None) -> None:
-        """``config``: what learns and how (predictor, strategy, task length, training budget, windows,
-        seed; default: :class:`RunConfig`'s). ``predictor``: a model to serve and adapt instead of
-        building ``config.predictor``. ``plugins``: objects registered after the configured plugins
-        (``config.plugins``; None = every installed one), with ``plugin_options``. ``checkpoint``: a
-        file the state is saved to after every task, and continued from if it exists (also a
-        ``scl stream`` checkpoint of the same predictor and strategy). ``boundaries``: the detector that
-        ends tasks (a name as ``scl stream --boundaries`` takes, or an object with the
-        :class:`~scl_framework.learning.boundary.BoundaryDetector` methods), kept between
-        ``min_task_length`` and ``max_task_length`` seconds (None: unbounded). ``adapt_every``: seconds
-        of stream time between adaptations without consolidation inside a task (``scl_interim_adaptation``,
-        as ``scl stream --adapt-every``), so that the serving model follows the environment it is in
-        (None or 0: adapt only at boundaries). The checkpoint carries the detector's state as it was
-        at the last task boundary. ``mcap``: write what is served as a Foxglove scene to this file
-        (the ``foxglove`` plugin's ``mcap`` option)."""
         if adapt_every is not None and adapt_every < 0:
             raise ValueError(f"adapt_every must be >= 0 seconds, got {adapt_every}")
         config = config if config is not None else RunConfig()
@@ -149,20 +150,7 @@ class OnlineLearner:
         """Tasks whose adaptation ended (successfully or rolled back): the stream position."""
         self._detector_state = self.detector.state_dict()
         """The detector's state at the last task boundary: what a checkpoint keeps of it."""
-        self.session.parts.register("detector", Part(lambda: self._detector_state, self.detector.load_state_dict),
-                                    own=True)
-        self.session.parts.register("learner", Part(
-            lambda: {"stats": dict(self.stats), "adapt_s": list(self.adapt_s)}, self._load_learner), own=True)
-        name = config.predictor if predictor is None else type(predictor).__name__
-        self.session.begin("online", None, {"mode": "online", **config.flat(), "predictor": name},
-                           f"online {self.session.method} s{config.seed} {name}",
-                           {"mode": "online", "tasks": ""}, checkpoint=self._checkpoint,
-                           resume=self._checkpoint is not None)
-        with self.session.run.failing():
-            position = self.session.restore()
-        if position is not None:
-            self.tasks_learned = position["tasks_learned"]
-            self._detector_state = self.detector.state_dict()
+        self._begin(config.predictor if predictor is None else type(predictor).__name__)
         self._serving = StreamingPredictor(frozen_copy(model))
         self._tasks_closed = self.tasks_learned
         self._aggregator = self._new_aggregator()
@@ -392,6 +380,21 @@ class OnlineLearner:
     def _new_aggregator(self) -> TaskAggregator:
         extractors = self._trainer.model.feature_extractors()
         return TaskAggregator(extractors, task_index=self._tasks_closed, **self._window)
+
+    def _begin(self, name: str) -> None:
+        """Register the learner's own parts, start the tracked run and continue the checkpoint, if any."""
+        session, config = self.session, self.config
+        session.parts.register("detector", Part(lambda: self._detector_state, self.detector.load_state_dict), own=True)
+        session.parts.register("learner", Part(
+            lambda: {"stats": dict(self.stats), "adapt_s": list(self.adapt_s)}, self._load_learner), own=True)
+        session.begin("online", None, {"mode": "online", **config.flat(), "predictor": name},
+                      f"online {session.method} s{config.seed} {name}", {"mode": "online", "tasks": ""},
+                      checkpoint=self._checkpoint, resume=self._checkpoint is not None)
+        with session.run.failing():
+            position = session.restore()
+        if position is not None:
+            self.tasks_learned = position["tasks_learned"]
+            self._detector_state = self.detector.state_dict()
 
     def _lower_worker_priority(self) -> None:
         """Raise the worker thread's niceness by ``training_nice`` (Linux; runs once in the worker).
