@@ -20,8 +20,9 @@ SMALL = dict(ego=4, grid=4, social=4, joint=8, head=8)
 
 
 def _renames(tree: ast.AST):
-    """``torch.save(...)``, ``os.replace/rename(...)`` and one-argument ``x.replace(y)`` / ``x.rename(y)``
-    (``Path.replace``: ``str.replace`` takes two arguments, ``dataclasses.replace`` keywords)."""
+    """``torch.save(...)``, ``os.replace/rename(...)``, one-argument ``x.replace(y)`` / ``x.rename(y)``
+    (``Path.replace``: ``str.replace`` takes two arguments, ``dataclasses.replace`` keywords), and
+    files written in place (``write_text``, ``write_bytes``, ``savefig``, ``open`` for writing)."""
     for node in ast.walk(tree):
         if not (isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute)):
             continue
@@ -32,9 +33,17 @@ def _renames(tree: ast.AST):
         elif name in ("replace", "rename") and owner not in ("os", "dataclasses") and len(node.args) == 1 \
                 and not node.keywords:
             yield node.lineno, f".{name}"
+        elif name in ("write_text", "write_bytes", "savefig"):
+            yield node.lineno, f".{name}"
+        elif name == "open" and any(isinstance(a, ast.Constant) and str(a.value)[:1] in "wax" for a in node.args):
+            yield node.lineno, ".open for writing"
+    for node in ast.walk(tree):  # the builtin open(path, "w")
+        if isinstance(node, ast.Call) and isinstance(node.func, ast.Name) and node.func.id == "open" and any(
+                isinstance(a, ast.Constant) and str(a.value)[:1] in "wax" for a in node.args[1:2]):
+            yield node.lineno, "open for writing"
 
 
-def test_no_file_is_saved_or_renamed_outside_the_atomic_writer():
+def test_no_file_is_written_or_renamed_outside_the_atomic_writer():
     found = []
     for folder, _, files in os.walk(ROOT / "scl_framework", followlinks=True):
         for name in files:

@@ -42,6 +42,11 @@ def save_torch(value: Any, path: str | Path) -> Path:
     return write_atomic(path, lambda stream: torch.save(value, stream))
 
 
+def save_figure(figure: Any, path: str | Path, **options: Any) -> Path:
+    """``figure.savefig`` to ``path`` through :func:`write_atomic` (the format from the suffix)."""
+    return write_atomic(path, lambda stream: figure.savefig(stream, format=Path(path).suffix[1:] or "png", **options))
+
+
 def publish(temporary: str | Path, path: str | Path) -> Path:
     """Make the finished file ``temporary`` (in ``path``'s folder) the file ``path``: fsync, rename,
     fsync of the folder."""

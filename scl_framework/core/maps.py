@@ -16,6 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
+from scl_framework.core.atomic import write_atomic
+
 
 class MapError(ValueError):
     """A map file that cannot be read; the message names the file and the reason."""
@@ -171,14 +173,12 @@ def save_ros_map(occupancy: OccupancyMap, yaml_path: str | Path) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     image_path = path.with_suffix(".png")
     pixels = np.where(occupancy.occupied[::-1], 0, 254).astype(np.uint8)
-    Image.fromarray(pixels, mode="L").save(image_path)
+    write_atomic(image_path, lambda stream: Image.fromarray(pixels, mode="L").save(stream, format="PNG"))
     x0, y0 = occupancy.origin
-    path.write_text(
-        f"image: {image_path.name}\n"
-        f"resolution: {occupancy.resolution}\n"
-        f"origin: [{x0}, {y0}, 0.0]\n"
-        "negate: 0\n"
-        "occupied_thresh: 0.65\n"
-        "free_thresh: 0.196\n"
-    )
+    write_atomic(path, f"image: {image_path.name}\n"
+                       f"resolution: {occupancy.resolution}\n"
+                       f"origin: [{x0}, {y0}, 0.0]\n"
+                       "negate: 0\n"
+                       "occupied_thresh: 0.65\n"
+                       "free_thresh: 0.196\n")
     return path

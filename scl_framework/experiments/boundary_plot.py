@@ -10,6 +10,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from scl_framework.core.atomic import save_figure  # noqa: E402
+
 
 def _smoothed(values: np.ndarray, width: int) -> np.ndarray:
     """Running mean over ``width`` windows, ignoring NaN (windows where no prediction completed)."""
@@ -77,8 +79,6 @@ def plot_boundaries(signal: Any, true_boundaries: Sequence[float], path: str | P
     ax.legend(first_handles, first_names, loc="upper center", bbox_to_anchor=(0.5, -0.2), fontsize=7, ncol=4,
               frameon=False)
     fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
+    path = save_figure(fig, path, dpi=120)
     plt.close(fig)
     return path

@@ -52,6 +52,7 @@ from typing import Any, Sequence
 import numpy as np
 import torch
 
+from scl_framework.core.atomic import write_atomic
 from scl_framework.core import registry, schema
 from scl_framework.core.config import RunConfig
 from scl_framework.core.frame import DT
@@ -250,7 +251,7 @@ def run_study(out: Path, seeds: Sequence[int], orders: Sequence[Sequence[str]], 
                                  "wall_s": round(time.perf_counter() - started, 1)})
                     signal = out / "signals" / f"s{seed}-{'-'.join(order)}-{map_mode}-{strategy}-{mode}.json"
                     signal.parent.mkdir(parents=True, exist_ok=True)
-                    signal.write_text(json.dumps(dataclasses.asdict(outcome.signal)))  # to replay detector settings
+                    write_atomic(signal, json.dumps(dataclasses.asdict(outcome.signal)))  # to replay detector settings
                     print(json.dumps({k: rows[-1][k] for k in ("seed", "order", "maps", "strategy", "mode", "boundaries",
                                                                  "forgotten_ade", "seq_end_ade", "wall_s")}),
                           flush=True)
@@ -260,8 +261,8 @@ def run_study(out: Path, seeds: Sequence[int], orders: Sequence[Sequence[str]], 
                                         labels=order, threshold=_input_shift_threshold(boundary),
                                         onsets=result["boundary_onsets"])
                         figure_done = True
-    (out / "boundary_study.json").write_text(json.dumps(rows, indent=1))
-    (out / "boundary_table.md").write_text(table(rows))
+    write_atomic(out / "boundary_study.json", json.dumps(rows, indent=1))
+    write_atomic(out / "boundary_table.md", table(rows))
     return rows
 
 
@@ -293,7 +294,7 @@ def run_false_alarms(out: Path, seeds: Sequence[int], envs: Sequence[str], senso
                 onsets = outcome.result["boundary_onsets"]
                 signal = out / "signals" / f"s{seed}-{env}-{sensor}-{map_mode}-{strategy}.json"
                 signal.parent.mkdir(parents=True, exist_ok=True)
-                signal.write_text(json.dumps(dataclasses.asdict(outcome.signal)))  # --replay other settings on it
+                write_atomic(signal, json.dumps(dataclasses.asdict(outcome.signal)))  # --replay other settings on it
             alarms = len(found) - boundary.forced
             rows.append({"seed": seed, "env": env, "sensor": sensor, "maps": map_mode,
                          "strategy": "(inputs only)" if only_inputs else strategy, "boundaries": found,
@@ -301,8 +302,8 @@ def run_false_alarms(out: Path, seeds: Sequence[int], envs: Sequence[str], senso
                          "alarms": alarms, "forced": boundary.forced, "stream_s": stream_s,
                          "alarms_per_hour": alarms / (stream_s / 3600.0), "wall_s": round(time.perf_counter() - started, 1)})
             print(json.dumps(rows[-1]), flush=True)
-    (out / "false_alarms.json").write_text(json.dumps(rows, indent=1))
-    (out / "false_alarm_table.md").write_text(false_alarm_table(rows))
+    write_atomic(out / "false_alarms.json", json.dumps(rows, indent=1))
+    write_atomic(out / "false_alarm_table.md", false_alarm_table(rows))
     return rows
 
 
@@ -482,8 +483,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.merge:
         rows = [row for path in args.merge.split(",") for row in json.loads(Path(path).read_text())]
         args.out.mkdir(parents=True, exist_ok=True)
-        (args.out / "boundary_study.json").write_text(json.dumps(rows, indent=1))
-        (args.out / "boundary_table.md").write_text(table(rows))
+        write_atomic(args.out / "boundary_study.json", json.dumps(rows, indent=1))
+        write_atomic(args.out / "boundary_table.md", table(rows))
         print(table(rows))
         return 0
     torch.set_num_threads(args.threads)

@@ -20,6 +20,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from scl_framework.core.atomic import write_atomic
 from scl_framework.core.errors import UserError
 from scl_framework.experiments.bootstrap import cluster_bootstrap_ci, difference_ci
 from scl_framework.experiments.cell import CellResult
@@ -101,7 +102,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     if args.out:
-        Path(args.out).write_text(text)
+        write_atomic(Path(args.out), text)
     else:
         print(text, end="")
     return 0

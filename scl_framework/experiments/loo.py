@@ -25,6 +25,7 @@ from typing import Any, Sequence
 import numpy as np
 import torch
 
+from scl_framework.core.atomic import write_atomic
 from scl_framework.core import registry, schema
 from scl_framework.drivers.pretraining import pretrain_tracked, save_pretrained
 from scl_framework.experiments.eth_ucy_protocol import averaged_replicates, interval, mean_row, summarise
@@ -89,10 +90,10 @@ def run_loo(predictors: Sequence[str], data: str, out: str | Path, epochs: int |
             rows.append({**result.summary(), **row, "counts": counts,
                          "val_ade": best.val_ade if best else None, "best_epoch": best.epoch if best else None,
                          "recipe": recipe_of(spec) if spec else None})
-            (out / "loo.json").write_text(json.dumps(rows, indent=1))
+            write_atomic(out / "loo.json", json.dumps(rows, indent=1))
     rows += mean_rows(rows, replicates, folds)
-    (out / "loo.json").write_text(json.dumps(rows, indent=1))
-    (out / "loo.md").write_text(loo_markdown(rows))
+    write_atomic(out / "loo.json", json.dumps(rows, indent=1))
+    write_atomic(out / "loo.md", loo_markdown(rows))
     return rows
 
 

@@ -18,6 +18,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from scl_framework.core.atomic import save_figure  # noqa: E402
 from scl_framework.experiments.cell import CellResult  # noqa: E402
 from scl_framework.experiments.grid import METHODS  # noqa: E402
 from scl_framework.experiments.tables import LABELS  # noqa: E402
@@ -75,7 +76,7 @@ def square_curve(cells: Sequence[CellResult], path: str) -> None:
     axes[-1].set_xlabel("optimiser step (vertical lines: task boundaries)")
     axes[0].legend(fontsize=8, ncol=2)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    save_figure(fig, path, dpi=120)
     plt.close(fig)
 
 
@@ -104,5 +105,5 @@ def trajectories(cells: Sequence[CellResult], path: str, methods: Sequence[str] 
     fig.suptitle(f"{any_cell.result['tasks'][0]} validation examples after {' → '.join(any_cell.cell.order)} "
                  f"(seed 0)", fontsize=10)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    save_figure(fig, path, dpi=120)
     plt.close(fig)

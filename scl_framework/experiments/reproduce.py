@@ -25,6 +25,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from scl_framework.core.atomic import write_atomic
 from scl_framework.core import numerics, registry
 from scl_framework.core.json_io import write_json
 from scl_framework.core.errors import UserError
@@ -222,14 +223,14 @@ def _write_outputs(job: Reproduction, out: Path, results: list, extra: dict[str,
             "cells_wall_s_sum": sum(c.wall_s for c in results),
             "cells": [{"cell": c.cell.name, "wall_s": c.wall_s, "adapt_s": c.result["timing"]["adapt_s"],
                        "n_train": c.result["n_train"], "n_val": c.result["n_val"]} for c in results]}
-    (out / "table.md").write_text(table_note + tables.markdown_table(rows, agents))
-    (out / "table.tex").write_text(tables.latex_table(rows, agents))
-    (out / "significance.md").write_text(tables.significance_markdown(tests))
-    (out / "paper_comparison.md").write_text(paper.comparison_markdown(rows, agents, job.agents))
+    write_atomic(out / "table.md", table_note + tables.markdown_table(rows, agents))
+    write_atomic(out / "table.tex", tables.latex_table(rows, agents))
+    write_atomic(out / "significance.md", tables.significance_markdown(tests))
+    write_atomic(out / "paper_comparison.md", paper.comparison_markdown(rows, agents, job.agents))
     order = plots.figure_order(job.orders)
     first = [c for c in results if c.cell.predictor in (None, job.learned_predictors[0])]  # the story's predictor
     told = story.first_task_story(first, order)
-    (out / "story.md").write_text(story.story_markdown(told, order) + "\n" + story.reading(told, order) + "\n")
+    write_atomic(out / "story.md", story.story_markdown(told, order) + "\n" + story.reading(told, order) + "\n")
     data["story"] = {"order": list(order), "rows": told, "reading": story.reading(told, order)}
     plots.square_curve(results, str(out / "square_curve.png"))
     plots.trajectories(first, str(out / "trajectories.png"))

@@ -13,6 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
+from scl_framework.core.atomic import save_figure
+
 COLORS = {"past": "0.55", "pretrained": "#1f77b4", "adapted": "#ff7f0e"}
 
 
@@ -85,9 +87,7 @@ def draw(path: str | Path, out: str | Path, frame: int | None = None, margin: fl
     ax.set_ylabel("y (m)")
     ax.set_title(f"{Path(path).name}: frame {index} of {len(updates)}, t = {stamp * 1e-9:.1f} s", fontsize=9)
     fig.tight_layout()
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out)
+    out = save_figure(fig, out)
     plt.close(fig)
     return out
 

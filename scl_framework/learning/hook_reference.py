@@ -19,6 +19,7 @@ import re
 import sys
 from pathlib import Path
 
+from scl_framework.core.atomic import write_atomic
 from scl_framework.core import registry
 from scl_framework.learning import hookspecs
 
@@ -131,7 +132,7 @@ def main(argv: list[str] | None = None) -> int:
         if stale:
             print(f"{PAGE} is stale: run python -m scl_framework.learning.hook_reference", file=sys.stderr)
         return int(stale)
-    PAGE.write_text(page)
+    write_atomic(PAGE, page)
     return 0
 
 

@@ -8,11 +8,13 @@ reading. Readers for other trackers' column layouts build on this one.
 from __future__ import annotations
 
 import csv
+import io
 from pathlib import Path
 from typing import Iterable
 
 import numpy as np
 
+from scl_framework.core.atomic import write_atomic
 from scl_framework.core.errors import DataError
 from scl_framework.core.frame import Frame
 from scl_framework.core.maps import OccupancyMap
@@ -22,10 +24,11 @@ HEADER = ("time", "id", "x", "y", "vx", "vy")
 
 def write_tracks_csv(frames: Iterable[Frame], path: str | Path) -> int:
     """Write ``frames`` to ``path`` (streaming, so a live source works); returns the number of rows."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     rows = 0
-    with path.open("w", newline="") as out:
+
+    def write(stream) -> None:
+        nonlocal rows
+        out = io.TextIOWrapper(stream, newline="")
         out.write(",".join(HEADER) + "\n")
         for frame in frames:
             if len(frame):
@@ -35,6 +38,10 @@ def write_tracks_csv(frames: Iterable[Frame], path: str | Path) -> int:
                                                     frame.velocities.tolist())
                 )
                 rows += len(frame)
+        out.flush()
+        out.detach()  # the stream stays open for write_atomic to sync
+
+    write_atomic(path, write)
     return rows
 
 

@@ -6,6 +6,7 @@ from typing import Iterable
 
 import numpy as np
 
+from scl_framework.core.atomic import save_figure
 from scl_framework.core.frame import Frame
 from scl_framework.core.maps import OccupancyMap
 
@@ -37,8 +38,6 @@ def plot_trajectories(frames: Iterable[Frame], occupancy: OccupancyMap, path: st
     if title:
         ax.set_title(title, fontsize=10)
     fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=dpi)
+    path = save_figure(fig, path, dpi=dpi)
     plt.close(fig)
     return path
