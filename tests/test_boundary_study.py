@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from scl_framework.core.maps import OccupancyMap, load_ros_map, save_ros_map
-from scl_framework.experiments.boundary_study import (TrueBoundaries, false_alarm_table, replay, run_false_alarms,
-                                                      table, union_map)
+from scl_framework.experiments.boundary_study import (StudySpec, TrueBoundaries, false_alarm_table, replay,
+                                                      run_false_alarms, table, union_map)
 from scl_framework.learning.boundary import Observation
 
 
@@ -58,7 +58,7 @@ def test_a_false_alarm_streams_saved_signal_replays_to_its_alarms(tmp_path):
     """With CV the error does not depend on what was learned, so replaying the saved signal with
     the same detector must give exactly the run's alarms (here made frequent by a low level)."""
     options = {"error-drift": {"threshold": 0.05, "delta": 0.0}}
-    rows = run_false_alarms(tmp_path, [0], ["square"], ["clean"], "cv", "vanilla", "error-drift", 90.0, None, 30.0,
-                            detector_options=options)
+    spec = StudySpec(tmp_path, [0], 90.0, None, "cv", ["vanilla"], detector="error-drift", detector_options=options)
+    rows = run_false_alarms(spec, ["square"], ["clean"])
     signal = json.loads((tmp_path / "signals" / "s0-square-clean-every-vanilla.json").read_text())
     assert rows[0]["alarms"] >= 1 and replay(signal, "error-drift", options) == rows[0]["boundaries"]

@@ -192,21 +192,43 @@ def inputs_only(segments, predictor: str, detector, cache: dict[str, Any]) -> tu
                                                            "input_shift": statistics, "stream_s": offset * DT}
 
 
-def run_study(out: Path, seeds: Sequence[int], orders: Sequence[Sequence[str]], strategies: Sequence[str],
-              predictor: str, detector: str, duration: float, agents: int | None, adapt_every: float,
-              fixed_length: float, modes: Sequence[str] = MODES, budget: str = "quick",
-              detector_options: dict[str, dict[str, Any]] | None = None,
-              min_task_s: float = DEFAULT_MIN_TASK_S, map_modes: Sequence[str] = ("every",),
-              only_inputs: bool = False, max_task_s: float | None = DEFAULT_MAX_TASK_S) -> list[dict[str, Any]]:
-    """Every seed x order x map mode x strategy x mode; returns one summary row per run (module docstring).
-    ``only_inputs``: the detected mode only, on the inputs alone (:func:`inputs_only`)."""
+@dataclasses.dataclass
+class StudySpec:
+    """What a study (:func:`run_study`, :func:`run_false_alarms`) plays and learns: the output folder,
+    the seeds, each environment's simulated seconds and pedestrians, the learner, the detector of the
+    ``detected`` mode (its options per name, kept between ``min_task_s`` and ``max_task_s``) and the
+    interim adaptations. ``only_inputs``: the detected mode only, on the inputs alone (:func:`inputs_only`)."""
+
+    out: Path
+    seeds: Sequence[int] = (0, 1, 2)
+    duration: float = 120.0
+    agents: int | None = None
+    predictor: str = "lstm_grid"
+    strategies: Sequence[str] = STRATEGIES
+    budget: str = "quick"
+    detector: str = DETECTOR
+    detector_options: dict[str, dict[str, Any]] | None = None
+    min_task_s: float = DEFAULT_MIN_TASK_S
+    max_task_s: float | None = DEFAULT_MAX_TASK_S
+    adapt_every: float = 30.0
+    only_inputs: bool = False
+
+    def detector_of(self, task_length: float | None = None) -> Any:
+        return build_detector(self.detector, {} if task_length is None else {"task_length": task_length},
+                              self.detector_options, self.min_task_s, self.max_task_s)
+
+
+def run_study(spec: StudySpec, orders: Sequence[Sequence[str]], fixed_length: float, modes: Sequence[str] = MODES,
+              map_modes: Sequence[str] = ("every",)) -> list[dict[str, Any]]:
+    """Every seed x order x map mode x strategy x mode; returns one summary row per run (module docstring)."""
+    out, predictor, detector, strategies = spec.out, spec.predictor, spec.detector, spec.strategies
     out.mkdir(parents=True, exist_ok=True)
     envs = sorted({env for order in orders for env in order})
     cache, input_cache = ExampleCache(), {}
     rows: list[dict[str, Any]] = []
     figure_done = False
-    for seed in seeds:
-        files = simulate_streams(out, envs, seed, duration, agents)
+    for seed in spec.seeds:
+        files = simulate_streams(out, envs, seed, spec.duration, spec.agents)
         for order, map_mode in ((order, m) for order in orders for m in map_modes):
             tracks = [files[env] / "tracks.csv" for env in order]
             union = out / "streams" / f"s{seed}" / f"union-{'-'.join(envs)}" / "map.yaml"
@@ -214,9 +236,8 @@ def run_study(out: Path, seeds: Sequence[int], orders: Sequence[Sequence[str]], 
             segments = [dataclasses.replace(task, key=f"{path.resolve()}|{path.stat().st_mtime_ns}|{map_mode}")
                         for task, path in zip(segments, tracks)]
             base = {"seed": seed, "order": ",".join(order), "maps": map_mode}
-            if only_inputs:
-                boundary = build_detector(detector, {"task_length": fixed_length}, detector_options, min_task_s,
-                                          max_task_s)
+            if spec.only_inputs:
+                boundary = spec.detector_of(fixed_length)
                 started = time.perf_counter()
                 found, true, statistics = inputs_only(segments, predictor, boundary, input_cache)
                 rows.append({**base, "strategy": "(inputs only)", "mode": "detected", "boundaries": found,
@@ -228,11 +249,9 @@ def run_study(out: Path, seeds: Sequence[int], orders: Sequence[Sequence[str]], 
             for strategy in strategies:
                 for mode in modes:
                     config = RunConfig.resolve(predictor=predictor, strategy=strategy, tasks=list(order), seed=seed,
-                                               budget=budget, task_length=fixed_length, plugins=[])
+                                               budget=spec.budget, task_length=fixed_length, plugins=[])
                     if mode == "detected":
-                        boundary = build_detector(detector, {"task_length": fixed_length}, detector_options,
-                                                  min_task_s, max_task_s)
-                        name = detector
+                        boundary, name = spec.detector_of(fixed_length), detector
                     elif mode == "true":
                         spans = [_train_span(task) for task in segments]
                         boundary = Bounded(TrueBoundaries([sum(spans[:i]) for i in range(1, len(spans))]), 0.0, None)
@@ -241,7 +260,7 @@ def run_study(out: Path, seeds: Sequence[int], orders: Sequence[Sequence[str]], 
                         boundary = build_detector("fixed", {"task_length": fixed_length}, None, 0.0, None)
                         name = f"fixed {fixed_length:g} s"
                     started = time.perf_counter()
-                    outcome = run_task_free(config, segments, boundary, name, adapt_every, cache=cache)
+                    outcome = run_task_free(config, segments, boundary, name, spec.adapt_every, cache=cache)
                     result = outcome.result
                     rows.append({**base, "strategy": strategy, "mode": mode,
                                  "boundaries": result["boundaries"], "boundary_onsets": result["boundary_onsets"],
@@ -266,30 +285,29 @@ def run_study(out: Path, seeds: Sequence[int], orders: Sequence[Sequence[str]], 
     return rows
 
 
-def run_false_alarms(out: Path, seeds: Sequence[int], envs: Sequence[str], sensors: Sequence[str], predictor: str,
-                     strategy: str, detector: str, duration: float, agents: int | None, adapt_every: float,
-                     budget: str = "quick", detector_options: dict[str, dict[str, Any]] | None = None,
-                     min_task_s: float = DEFAULT_MIN_TASK_S, max_task_s: float | None = DEFAULT_MAX_TASK_S,
-                     only_inputs: bool = False, map_mode: str = "every") -> list[dict[str, Any]]:
-    """One long stream of each environment alone per seed and sensor: every detection is a false alarm.
-    Cuts forced by ``max_task_s`` are counted apart (``forced``), not as alarms."""
+def run_false_alarms(spec: StudySpec, envs: Sequence[str], sensors: Sequence[str], map_mode: str = "every"
+                     ) -> list[dict[str, Any]]:
+    """One long stream of each environment alone per seed and sensor, learned with the first of
+    ``spec.strategies``: every detection is a false alarm. Cuts forced by ``max_task_s`` are counted
+    apart (``forced``), not as alarms."""
+    out, predictor, strategy, only_inputs = spec.out, spec.predictor, spec.strategies[0], spec.only_inputs
     out.mkdir(parents=True, exist_ok=True)
     rows, cache, input_cache = [], ExampleCache(), {}
-    for seed, sensor in ((seed, sensor) for seed in seeds for sensor in sensors):
-        files = simulate_streams(out, envs, seed, duration, agents, sensor)
+    for seed, sensor in ((seed, sensor) for seed in spec.seeds for sensor in sensors):
+        files = simulate_streams(out, envs, seed, spec.duration, spec.agents, sensor)
         for env in envs:
             segments, _ = recorded_tasks([files[env] / "tracks.csv"],
                                          [files[env] / "map.yaml"] if map_mode != "none" else None)
             segments = [dataclasses.replace(segments[0], key=f"{files[env].resolve()}|{map_mode}")]
-            boundary = build_detector(detector, {}, detector_options, min_task_s, max_task_s)
+            boundary = spec.detector_of()
             started = time.perf_counter()
             if only_inputs:
                 found, _, statistics = inputs_only(segments, predictor, boundary, input_cache)
                 stream_s, onsets = statistics["stream_s"], None
             else:
                 config = RunConfig.resolve(predictor=predictor, strategy=strategy, tasks=[env], seed=seed,
-                                           budget=budget, plugins=[])
-                outcome = run_task_free(config, segments, boundary, detector, adapt_every, cache=cache)
+                                           budget=spec.budget, plugins=[])
+                outcome = run_task_free(config, segments, boundary, spec.detector, spec.adapt_every, cache=cache)
                 found, stream_s = outcome.result["boundaries"], outcome.result["stream_s"]
                 onsets = outcome.result["boundary_onsets"]
                 signal = out / "signals" / f"s{seed}-{env}-{sensor}-{map_mode}-{strategy}.json"
@@ -489,21 +507,16 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 0
     torch.set_num_threads(args.threads)
     orders = [tuple(o.split(",")) for o in args.orders.split(";")] if args.orders else list(ORDERS)
-    seeds = [int(s) for s in args.seeds.split(",")]
+    spec = StudySpec(args.out, [int(s) for s in args.seeds.split(",")], args.duration, args.agents, args.predictor,
+                     args.strategies.split(","), args.budget, args.detector, json.loads(args.detector_options),
+                     args.min_task_length, args.max_task_length, args.adapt_every, args.inputs_only)
     started = time.perf_counter()
     if args.false_alarms:
-        map_mode = args.map_modes.split(",")[0]
-        run_false_alarms(args.out, seeds, args.envs.split(","), args.sensors.split(","), args.predictor,
-                         args.strategies.split(",")[0], args.detector, args.duration, args.agents, args.adapt_every,
-                         args.budget, json.loads(args.detector_options), args.min_task_length, args.max_task_length,
-                         args.inputs_only, map_mode)
+        run_false_alarms(spec, args.envs.split(","), args.sensors.split(","), args.map_modes.split(",")[0])
         print((args.out / "false_alarm_table.md").read_text())
         print(f"wrote {args.out}/false_alarms.json, false_alarm_table.md in {time.perf_counter() - started:.0f} s")
         return 0
-    run_study(args.out, seeds, orders, args.strategies.split(","), args.predictor,
-              args.detector, args.duration, args.agents, args.adapt_every, args.fixed_length,
-              args.modes.split(","), args.budget, json.loads(args.detector_options), args.min_task_length,
-              args.map_modes.split(","), args.inputs_only, args.max_task_length)
+    run_study(spec, orders, args.fixed_length, args.modes.split(","), args.map_modes.split(","))
     print((args.out / "boundary_table.md").read_text())
     print(f"wrote {args.out}/boundary_study.json, boundary_table.md, boundary_signal.png "
           f"in {time.perf_counter() - started:.0f} s")
