@@ -13,12 +13,9 @@ import uuid
 from pathlib import Path
 from typing import Any, BinaryIO, Callable
 
-Content = str | bytes | Callable[[BinaryIO], None]
-"""Text (UTF-8), bytes, or a function that writes the content to a binary stream."""
 
-
-def write_atomic(path: str | Path, content: Content) -> Path:
-    """Replace ``path`` with ``content`` atomically (temporary file, fsync, rename, fsync of the folder)."""
+def write_atomic(path: str | Path, content: str | bytes | Callable[[BinaryIO], None]) -> Path:
+    """Replace ``path`` with ``content`` (text as UTF-8, bytes, or a function that writes to a binary stream)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     temporary = path.with_name(f".{path.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp")
@@ -28,11 +25,10 @@ def write_atomic(path: str | Path, content: Content) -> Path:
                 content(stream)
             else:
                 stream.write(content.encode() if isinstance(content, str) else content)
-        publish(temporary, path)
+        return publish(temporary, path)
     except BaseException:
         temporary.unlink(missing_ok=True)
         raise
-    return path
 
 
 def save_torch(value: Any, path: str | Path) -> Path:
@@ -50,15 +46,15 @@ def save_figure(figure: Any, path: str | Path, **options: Any) -> Path:
 def publish(temporary: str | Path, path: str | Path) -> Path:
     """Make the finished file ``temporary`` (in ``path``'s folder) the file ``path``: fsync, rename,
     fsync of the folder."""
-    descriptor = os.open(temporary, os.O_RDONLY)
+    _fsync(temporary)
+    os.replace(temporary, path)
+    _fsync(Path(path).parent)
+    return Path(path)
+
+
+def _fsync(path: str | Path) -> None:
+    descriptor = os.open(path, os.O_RDONLY)
     try:
         os.fsync(descriptor)
     finally:
         os.close(descriptor)
-    os.replace(temporary, path)
-    folder = os.open(Path(path).parent, os.O_RDONLY)
-    try:
-        os.fsync(folder)
-    finally:
-        os.close(folder)
-    return Path(path)

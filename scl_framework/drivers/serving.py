@@ -76,18 +76,14 @@ class StreamingPredictor:
 
 
 def future_positions(positions: np.ndarray, velocity: np.ndarray) -> np.ndarray:
-    """Positions [n, H, 2] at t + dt, ..., t + H dt of pedestrians at ``positions`` [n, 2] that move
-    with the predicted velocities ``velocity`` [n, H, 2]."""
+    """Positions [n, H, 2] at t + dt, ..., t + H dt from ``positions`` [n, 2] and velocities [n, H, 2]."""
     return positions[:, None, :] + np.cumsum(velocity, axis=1) * DT
 
 
 def frozen_copy(model: torch.nn.Module) -> torch.nn.Module:
-    """A frozen deep copy of ``model`` (eval mode, no gradients) that shares its feature extractors.
-
-    Extractors hold no trained parameters (the grid encoder is frozen), and sharing them lets
-    serving reuse the grid embeddings the aggregator computed for the same frame (see
-    :meth:`~scl_framework.features.grid.GridFeatures.embed`).
-    """
+    """A frozen deep copy of ``model`` (eval mode, no gradients) that shares its feature extractors:
+    they hold no trained parameters, and serving reuses the grid embeddings the aggregator computed
+    for the same frame (:meth:`~scl_framework.features.grid.GridFeatures.embed`)."""
     shared = {id(e): e for e in model.feature_extractors()} if hasattr(model, "feature_extractors") else {}
     frozen = copy.deepcopy(model, shared).eval()
     for parameter in frozen.parameters():
@@ -95,28 +91,22 @@ def frozen_copy(model: torch.nn.Module) -> torch.nn.Module:
     return frozen
 
 
-Predictions = Mapping[int, np.ndarray]
-"""Predicted future positions [H, 2] by pedestrian id."""
-
-
 class Hindsight:
     """Predictions of the last ``horizon`` frames, scored once their future has been seen.
 
-    Per frame, :meth:`score` first (the predictions made ``horizon`` frames before, against the
-    positions seen since, this frame's included), then :meth:`add` of this frame's positions and
-    named sets of predictions (e.g. the model's and constant velocity's)."""
+    Per frame, :meth:`score` first, then :meth:`add` of the frame's positions and named sets of
+    predicted future positions by pedestrian id (e.g. the model's and constant velocity's)."""
 
     def __init__(self, horizon: int) -> None:
         self.horizon = horizon
-        self._recent: deque[tuple[float, Mapping[int, np.ndarray], Mapping[str, Predictions]]] = deque()
+        self._recent: deque[tuple[float, Mapping[int, np.ndarray], Mapping[str, Mapping]]] = deque()
 
     def clear(self) -> None:
         self._recent.clear()
 
     def score(self, now: float, positions: Mapping[int, np.ndarray]) -> dict[str, np.ndarray] | None:
         """Per set of predictions made ``horizon`` frames before ``now``: the ADE [n] of each pedestrian
-        seen in every frame since; None until that frame is held, or where a gap in the frames makes
-        the horizon not line up with them."""
+        seen in every frame since (``positions``: now's); None before, or where the frames have a gap."""
         horizon = self.horizon
         if len(self._recent) < horizon:
             return None
@@ -135,7 +125,7 @@ class Hindsight:
             scores[name] = np.asarray(errors, dtype=float)
         return scores
 
-    def add(self, time: float, positions: Mapping[int, np.ndarray], predictions: Mapping[str, Predictions]) -> None:
+    def add(self, time: float, positions: Mapping[int, np.ndarray], predictions: Mapping[str, Mapping]) -> None:
         self._recent.append((time, positions, predictions))
         while len(self._recent) > self.horizon + 1:
             self._recent.popleft()
