@@ -28,6 +28,11 @@ from torch import nn
 from scl_framework.core import numerics, registry
 from scl_framework.core.errors import UserError
 from scl_framework.core.types import TaskInfo
+from scl_framework.experiments.bench_bag import bag_read_rows_per_s
+from scl_framework.experiments.bench_cell import PAPER_STEPS, paper_cell_parts
+from scl_framework.experiments.bench_input_shift import input_shift_window_ms
+from scl_framework.experiments.bench_latency import predict_latency_ms
+from scl_framework.experiments.bench_simulation import aggregate_realtime_factors, sim_realtime_factors
 from scl_framework.learning.factories import build_predictor, build_strategies, plugin_manager
 from scl_framework.learning.hookspecs import hookimpl
 from scl_framework.learning.metrics import prediction_loss
@@ -646,8 +651,6 @@ def _eval_fraction_phase(b: _Bench) -> None:
 
 def _paper_cell_phase(b: _Bench) -> None:
     """One paper-budget cell of the grid, in parts (quick: 25 steps a task, training scaled to 250)."""
-    from scl_framework.experiments.bench_cell import PAPER_STEPS, paper_cell_parts
-
     min_rounds, max_rounds, budget_s = b.rounds
     cell = paper_cell_parts(b.predictor, steps=min(b.steps, 25) if b.quick else PAPER_STEPS,
                             min_rounds=min_rounds if b.quick else 2, max_rounds=max_rounds if b.quick else 3,
@@ -660,16 +663,12 @@ def _paper_cell_phase(b: _Bench) -> None:
 
 
 def _simulation_phase(b: _Bench) -> None:
-    from scl_framework.experiments.bench_simulation import sim_realtime_factors
-
     factors = {str(n): sim_realtime_factors(n, seconds=50.0 if b.quick else 200.0) for n in (6, 10, 20)}
     b.result["sim_realtime_factor"] = {n: max(f) for n, f in factors.items()}
     b.result["sim_realtime_factor_spread"] = {n: _spread(f) for n, f in factors.items()}
 
 
 def _aggregation_phase(b: _Bench) -> None:
-    from scl_framework.experiments.bench_simulation import aggregate_realtime_factors
-
     seconds = 20.0 if b.quick else 200.0
     aggregate = aggregate_realtime_factors(seconds=seconds, budget_s=10.0 if b.quick else 60.0)
     _put_ratio(b.result, "aggregate_realtime_factor", aggregate)
@@ -677,22 +676,16 @@ def _aggregation_phase(b: _Bench) -> None:
 
 
 def _latency_phase(b: _Bench) -> None:
-    from scl_framework.experiments.bench_latency import predict_latency_ms
-
     b.result["predict_latency_ms"] = predict_latency_ms(quick=b.quick)
     if not b.quick:
         b.absolute["predict_latency_ms_idle"] = predict_latency_ms(adapting=False)
 
 
 def _bag_read_phase(b: _Bench) -> None:
-    from scl_framework.experiments.bench_bag import bag_read_rows_per_s
-
     _put_ratio(b.result, "bag_read_rows_per_s", bag_read_rows_per_s(20_000 if b.quick else 100_000))
 
 
 def _input_shift_phase(b: _Bench) -> None:
-    from scl_framework.experiments.bench_input_shift import input_shift_window_ms
-
     _put_ratio(b.result, "input_shift_window_ms", input_shift_window_ms(quick=b.quick)["ms"])
     b.absolute |= {"window_ms": 200.0, "input_shift_window_fraction": b.result["input_shift_window_ms"] / 200.0}
 
