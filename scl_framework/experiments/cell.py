@@ -68,13 +68,13 @@ class CellResult:
     """For qualitative cells: ``past`` [K, T, 2], ``truth``/``pred``/``start`` [K, H, 2] on the first task."""
     before_ade: list[np.ndarray] = field(default_factory=list)
     """``before_ade[j]``: per-example ADE of the starting model on task j's validation set (the story's
-    pre-trained figure); empty for cells stored before it was kept."""
+    pre-trained figure); empty for a stored cell without it."""
     shared_tasks: list[bool] = field(default_factory=list)
     """``shared_tasks[j]``: task j's data is the same for every seed (a study's recorded environment),
     so its tracks are the same pedestrians in every seed's cell; empty: none is."""
     val_tracks: list[np.ndarray] = field(default_factory=list)
     """``val_tracks[j]``: the track id of each window of task j's validation set (the clusters of the
-    bootstrap and of the paired test); empty for cells stored before it was kept."""
+    bootstrap and of the paired test); empty for a stored cell without them."""
 
 
 class _StepReporter:

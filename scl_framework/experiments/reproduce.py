@@ -213,7 +213,7 @@ def _write_outputs(job: Reproduction, out: Path, results: list, extra: dict[str,
     agents = job_agents(job)
     untracked = sum(1 for c in results if not c.val_tracks)
     if untracked:
-        print(f"note: {untracked} of {len(results)} cells were stored before track ids were kept: their windows "
+        print(f"note: {untracked} of {len(results)} cells are stored without track ids: their windows "
               "count as separate tracks (intervals too narrow, paired test per window); --fresh recomputes them",
               file=sys.stderr)
     rows = summary.rows(results, agents, job.predictor)

@@ -49,7 +49,7 @@ def first_task_story(cells: Sequence[CellResult], order: Sequence[str]) -> list[
 
 def intervals(cells: Sequence[CellResult]) -> dict[str, list[float]]:
     """``KEY_ci`` of the story's figures (95 %, bootstrap over the tracks and seeds, as the tables'),
-    for those whose per-example errors the cells hold (none for cells stored before they were kept)."""
+    for those whose per-example errors the cells hold (none for stored cells without them)."""
     if not all(c.after_ade for c in cells):
         return {}
     first = [summary.task_tracks(c, 0) for c in cells]

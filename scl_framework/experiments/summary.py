@@ -39,7 +39,7 @@ def _errors(cell: CellResult, metric: str) -> list[list[np.ndarray]]:
 def task_tracks(cell: CellResult, task: int) -> np.ndarray:
     """[n, 3] track keys (seed, task, track id) of task ``task``'s validation windows: the seed is -1 where
     the task's data is the same for every seed (recorded), so one pedestrian is one track across seeds;
-    without stored track ids (cells from before they were kept) every window is its own track."""
+    without stored track ids every window is its own track."""
     n = len(cell.after_ade[-1][task]) if cell.after_ade else 0
     ids = cell.val_tracks[task] if len(cell.val_tracks) > task and len(cell.val_tracks[task]) == n else \
         -1 - np.arange(n)

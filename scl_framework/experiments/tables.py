@@ -3,7 +3,7 @@
 Layout as in the paper: a column pair (forgotten, seq. end) per task order,
 two lines per method (ADE above FDE), in metres; each figure as
 ``mean [low, high]``, the 95 % bootstrap interval over tracks and seeds (rows
-without ``_ci`` keys, from before it existed: ``mean±std``). Dense rows
+without ``_ci`` keys: ``mean±std``). Dense rows
 (another pedestrian count than the default) are labelled ``SCL-10`` etc.; on
 a grid of several predictors (``--predictors``) a Predictor column follows
 the method.
