@@ -56,17 +56,17 @@ def augmented(frames: list[Frame], mirror: bool = False, scales: Sequence[float]
 
 
 def scene_examples(data_dir: str | Path, scenes: Sequence[str], extractors: Sequence[FeatureExtractor],
-                   stride: int, t_tbptt: int = 15, t_pred: int = 15, mirror: bool = False,
+                   stride: int, window: tuple[int, int] = (15, 15), mirror: bool = False,
                    scales: Sequence[float] = (), reverse: bool = False) -> tuple[TensorDict, dict[str, int]]:
     """Examples of every scene (each scene its own stream: ids are unique per file only), with the
-    augmented versions of :func:`augmented`."""
+    augmented versions of :func:`augmented`; ``window``: (t_tbptt, t_pred) steps."""
     paths = [scene_path(data_dir, s) for s in scenes]  # fail on a missing scene before any work
     parts, counts = [], {}
     for index, (scene, path) in enumerate(zip(scenes, paths)):
         frames = load_scene(path)
         counts[scene] = 0
         for version in augmented(frames, mirror, scales, reverse):
-            aggregator = TaskAggregator(extractors, t_tbptt=t_tbptt, t_pred=t_pred, stride=stride,
+            aggregator = TaskAggregator(extractors, t_tbptt=window[0], t_pred=window[1], stride=stride,
                                         task_index=index)
             examples = aggregator.extend(version).examples()
             counts[scene] += len(examples)
