@@ -13,7 +13,6 @@ MAX_LINES, MAX_PARAMETERS = 80, 8
 WIDE = {"drivers/pretraining.py:pretrain", "drivers/pretraining.py:pretrain_to_file", "drivers/sequence.py:run_sequence",
         "drivers/task_free.py:run_task_free", "experiments/eth_ucy_protocol.py:run_eth_ucy",
         "experiments/loo.py:run_loo", "sources/bag_write.py:write_bag", "sources/recorded.py:recording_task",
-        "drivers/online_learner.py:__init__",
         # options of a class built by name (predictor_options, --detector-options): keyword options by design
         "predictors/attention.py:__init__", "detectors/error_drift.py:__init__"}
 

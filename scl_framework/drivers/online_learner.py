@@ -50,6 +50,7 @@ thereby read at 5 Hz), and the aggregator's counts are in :attr:`stats`.
 """
 from __future__ import annotations
 
+import dataclasses
 import logging
 import os
 import sys
@@ -82,9 +83,27 @@ from scl_framework.learning.trainer import all_finite
 log = logging.getLogger(__name__)
 
 
+@dataclasses.dataclass
+class LiveSpec:
+    """How an :class:`OnlineLearner` runs beside its robot (the fields are described there)."""
+
+    occupancy: OccupancyMap | None = None
+    checkpoint: str | Path | None = None
+    serving_threads: int = 1
+    training_threads: int = 1
+    training_nice: int = 19
+    boundaries: str | BoundaryDetector = "fixed"
+    min_task_length: float = 0.0
+    max_task_length: float | None = None
+    adapt_every: float | None = None
+    mcap: str | Path | None = None
+
+
 class OnlineLearner:
     """Feed frames with :meth:`observe`, read :meth:`predict`; adaptation runs in the background.
 
+    ``OnlineLearner(config, spec, predictor=..., plugins=..., plugin_options=...)``; ``spec``: a
+    :class:`LiveSpec`, whose fields may also be given as keywords (they replace the spec's).
     ``config``: what learns and how (predictor, strategy, task length, training budget, windows,
     seed; default: :class:`RunConfig`'s). ``predictor``: a model to serve and adapt instead of
     building ``config.predictor``. ``plugins``: objects registered after the configured plugins
@@ -100,29 +119,26 @@ class OnlineLearner:
     at the last task boundary. ``mcap``: write what is served as a Foxglove scene to this file
     (the ``foxglove`` plugin's ``mcap`` option)."""
 
-    def __init__(self, config: RunConfig | None = None, *, predictor: torch.nn.Module | None = None,
-                 plugins: Sequence[Any] = (), plugin_options: Mapping[str, Any] | None = None,
-                 occupancy: OccupancyMap | None = None, checkpoint: str | Path | None = None,
-                 serving_threads: int = 1, training_threads: int = 1, training_nice: int = 19,
-                 boundaries: str | BoundaryDetector = "fixed", min_task_length: float = 0.0,
-                 max_task_length: float | None = None, adapt_every: float | None = None,
-                 mcap: str | Path | None = None) -> None:
-        if adapt_every is not None and adapt_every < 0:
-            raise ValueError(f"adapt_every must be >= 0 seconds, got {adapt_every}")
+    def __init__(self, config: RunConfig | None = None, spec: LiveSpec | None = None, *,
+                 predictor: torch.nn.Module | None = None, plugins: Sequence[Any] = (),
+                 plugin_options: Mapping[str, Any] | None = None, **options: Any) -> None:
+        spec = dataclasses.replace(spec or LiveSpec(), **options)  # an unknown option: TypeError
+        if spec.adapt_every is not None and spec.adapt_every < 0:
+            raise ValueError(f"adapt_every must be >= 0 seconds, got {spec.adapt_every}")
         config = config if config is not None else RunConfig()
-        if mcap is not None:
-            plugin_options = {**(plugin_options or {}), "mcap": str(mcap)}
+        if spec.mcap is not None:
+            plugin_options = {**(plugin_options or {}), "mcap": str(spec.mcap)}
         self.config = config
         self.session = Session(config, plugin_options, plugins, predictor)
         model = self.session.predictor
         self.task_length = float(config.task_length)
-        if isinstance(boundaries, str):
-            self.detector = build_detector(boundaries, {"task_length": self.task_length}, None,
-                                           min_task_length, max_task_length)
+        if isinstance(spec.boundaries, str):
+            self.detector = build_detector(spec.boundaries, {"task_length": self.task_length}, None,
+                                           spec.min_task_length, spec.max_task_length)
         else:
             from scl_framework.learning.boundary_factory import Bounded
 
-            self.detector = Bounded(boundaries, min_task_length, max_task_length)
+            self.detector = Bounded(spec.boundaries, spec.min_task_length, spec.max_task_length)
         self.boundaries: deque[float] = deque(maxlen=10000)
         """Stream times at which the detector ended a task (bounded: the learner runs forever)."""
         self.live_errors: deque[tuple[float, float]] = deque(maxlen=10000)
@@ -139,11 +155,11 @@ class OnlineLearner:
         self._trainer = self.session.trainer
         self._with_baseline = self._trainer.model.trainable
         self._window = dict(t_tbptt=config.t_tbptt, t_pred=config.t_pred, stride=config.stride)
-        self._occupancy = occupancy
-        self._serving_threads, self._training_threads = serving_threads, training_threads
-        self._training_nice = training_nice
-        self._checkpoint = Path(checkpoint) if checkpoint is not None else None
-        self._adapt_every = float(adapt_every or 0.0)
+        self._occupancy = spec.occupancy
+        self._serving_threads, self._training_threads = spec.serving_threads, spec.training_threads
+        self._training_nice = spec.training_nice
+        self._checkpoint = Path(spec.checkpoint) if spec.checkpoint is not None else None
+        self._adapt_every = float(spec.adapt_every or 0.0)
         self._last_interim: float | None = None
         self._started_task: int | None = None  # the task whose scl_before_task was called (worker thread)
         self.tasks_learned = 0
