@@ -15,11 +15,12 @@
   metrics and output files; its cells are runs nested under it.
 
 A run resumed from a checkpoint (``scl stream --resume``) continues the MLflow
-run it was interrupted in. A task's metrics are sent at its end, before the
-checkpoint is written, and never before: after a kill the tasks before the
-checkpoint are all there, and the task being learned is sent once, by the
+run it was interrupted in. Everything logged is sent before each checkpoint is
+written (``scl_before_checkpoint``: after every task, and after a task-free
+stream's interim adaptations) and at each task's end: after a kill everything
+before the checkpoint is there, and what came after it is sent once, by the
 resumed run (only a kill between that send and the checkpoint write repeats
-one task's metrics).
+what was logged since the checkpoint before).
 
 A relative sqlite store is made absolute when the plugin is configured, so
 that the worker processes of a reproduction agree on it; an experiment the
@@ -48,6 +49,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from scl_framework.core.atomic import write_atomic
 from scl_framework.learning.hookspecs import hookimpl
 
 DEFAULT_TRACKING_URI = "sqlite:///mlflow.db"
@@ -164,7 +166,12 @@ class MlflowTracking:
 
     @hookimpl
     def scl_task_end(self) -> None:
-        """Send the task's metrics before the driver writes its checkpoint."""
+        """Send the task's metrics."""
+        self.flush()
+
+    @hookimpl
+    def scl_before_checkpoint(self) -> None:
+        """Send what was logged since the last send: the resumed run continues after the checkpoint."""
         self.flush()
 
     @hookimpl
@@ -281,7 +288,7 @@ class MlflowTracking:
             self._client.set_terminated(self._run_id, payload)
 
     def _write_spool(self) -> None:
-        """The unsent outbox on disk, written atomically (temporary file, rename)."""
+        """The unsent outbox on disk, written atomically (:func:`write_atomic`)."""
         if self._spool_path is None:
             return
         entries = []
@@ -291,10 +298,8 @@ class MlflowTracking:
             elif kind == "params":
                 payload = [[p.key, p.value] for p in payload]
             entries.append([kind, payload])
-        temporary = self._spool_path.with_name(f".{self._spool_path.name}.tmp")
-        temporary.write_text(json.dumps({"run_id": self._run_id, "tracking_uri": self.tracking_uri,
-                                         "outbox": entries}, default=str))
-        os.replace(temporary, self._spool_path)
+        write_atomic(self._spool_path, json.dumps({"run_id": self._run_id, "tracking_uri": self.tracking_uri,
+                                                   "outbox": entries}, default=str))
 
     @classmethod
     def resend(cls, path: str | Path, tracking_uri: str | None = None) -> str:

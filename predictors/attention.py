@@ -32,7 +32,7 @@ Why this shape:
   bias), not zero: a fresh model is within a few mm/s of constant velocity, yet
   every layer gets a gradient from the first step. (A zero last layer blocks the
   gradient to every earlier layer; with coupled weight decay those layers then
-  decay to subnormal floats: the dead ``lstm_grid`` checkpoint of issue 15.)
+  decay to subnormal floats, docs/pretraining.md.)
 
 Checkpoints (``save``/``checkpoint``, read with ``torch.load(weights_only=True)``)
 hold ``options``, the model's ``state_dict``, the frozen grid ``encoder``'s (when
@@ -51,6 +51,7 @@ from torch import nn
 
 import scl_framework
 from scl_framework.core import schema
+from scl_framework.core.atomic import save_torch
 from scl_framework.core.checkpoint_io import warn_if_dead
 from scl_framework.core.errors import UserError
 from scl_framework.features.ego_coordinates import heading_torch, rotate_torch
@@ -262,7 +263,4 @@ class AttentionPredictor(Predictor):
         return data
 
     def save(self, path: str | Path, **meta: Any) -> Path:
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        torch.save(self.checkpoint(**meta), path)
-        return path
+        return save_torch(self.checkpoint(**meta), path)

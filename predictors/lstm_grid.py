@@ -32,6 +32,7 @@ from torch import nn
 
 import scl_framework
 from scl_framework.core import schema
+from scl_framework.core.atomic import save_torch
 from scl_framework.core.checkpoint_io import warn_if_dead
 from scl_framework.features.ego_coordinates import heading_torch, rotate_torch
 from scl_framework.core.errors import UserError
@@ -47,7 +48,7 @@ STREAMS = ("ego", "grid", "social", "joint")
 PREV_VEL = "prev_vel"
 RESIDUAL_INIT_STD = 1e-3
 """Std of the last head layer of a fresh residual model. Not zero: a zero last layer passes no
-gradient to the layers before it, and the old checkpoint collapsed that way (docs/pretraining.md)."""
+gradient to the layers before it, and they collapse under weight decay (docs/pretraining.md)."""
 
 
 class _Network(nn.Module):
@@ -218,10 +219,7 @@ class LSTMGrid(Predictor):
                 "encoder": self.encoder.state_dict(), "meta": meta}
 
     def save(self, path: str | Path, **meta: Any) -> Path:
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        torch.save(self.checkpoint(**meta), path)
-        return path
+        return save_torch(self.checkpoint(**meta), path)
 
 
 class _Twin(nn.Module):

@@ -50,7 +50,7 @@ thereby read at 5 Hz), and the aggregator's counts are in :attr:`stats`.
 """
 from __future__ import annotations
 
-import copy
+import dataclasses
 import logging
 import os
 import sys
@@ -73,7 +73,7 @@ from scl_framework.core.types import TaskInfo
 from scl_framework.core.config import RunConfig
 from scl_framework.drivers.checkpoint import Part
 from scl_framework.drivers.session import Session
-from scl_framework.drivers.serving import StreamingPredictor
+from scl_framework.drivers.serving import Hindsight, StreamingPredictor, frozen_copy, future_positions
 from scl_framework.core.map_change import map_change
 from scl_framework.features.input_summary import input_summary
 from scl_framework.learning.boundary import BoundaryDetector, Observation
@@ -83,54 +83,69 @@ from scl_framework.learning.trainer import all_finite
 log = logging.getLogger(__name__)
 
 
-class OnlineLearner:
-    """Feed frames with :meth:`observe`, read :meth:`predict`; adaptation runs in the background."""
+@dataclasses.dataclass
+class LiveSpec:
+    """How an :class:`OnlineLearner` runs beside its robot (the fields are described there)."""
 
-    def __init__(self, config: RunConfig | None = None, *, predictor: torch.nn.Module | None = None,
-                 plugins: Sequence[Any] = (), plugin_options: Mapping[str, Any] | None = None,
-                 occupancy: OccupancyMap | None = None, checkpoint: str | Path | None = None,
-                 serving_threads: int = 1, training_threads: int = 1, training_nice: int = 19,
-                 boundaries: str | BoundaryDetector = "fixed", min_task_length: float = 0.0,
-                 max_task_length: float | None = None, adapt_every: float | None = None,
-                 mcap: str | Path | None = None) -> None:
-        """``config``: what learns and how (predictor, strategy, task length, training budget, windows,
-        seed; default: :class:`RunConfig`'s). ``predictor``: a model to serve and adapt instead of
-        building ``config.predictor``. ``plugins``: objects registered after the configured plugins
-        (``config.plugins``; None = every installed one), with ``plugin_options``. ``checkpoint``: a
-        file the state is saved to after every task, and continued from if it exists (also a
-        ``scl stream`` checkpoint of the same predictor and strategy). ``boundaries``: the detector that
-        ends tasks (a name as ``scl stream --boundaries`` takes, or an object with the
-        :class:`~scl_framework.learning.boundary.BoundaryDetector` methods), kept between
-        ``min_task_length`` and ``max_task_length`` seconds (None: unbounded). ``adapt_every``: seconds
-        of stream time between adaptations without consolidation inside a task (``scl_interim_adaptation``,
-        as ``scl stream --adapt-every``), so that the serving model follows the environment it is in
-        (None or 0: adapt only at boundaries). The checkpoint carries the detector's state as it was
-        at the last task boundary. ``mcap``: write what is served as a Foxglove scene to this file
-        (the ``foxglove`` plugin's ``mcap`` option)."""
-        if adapt_every is not None and adapt_every < 0:
-            raise ValueError(f"adapt_every must be >= 0 seconds, got {adapt_every}")
+    occupancy: OccupancyMap | None = None
+    checkpoint: str | Path | None = None
+    serving_threads: int = 1
+    training_threads: int = 1
+    training_nice: int = 19
+    boundaries: str | BoundaryDetector = "fixed"
+    min_task_length: float = 0.0
+    max_task_length: float | None = None
+    adapt_every: float | None = None
+    mcap: str | Path | None = None
+
+
+class OnlineLearner:
+    """Feed frames with :meth:`observe`, read :meth:`predict`; adaptation runs in the background.
+
+    ``OnlineLearner(config, spec, predictor=..., plugins=..., plugin_options=...)``; ``spec``: a
+    :class:`LiveSpec`, whose fields may also be given as keywords (they replace the spec's).
+    ``config``: what learns and how (predictor, strategy, task length, training budget, windows,
+    seed; default: :class:`RunConfig`'s). ``predictor``: a model to serve and adapt instead of
+    building ``config.predictor``. ``plugins``: objects registered after the configured plugins
+    (``config.plugins``; None = every installed one), with ``plugin_options``. ``checkpoint``: a
+    file the state is saved to after every task, and continued from if it exists (also a
+    ``scl stream`` checkpoint of the same predictor and strategy). ``boundaries``: the detector that
+    ends tasks (a name as ``scl stream --boundaries`` takes, or an object with the
+    :class:`~scl_framework.learning.boundary.BoundaryDetector` methods), kept between
+    ``min_task_length`` and ``max_task_length`` seconds (None: unbounded). ``adapt_every``: seconds
+    of stream time between adaptations without consolidation inside a task (``scl_interim_adaptation``,
+    as ``scl stream --adapt-every``), so that the serving model follows the environment it is in
+    (None or 0: adapt only at boundaries). The checkpoint carries the detector's state as it was
+    at the last task boundary. ``mcap``: write what is served as a Foxglove scene to this file
+    (the ``foxglove`` plugin's ``mcap`` option)."""
+
+    def __init__(self, config: RunConfig | None = None, spec: LiveSpec | None = None, *,
+                 predictor: torch.nn.Module | None = None, plugins: Sequence[Any] = (),
+                 plugin_options: Mapping[str, Any] | None = None, **options: Any) -> None:
+        spec = dataclasses.replace(spec or LiveSpec(), **options)  # an unknown option: TypeError
+        if spec.adapt_every is not None and spec.adapt_every < 0:
+            raise ValueError(f"adapt_every must be >= 0 seconds, got {spec.adapt_every}")
         config = config if config is not None else RunConfig()
-        if mcap is not None:
-            plugin_options = {**(plugin_options or {}), "mcap": str(mcap)}
+        if spec.mcap is not None:
+            plugin_options = {**(plugin_options or {}), "mcap": str(spec.mcap)}
         self.config = config
         self.session = Session(config, plugin_options, plugins, predictor)
         model = self.session.predictor
         self.task_length = float(config.task_length)
-        if isinstance(boundaries, str):
-            self.detector = build_detector(boundaries, {"task_length": self.task_length}, None,
-                                           min_task_length, max_task_length)
+        if isinstance(spec.boundaries, str):
+            self.detector = build_detector(spec.boundaries, {"task_length": self.task_length}, None,
+                                           spec.min_task_length, spec.max_task_length)
         else:
             from scl_framework.learning.boundary_factory import Bounded
 
-            self.detector = Bounded(boundaries, min_task_length, max_task_length)
+            self.detector = Bounded(spec.boundaries, spec.min_task_length, spec.max_task_length)
         self.boundaries: deque[float] = deque(maxlen=10000)
         """Stream times at which the detector ended a task (bounded: the learner runs forever)."""
         self.live_errors: deque[tuple[float, float]] = deque(maxlen=10000)
         """(time, mean ADE) of the predictions whose horizon ended at that frame (the detector's signal)."""
         self._signals: list[tuple[float, dict[str, float], bool]] = []
-        self._recent: deque[tuple[float, dict[int, np.ndarray], dict[int, np.ndarray], dict[int, np.ndarray]]] = \
-            deque(maxlen=config.t_pred + 1)
-        """Per frame: time, positions, the model's predicted futures and constant velocity's (``error-drift``'s baseline)."""
+        self._hindsight = Hindsight(config.t_pred)
+        """The model's predicted futures and constant velocity's (``error-drift``'s baseline), scored."""
         self._task_map: OccupancyMap | None = None
         self._inputs: np.ndarray | None = None
         """The input summaries of the examples the last frame completed: ``input-shift``'s rows."""
@@ -140,32 +155,19 @@ class OnlineLearner:
         self._trainer = self.session.trainer
         self._with_baseline = self._trainer.model.trainable
         self._window = dict(t_tbptt=config.t_tbptt, t_pred=config.t_pred, stride=config.stride)
-        self._occupancy = occupancy
-        self._serving_threads, self._training_threads = serving_threads, training_threads
-        self._training_nice = training_nice
-        self._checkpoint = Path(checkpoint) if checkpoint is not None else None
-        self._adapt_every = float(adapt_every or 0.0)
+        self._occupancy = spec.occupancy
+        self._serving_threads, self._training_threads = spec.serving_threads, spec.training_threads
+        self._training_nice = spec.training_nice
+        self._checkpoint = Path(spec.checkpoint) if spec.checkpoint is not None else None
+        self._adapt_every = float(spec.adapt_every or 0.0)
         self._last_interim: float | None = None
         self._started_task: int | None = None  # the task whose scl_before_task was called (worker thread)
         self.tasks_learned = 0
         """Tasks whose adaptation ended (successfully or rolled back): the stream position."""
         self._detector_state = self.detector.state_dict()
         """The detector's state at the last task boundary: what a checkpoint keeps of it."""
-        self.session.parts.register("detector", Part(lambda: self._detector_state, self.detector.load_state_dict),
-                                    own=True)
-        self.session.parts.register("learner", Part(
-            lambda: {"stats": dict(self.stats), "adapt_s": list(self.adapt_s)}, self._load_learner), own=True)
-        name = config.predictor if predictor is None else type(predictor).__name__
-        self.session.begin("online", None, {"mode": "online", **config.flat(), "predictor": name},
-                           f"online {self.session.method} s{config.seed} {name}",
-                           {"mode": "online", "tasks": ""}, checkpoint=self._checkpoint,
-                           resume=self._checkpoint is not None)
-        with self.session.run.failing():
-            position = self.session.restore()
-        if position is not None:
-            self.tasks_learned = position["tasks_learned"]
-            self._detector_state = self.detector.state_dict()
-        self._serving = StreamingPredictor(self._frozen_copy(model))
+        self._begin(config.predictor if predictor is None else type(predictor).__name__)
+        self._serving = StreamingPredictor(frozen_copy(model))
         self._tasks_closed = self.tasks_learned
         self._aggregator = self._new_aggregator()
         self._task_start: float | None = None
@@ -222,14 +224,16 @@ class OnlineLearner:
         self._serve(cleaned)
         self.session.hooks.scl_stream_frames(task=TaskInfo(index=self.tasks_learned, name=f"task-{self.tasks_learned}",
                                                            n_tasks=0, steps=0), frames=(cleaned,), model=self.model)
-        self._recent.append((frame.time, dict(zip(cleaned.ids.tolist(), cleaned.positions)), self._predictions,
-                             self._baseline_predictions))
+        self._hindsight.add(frame.time, dict(zip(cleaned.ids.tolist(), cleaned.positions)),
+                            {"model": self._predictions, **({"baseline": self._baseline_predictions}
+                                                            if self._baseline_predictions else {})})
 
     def _boundary(self, frame: Frame, cleaned: Frame) -> bool:
         """Ask the detector about this frame: live error (scored in hindsight), map change, task age,
         and the inputs of the examples completed since the last frame (an example is complete when
         its future is seen, so its inputs arrive ``t_pred`` later than ``scl stream`` gives them)."""
-        errors, baseline = self._hindsight_errors(frame.time, dict(zip(cleaned.ids.tolist(), cleaned.positions)))
+        scores = self._hindsight.score(frame.time, dict(zip(cleaned.ids.tolist(), cleaned.positions))) or {}
+        errors, baseline = scores.get("model", np.empty(0)), scores.get("baseline")
         error, n = (float(errors.mean()) if len(errors) else float("nan")), len(errors)
         if n:
             self.live_errors.append((frame.time, error))
@@ -245,27 +249,6 @@ class OnlineLearner:
         if boundary:
             self.boundaries.append(frame.time)
         return boundary
-
-    def _hindsight_errors(self, now: float, positions: Mapping[int, np.ndarray]) -> tuple[np.ndarray, np.ndarray | None]:
-        """ADE of each prediction made t_pred ago, against the positions seen since (and now), and of
-        constant velocity's prediction for the same pedestrians: ([n], [n] or None for a model that
-        does not learn)."""
-        horizon = self._recent.maxlen - 1
-        if len(self._recent) < horizon:
-            return np.empty(0), None
-        made_at, _, predicted, baseline = self._recent[-horizon] if horizon else (now, {}, {}, {})
-        seen = [entry[1] for entry in list(self._recent)[-horizon + 1:]] + [positions] if horizon > 1 else [positions]
-        if abs(now - made_at - horizon * DT) > 0.5 * DT:  # a gap: the horizon does not line up with frames
-            return np.empty(0), None
-        errors, baseline_errors = [], []
-        for agent, future in predicted.items():
-            path = [step.get(agent) for step in seen]
-            if all(p is not None for p in path):
-                path = np.stack(path)
-                errors.append(float(np.linalg.norm(np.asarray(future[:len(path)]) - path, axis=-1).mean()))
-                if baseline:  # the same pedestrians: constant velocity's prediction made with the model's
-                    baseline_errors.append(float(np.linalg.norm(baseline[agent][:len(path)] - path, axis=-1).mean()))
-        return np.asarray(errors, dtype=float), np.asarray(baseline_errors, dtype=float) if baseline else None
 
     def predict(self) -> dict[int, np.ndarray]:
         """Predicted future positions [H, 2] (at t + dt, ..., t + H dt) of each pedestrian of the last frame."""
@@ -402,8 +385,7 @@ class OnlineLearner:
             torch.set_num_threads(self._serving_threads)
         if len(frame):
             velocity = serving(frame).double().numpy()  # [n, H, 2]
-            future = frame.positions[:, None, :] + np.cumsum(velocity, axis=1) * DT
-            predictions = dict(zip(frame.ids.tolist(), future))
+            predictions = dict(zip(frame.ids.tolist(), future_positions(frame.positions, velocity)))
             if self._with_baseline:  # constant velocity: error-drift's baseline for a model that learns
                 steps = np.arange(1, velocity.shape[1] + 1)[None, :, None] * DT
                 baseline = dict(zip(frame.ids.tolist(), frame.positions[:, None, :] + frame.velocities[:, None, :] * steps))
@@ -415,19 +397,20 @@ class OnlineLearner:
         extractors = self._trainer.model.feature_extractors()
         return TaskAggregator(extractors, task_index=self._tasks_closed, **self._window)
 
-    @staticmethod
-    def _frozen_copy(model: torch.nn.Module) -> torch.nn.Module:
-        """A frozen deep copy of ``model`` that shares its feature extractors.
-
-        Extractors hold no trained parameters (the grid encoder is frozen), and sharing
-        them lets serving reuse the grid embeddings the aggregator computed for the same
-        frame (see :meth:`~scl_framework.features.grid.GridFeatures.embed`).
-        """
-        shared = {id(extractor): extractor for extractor in model.feature_extractors()}
-        frozen = copy.deepcopy(model, shared).eval()
-        for parameter in frozen.parameters():
-            parameter.requires_grad_(False)
-        return frozen
+    def _begin(self, name: str) -> None:
+        """Register the learner's own parts, start the tracked run and continue the checkpoint, if any."""
+        session, config = self.session, self.config
+        session.parts.register("detector", Part(lambda: self._detector_state, self.detector.load_state_dict), own=True)
+        session.parts.register("learner", Part(
+            lambda: {"stats": dict(self.stats), "adapt_s": list(self.adapt_s)}, self._load_learner), own=True)
+        session.begin("online", None, {"mode": "online", **config.flat(), "predictor": name},
+                      f"online {session.method} s{config.seed} {name}", {"mode": "online", "tasks": ""},
+                      checkpoint=self._checkpoint, resume=self._checkpoint is not None)
+        with session.run.failing():
+            position = session.restore()
+        if position is not None:
+            self.tasks_learned = position["tasks_learned"]
+            self._detector_state = self.detector.state_dict()
 
     def _lower_worker_priority(self) -> None:
         """Raise the worker thread's niceness by ``training_nice`` (Linux; runs once in the worker).
@@ -472,7 +455,7 @@ class OnlineLearner:
             log.warning("adaptation to %s left a non-finite model: rolled back", info.name)
             model.load_state_dict(self._serving.predictor.state_dict())
         else:
-            fresh = StreamingPredictor(self._frozen_copy(model))
+            fresh = StreamingPredictor(frozen_copy(model))
             with self._lock:
                 self._serving = fresh
         if not consolidate:

@@ -1,10 +1,11 @@
 """One session: the objects of a run, its lifecycle, and every stateful part in one checkpoint.
 
-Every driver runs through a :class:`Session`: the sequence driver
+Three drivers run through a :class:`Session`: the sequence driver
 (:func:`~scl_framework.drivers.sequence.run_sequence`: ``scl run``, ``scl stream``,
 the cells of ``scl reproduce``), the task-free driver
 (:func:`~scl_framework.drivers.task_free.run_task_free`: ``scl stream --boundaries``)
-and the live learner (:class:`~scl_framework.drivers.online_learner.OnlineLearner`).
+and the live learner (:class:`~scl_framework.drivers.online_learner.OnlineLearner`);
+pre-training keeps its own lifecycle (:mod:`scl_framework.drivers.pretraining`).
 From a :class:`~scl_framework.core.config.RunConfig` it builds the predictor, the
 strategies, the plugin manager that joins them with the command's plugins
 (:class:`~scl_framework.learning.plugin_set.PluginSet`) and the trainer, and
@@ -17,7 +18,7 @@ The lifecycle is the session's: :meth:`Session.running` flushes subnormal floats
 the tracked run (:class:`~scl_framework.drivers.tracked.TrackedRun`) and
 reports a failure to the plugins; inside it a driver calls
 :meth:`Session.restore` (once its starting model has been evaluated),
-:meth:`Session.checkpoint` after every task and :meth:`Session.end` with its
+:meth:`Session.checkpoint` after every task (trackers flushed first) and :meth:`Session.end` with its
 result. The checkpoint format is :mod:`scl_framework.drivers.checkpoint`.
 """
 from __future__ import annotations
@@ -169,9 +170,11 @@ class Session:
                 **self._saved["progress"]}
 
     def checkpoint(self, tasks_learned: int, progress: Mapping[str, Any]) -> Path | None:
-        """Write every registered part and the driver's position (no-op without a checkpoint path)."""
+        """Write every registered part and the driver's position (no-op without a checkpoint path),
+        after the plugins sent what they tracked (``scl_before_checkpoint``)."""
         if self._path is None:
             return None
+        self.hooks.scl_before_checkpoint(path=Path(self._path))
         return checkpoints.write(self._path, self._driver, self.model_key, self._fingerprint, self.parts,
                                  tasks_learned, progress, self.run.info)
 

@@ -25,6 +25,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from scl_framework.core.atomic import write_atomic
 from scl_framework.core import numerics, registry
 from scl_framework.core.json_io import write_json
 from scl_framework.core.errors import UserError
@@ -212,7 +213,7 @@ def _write_outputs(job: Reproduction, out: Path, results: list, extra: dict[str,
     agents = job_agents(job)
     untracked = sum(1 for c in results if not c.val_tracks)
     if untracked:
-        print(f"note: {untracked} of {len(results)} cells were stored before track ids were kept: their windows "
+        print(f"note: {untracked} of {len(results)} cells are stored without track ids: their windows "
               "count as separate tracks (intervals too narrow, paired test per window); --fresh recomputes them",
               file=sys.stderr)
     rows = summary.rows(results, agents, job.predictor)
@@ -222,14 +223,14 @@ def _write_outputs(job: Reproduction, out: Path, results: list, extra: dict[str,
             "cells_wall_s_sum": sum(c.wall_s for c in results),
             "cells": [{"cell": c.cell.name, "wall_s": c.wall_s, "adapt_s": c.result["timing"]["adapt_s"],
                        "n_train": c.result["n_train"], "n_val": c.result["n_val"]} for c in results]}
-    (out / "table.md").write_text(table_note + tables.markdown_table(rows, agents))
-    (out / "table.tex").write_text(tables.latex_table(rows, agents))
-    (out / "significance.md").write_text(tables.significance_markdown(tests))
-    (out / "paper_comparison.md").write_text(paper.comparison_markdown(rows, agents, job.agents))
+    write_atomic(out / "table.md", table_note + tables.markdown_table(rows, agents))
+    write_atomic(out / "table.tex", tables.latex_table(rows, agents))
+    write_atomic(out / "significance.md", tables.significance_markdown(tests))
+    write_atomic(out / "paper_comparison.md", paper.comparison_markdown(rows, agents, job.agents))
     order = plots.figure_order(job.orders)
     first = [c for c in results if c.cell.predictor in (None, job.learned_predictors[0])]  # the story's predictor
     told = story.first_task_story(first, order)
-    (out / "story.md").write_text(story.story_markdown(told, order) + "\n" + story.reading(told, order) + "\n")
+    write_atomic(out / "story.md", story.story_markdown(told, order) + "\n" + story.reading(told, order) + "\n")
     data["story"] = {"order": list(order), "rows": told, "reading": story.reading(told, order)}
     plots.square_curve(results, str(out / "square_curve.png"))
     plots.trajectories(first, str(out / "trajectories.png"))
@@ -280,7 +281,7 @@ def fingerprint(job: Reproduction, run_options: dict[str, Any]) -> dict[str, Any
     """What a finished cell's result depends on beyond its (order, method, seed, agents)."""
     from scl_framework import __version__
 
-    extra = {"precision": job.precision} if job.precision != "fp32" else {}  # fp32 stores from before it resume
+    extra = {"precision": job.precision} if job.precision != "fp32" else {}  # fp32: the key a store without the field has
     if len(job.learned_predictors) > 1:  # cells name their predictor; the keys of a one-predictor store stay
         extra["predictors"] = job.learned_predictors
     if job.study is not None:
