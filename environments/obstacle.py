@@ -45,7 +45,6 @@ START = 3.0  # m: ... and start within this distance of that line
 SPOTS = 5  # goal spots on each side, spread across the field's width ...
 PAST = 1.5  # m: ... this far past the leaving line, so that a walker leaves before it nears its spot
 MARGIN = 5.0  # m of open space the map shows round the walking area
-RADIUS = 0.25  # body radius
 ORCA_RADIUS = 0.3  # what ORCA keeps clear: the body plus a small comfort margin
 SPEEDS = (1.1, 1.6)  # preferred speeds (m/s)
 RELAXATION = 0.8  # s: the preferred velocity follows the route with this lag
