@@ -6,9 +6,10 @@ the union uniformly: D_hat = D_k U D_coreset). After the task, M random
 examples of it overwrite M random slots of the coreset (the first task, or any
 task while the coreset is not full, fills free slots first), so every stored
 example survives an update with probability 1 - M / N and older tasks fade
-out geometrically. The memory is :func:`scl_framework.learning.buffers.coreset_buffer`
-(torchrl ``TensorDictReplayBuffer`` with a random-replacement writer);
-all random choices come from one generator seeded by ``seed``.
+out geometrically. The memory is a
+:class:`~scl_framework.learning.replay_memory.ReplayMemory` with the ``random`` policy
+(torchrl ``TensorDictReplayBuffer`` with a random-replacement writer); all random
+choices (the task's examples, the replaced slots) come from one generator seeded by ``seed``.
 """
 from __future__ import annotations
 
@@ -17,9 +18,9 @@ from typing import Any
 import torch
 from tensordict import TensorDict, TensorDictBase
 
-from scl_framework.learning.buffers import contents, coreset_buffer
 from scl_framework.core.errors import UserError
 from scl_framework.learning.hookspecs import hookimpl
+from scl_framework.learning.replay_memory import ReplayMemory
 
 
 class Coreset:
@@ -30,11 +31,11 @@ class Coreset:
             raise UserError(f"coreset needs size >= 1 and 0 <= update <= size, got {size}, {update}")
         self.size, self.update = int(size), int(update)
         self.generator = torch.Generator().manual_seed(seed)
-        self.buffer = coreset_buffer(self.size, self.generator)
+        self.memory = ReplayMemory(self.size, "random", self.generator)
 
     def examples(self) -> TensorDict:
         """The coreset's current contents [<= N]."""
-        return contents(self.buffer)
+        return self.memory.examples()
 
     @hookimpl
     def scl_train_data(self, task_data: TensorDictBase) -> TensorDictBase | None:
@@ -43,18 +44,15 @@ class Coreset:
 
     @hookimpl
     def scl_after_task(self, task_data: TensorDictBase) -> None:
-        free = self.size - len(self.buffer)
+        free = self.size - len(self.memory)
         count = min(len(task_data), max(self.update, free))
         if count == 0:
             return
         chosen = torch.randperm(len(task_data), generator=self.generator)[:count]
-        self.buffer.extend(task_data[chosen.to(task_data.device)].to("cpu"))
+        self.memory.add(task_data[chosen.to(task_data.device)])
 
     def state_dict(self) -> dict[str, Any]:
-        return {"examples": self.examples().to_dict(), "generator": self.generator.get_state()}
+        return self.memory.state_dict()
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        self.buffer = coreset_buffer(self.size, self.generator)
-        if state["examples"]:  # extending an empty buffer fills slots in order: the saved layout
-            self.buffer.extend(TensorDict.from_dict(state["examples"], batch_dims=1))
-        self.generator.set_state(state["generator"])
+        self.memory.load_state_dict(state)

@@ -20,7 +20,9 @@ SCL = [sys.executable, "-m", "scl_framework.cli.main"]
 def test_list_json_shows_the_built_ins(capsys):
     assert main(["list", "--json"]) == 0
     found = json.loads(capsys.readouterr().out)
-    assert set(found) == {"strategies", "predictors", "environments", "plugins", "detectors"}
+    assert set(found) == {"strategies", "predictors", "environments", "plugins", "detectors", "strategy_options"}
+    assert {"er", "der", "derpp", "lwf", "ewc-online", "gem"} <= set(found["strategies"])
+    assert found["strategy_options"]["lwf"]["options"] == {"lam": 1.0}
     assert "vanilla" in found["strategies"] and "cv" in found["predictors"]
     assert "synthetic" in found["environments"] and {"mlflow", "progress"} <= set(found["plugins"])
     assert {"fixed", "error-drift", "map-change"} <= set(found["detectors"])

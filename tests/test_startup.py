@@ -47,9 +47,17 @@ def test_scl_list_reads_names_without_importing_what_they_name():
     found = imported_after("from scl_framework.cli.main import main\nmain(['list', '--json'])")
     assert found["heavy"] == [] and found["built_ins"] == []
     listed = json.loads(found["out"])
-    assert list(listed) == ["strategies", "predictors", "environments", "plugins", "detectors"]
+    assert list(listed) == ["strategies", "predictors", "environments", "plugins", "detectors", "strategy_options"]
     # the same names, in the same order, as loading every entry point gives
+    options = listed.pop("strategy_options")
     assert listed == {kind: sorted(registry._discover(kind)) for kind in registry.GROUPS}
+    # and the options read from the sources are those of the loaded classes
+    from scl_framework.learning.strategy_options import own_options
+
+    assert list(options) == listed["strategies"]
+    for name in ("lwf", "derpp", "ewc-online", "gem", "er", "der", "vanilla"):
+        assert options[name]["options"] == own_options(registry.get("strategies", name)), name
+    assert options["scl"]["options"]["ewc.lam"] == 1e6 and options["lwf"]["summary"]
 
 
 def test_a_broken_installed_plugin_still_fails_the_command_line_in_one_line(monkeypatch, capsys):

@@ -59,6 +59,18 @@ def _entry_point_names() -> dict[str, tuple[str, ...]]:
     return {kind: tuple(sorted(names)) for kind, names in found.items()}
 
 
+@lru_cache(maxsize=None)
+def entry_points(kind: str) -> dict[str, str]:
+    """``{name: "module:attribute"}`` of one group, from the metadata alone (nothing imported; the
+    first registration of a name wins, as in :func:`get`)."""
+    found: dict[str, str] = {}
+    for dist in importlib.metadata.distributions():
+        for ep in dist.entry_points:
+            if ep.group == GROUPS[kind]:
+                found.setdefault(ep.name, ep.value)
+    return dict(sorted(found.items()))
+
+
 def names(kind: str) -> list[str]:
     """Registered names of one kind ('strategies', 'predictors', 'environments', 'plugins'), sorted.
 
@@ -78,9 +90,12 @@ def get(kind: str, name: str) -> Any:
 def construct(kind: str, name: str, factory: Any, options: Mapping[str, Any]) -> Any:
     """``factory(**options)``, or a one-line error naming the object if the options do not fit."""
     try:
-        inspect.signature(factory).bind(**options)
+        signature = inspect.signature(factory)
+        signature.bind(**options)
     except TypeError as exc:
-        raise UserError(f"bad options for {kind} '{name}': {exc}") from None
+        valid = [n for n, p in signature.parameters.items()
+                 if p.kind not in (p.VAR_POSITIONAL, p.VAR_KEYWORD) and not (kind == "strategy" and n == "seed")]
+        raise UserError(f"bad options for {kind} '{name}': {exc}; its options: {', '.join(valid) or 'none'}") from None
     return factory(**options)
 
 
@@ -93,4 +108,5 @@ def refresh() -> None:
     """Forget cached discoveries (after installing a distribution at run time)."""
     _discover.cache_clear()
     _entry_point_names.cache_clear()
+    entry_points.cache_clear()
     importlib.invalidate_caches()

@@ -7,7 +7,13 @@ Both are torchrl ``TensorDictReplayBuffer`` s over a ``LazyTensorStorage``:
 - :func:`coreset_buffer` is a constant-size memory of N slots written by a
   :class:`RandomReplacementWriter`: it fills up, then each ``extend`` of M
   examples overwrites M distinct slots chosen uniformly at random (the paper's
-  coreset update). torchrl ships no such writer.
+  coreset update). torchrl ships no such writer;
+- :func:`reservoir_buffer` is a constant-size memory written by a
+  :class:`ReservoirWriter`: reservoir sampling (Vitter 1985), a uniform sample of
+  every example ever offered to it, the memory of ER and DER.
+
+:class:`~scl_framework.learning.replay_memory.ReplayMemory` wraps the last two
+for strategies (adding, sampling, ``state_dict``).
 """
 from __future__ import annotations
 
@@ -89,6 +95,35 @@ class RandomReplacementWriter(Writer):
         raise NotImplementedError("load the replay buffer's state_dict() instead")
 
 
+class ReservoirWriter(RandomReplacementWriter):
+    """Reservoir sampling: the n-th example offered (counting from 0) takes a free slot while there is
+    one, else slot j ~ U{0..n} if j < N, else it is dropped. After any number of offers every example
+    seen is in the memory with the same probability N / seen.
+
+    ``extend`` returns one index per offered example, -1 for a dropped one; where two examples of one
+    ``extend`` draw the same slot, the later one is kept (as if they were offered one at a time)."""
+
+    def extend(self, data: TensorDictBase) -> torch.Tensor:
+        count = len(data)
+        if count == 0:
+            return torch.zeros(0, dtype=torch.long)
+        capacity = self._capacity()
+        seen = self._write_count + torch.arange(count)
+        draw = (torch.rand(count, generator=self._generator, dtype=torch.float64) * (seen + 1)).long()
+        slots = torch.where(seen < capacity, seen, draw)
+        last: dict[int, int] = {}
+        for position, slot in enumerate(slots.tolist()):
+            if slot < capacity:
+                last[slot] = position
+        self._write_count += count
+        index = torch.full((count,), -1, dtype=torch.long)
+        if last:
+            written, positions = torch.tensor(list(last)), torch.tensor(list(last.values()))
+            self._storage.set(written, data[positions])
+            index[positions] = written
+        return index
+
+
 def task_buffer(examples: TensorDictBase, batch_size: int, generator: torch.Generator | None = None
                 ) -> TensorDictReplayBuffer:
     """A buffer holding ``examples`` whose iteration is one epoch of shuffled batches."""
@@ -108,6 +143,15 @@ def coreset_buffer(size: int, generator: torch.Generator | None = None) -> Tenso
     return TensorDictReplayBuffer(
         storage=LazyTensorStorage(size),
         writer=RandomReplacementWriter(generator),
+        batch_size=size,
+    )
+
+
+def reservoir_buffer(size: int, generator: torch.Generator | None = None) -> TensorDictReplayBuffer:
+    """A constant-size memory of ``size`` slots holding a uniform sample of everything offered to it."""
+    return TensorDictReplayBuffer(
+        storage=LazyTensorStorage(size),
+        writer=ReservoirWriter(generator),
         batch_size=size,
     )
 

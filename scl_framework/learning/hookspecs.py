@@ -38,8 +38,8 @@ Order of calls in one run::
             scl_before_epoch
             for each batch:
                 scl_before_batch
-                loss = prediction loss; loss.backward()
-                scl_after_backward             (grads = task-loss gradient only)
+                loss = prediction loss (+ scl_batch_loss terms); loss.backward()
+                scl_after_backward             (grads = task loss and batch-loss terms)
                 scl_loss_penalty               (-> terms summed; their gradients are added)
                 scl_before_step                (-> replacement gradients, e.g. A-GEM's projection)
                 gradient clipping, optimiser step
@@ -275,6 +275,22 @@ def scl_before_batch(task: "TaskInfo", step: int, batch: TensorDictBase) -> None
 
 
 @hookspec
+def scl_batch_loss(task: "TaskInfo", model: torch.nn.Module, batch: TensorDictBase,
+                   predictions: torch.Tensor) -> torch.Tensor | None:
+    """A term of this step's loss that needs the batch or its predictions (distillation, replay):
+    the results of all implementations are added to the mean task loss *before* its one backward
+    pass, so a term differentiable through ``predictions`` costs no second forward pass of the
+    batch.
+
+    ``batch``: the mini-batch [B] being trained on (read only). ``predictions``: the predicted
+    velocities [B, T, H, 2] (m/s) of the task loss's forward pass, with their graph. The task loss
+    is the mean over the batch of L_pred, itself the mean over the T steps and H horizon steps of
+    the squared norm of the velocity error (m²/s²); a term on that scale
+    (:func:`~scl_framework.learning.model_tools.velocity_mse`) weighs like the task loss.
+    Return a scalar tensor or None. Without implementations the step is exactly as before."""
+
+
+@hookspec
 def scl_loss_penalty(task: "TaskInfo", model: torch.nn.Module) -> torch.Tensor | None:
     """A regularisation term; the results of all implementations are summed into the loss.
 
@@ -288,7 +304,8 @@ def scl_loss_penalty(task: "TaskInfo", model: torch.nn.Module) -> torch.Tensor |
 
 @hookspec
 def scl_after_backward(task: "TaskInfo", model: torch.nn.Module) -> None:
-    """Gradients of the task loss alone are in ``param.grad`` (penalties come after)."""
+    """Gradients of the task loss are in ``param.grad`` (with those of any
+    :func:`scl_batch_loss` terms; penalties come after)."""
 
 
 @hookspec(firstresult=True)

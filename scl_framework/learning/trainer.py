@@ -21,6 +21,12 @@ the task's end. It is undone by restoring the last good state (taken at the
 task's start and after every epoch) with a reset optimiser (``rollbacks``).
 Both are logged as ``guard/*`` metrics and learning goes on.
 
+Terms that need the batch and its predictions (``scl_batch_loss``: distillation,
+replay) get the predictions of the task loss's forward pass, taken with a forward
+hook on the model while ``loss_fn`` runs, and are added to the task loss before
+its one backward pass; without an implementation of that hook the step is the
+plain one.
+
 Replacement gradients (``scl_before_step``, e.g. A-GEM's projection) are
 assigned before clipping, so the guard sees them: a non-finite projected
 gradient skips the step like any other. Whether any plugin implements that
@@ -53,7 +59,7 @@ from typing import Mapping
 import torch
 from tensordict import TensorDictBase
 
-from scl_framework.core import numerics
+from scl_framework.core import numerics, schema
 from scl_framework.core.config import TrainConfig
 from scl_framework.core.errors import UserError
 from scl_framework.learning.buffers import task_buffer
@@ -90,6 +96,7 @@ class Trainer:
         """Wall seconds spent computing evaluations (:meth:`evaluate`), over the whole run."""
         self._good: list[torch.Tensor] = []
         self._replaces_gradients = False
+        self._batch_losses = False
         self._device = model_device(model)
 
     def training_set(self, task: TaskInfo, task_data: TensorDictBase) -> TensorDictBase:
@@ -127,6 +134,7 @@ class Trainer:
         trainable = [p for p in model.parameters() if p.requires_grad]
         data = self.training_set(task, task_data)
         self._replaces_gradients = bool(hooks.scl_before_step.get_hookimpls())
+        self._batch_losses = bool(hooks.scl_batch_loss.get_hookimpls())
         self._device = model_device(model)
         if trainable and task.steps > 0 and len(data) > 0:
             optimizer = self.optimizer or adam(trainable, cfg)
@@ -159,11 +167,16 @@ class Trainer:
         hooks, model = self.hooks, self.model
         hooks.scl_before_batch(task=task, step=self.step, batch=batch)
         optimizer.zero_grad(set_to_none=True)
+        batch_term = None
         with numerics.autocast(self._device, self.precision):
-            task_loss = self.loss_fn(model, batch).mean()
-        if not torch.isfinite(task_loss):
+            if self._batch_losses:
+                task_loss, batch_term = self._with_batch_terms(task, batch)
+            else:
+                task_loss = self.loss_fn(model, batch).mean()
+        loss = task_loss if batch_term is None else task_loss + batch_term
+        if not torch.isfinite(loss):
             return self._skip(task, "loss", optimizer, trainable)
-        task_loss.backward()
+        loss.backward()
         hooks.scl_after_backward(task=task, model=model)
         penalties = [p for p in hooks.scl_loss_penalty(task=task, model=model) if p is not None]
         penalty = torch.stack(penalties).sum() if penalties else None
@@ -177,10 +190,27 @@ class Trainer:
         optimizer.step()
         self.step += 1
         hooks.scl_after_step(task=task, model=model, step=self.step)
-        losses = {"task": task_loss.item(), "penalty": penalty.item() if penalty is not None else 0.0}
+        extra = (penalty.item() if penalty is not None else 0.0) + (batch_term.item() if batch_term is not None else 0.0)
+        losses = {"task": task_loss.item(), "penalty": extra}
         hooks.scl_after_batch(task=task, step=self.step, losses=losses)
         hooks.scl_log_metrics(metrics={"loss/task": losses["task"], "loss/penalty": losses["penalty"]},
                               step=self.step)
+
+    def _with_batch_terms(self, task: TaskInfo, batch: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """The mean task loss and the sum of the ``scl_batch_loss`` terms, which get the predictions of
+        the task loss's own forward pass (the model's first output while ``loss_fn`` runs)."""
+        outputs: list = []
+        handle = self.model.register_forward_hook(lambda module, args, output: outputs.append(output) if not outputs
+                                                  else None)
+        try:
+            task_loss = self.loss_fn(self.model, batch).mean()
+        finally:
+            handle.remove()
+        predictions = outputs[0].get(schema.PRED_VEL) if outputs and isinstance(outputs[0], TensorDictBase) else \
+            (outputs[0] if outputs else None)
+        terms = [t for t in self.hooks.scl_batch_loss(task=task, model=self.model, batch=batch,
+                                                      predictions=predictions) if t is not None]
+        return task_loss, (torch.stack(terms).sum() if terms else None)
 
     def _replace_gradients(self, task: TaskInfo, trainable: list[torch.nn.Parameter]) -> None:
         """``scl_before_step`` (``firstresult``): the first implementation that returns gradients sets them."""
