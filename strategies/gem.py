@@ -96,11 +96,17 @@ class GEM:
         self._on_device = {}
 
 
+RIDGE = 1e-6
+"""Added to G G''s diagonal, relative to its mean, so that its Cholesky factor exists where memory gradients
+are (nearly) linearly dependent; GEM's code adds an absolute 1e-3, which on small gradients moves the
+solution visibly off the constraints."""
+
+
 def project(g: torch.Tensor, memory_gradients: torch.Tensor, margin: float = 0.5) -> torch.Tensor:
     """GEM's g~ = G' v + g for the flat gradient g [P] and the memory gradients G [t, P], v the
     solution of the dual QP (module docstring), solved as non-negative least squares in float64."""
     gram = (memory_gradients @ memory_gradients.T).double().cpu().numpy()
-    gram = 0.5 * (gram + gram.T) + 1e-3 * np.eye(len(gram))  # GEM's own regularisation of G G'
+    gram = 0.5 * (gram + gram.T) + RIDGE * max(float(np.trace(gram)) / len(gram), 1e-30) * np.eye(len(gram))
     linear = (memory_gradients @ g).double().cpu().numpy() + margin * gram.sum(1)  # G (g + margin G' 1)
     factor = np.linalg.cholesky(gram).T  # R with R'R = G G'
     target = -np.linalg.solve(factor.T, linear)  # d with R'd = -G(g + margin G' 1)

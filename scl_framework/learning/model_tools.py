@@ -32,14 +32,19 @@ def velocity_mse(predictions: torch.Tensor, target: torch.Tensor) -> torch.Tenso
 
 
 def frozen_copy(model: torch.nn.Module, state: Mapping[str, Any] | None = None) -> torch.nn.Module:
-    """A copy of ``model`` (with the weights ``state`` where given) in eval mode, without gradients.
+    """A copy of ``model`` (with the weights ``state`` where given) in eval mode, without gradients
+    and without the model's forward hooks (whoever watches the model does not see the teacher).
 
     Built from the live model so that the copy has its architecture without knowing it; pass the
     weights a checkpoint kept (``teacher.state_dict()``) to rebuild a teacher after a restore."""
     teacher = copy.deepcopy(model)
+    for module in teacher.modules():
+        module._forward_hooks.clear()
+        module._forward_pre_hooks.clear()
     if state is not None:
         teacher.load_state_dict(dict(state))
     teacher.eval()
     for parameter in teacher.parameters():
         parameter.requires_grad_(False)
+        parameter.grad = None
     return teacher
