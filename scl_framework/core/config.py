@@ -75,6 +75,7 @@ class RunConfig:
     predictor: str = "lstm_grid"
     """A registered predictor; ``lstm_grid`` starts from the shipped ETH/UCY checkpoint."""
     strategy: str = "vanilla"
+    """A strategy, a ``+`` combination, with options where written: ``lwf[lam=10]``, ``scl[ewc.lam=500]``."""
     tasks: list[str] = field(default_factory=lambda: ["square", "obstacle", "hall"])
     agents: int | None = None
     """Pedestrians per environment (None: each environment's default)."""
@@ -107,6 +108,9 @@ class RunConfig:
             raise UserError(f"unknown precision '{self.precision}'; known: {', '.join(PRECISIONS)}")
         if self.budget not in BUDGETS:
             raise UserError(f"unknown budget '{self.budget}'; known: {', '.join(BUDGETS)}")
+        from scl_framework.core.method_spec import parse_method
+
+        parse_method(self.strategy)  # NAME or NAME[key=value,...]: a one-line error otherwise
         if isinstance(self.train, dict):
             self.train = TrainConfig(**self.train)
         if not self.tasks:

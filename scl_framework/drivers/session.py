@@ -134,6 +134,16 @@ class Session:
         what = "" if not self.predictor.trainable else f" {self.config.predictor}"
         return f"{self.method} s{self.config.seed}{what} {'-'.join(self.config.tasks)}"
 
+    def tracked_config(self, config: Mapping[str, Any]) -> dict[str, Any]:
+        """``config`` (flat) as trackers record it: the options of the strategies that run, every one
+        with its effective value (defaults included, ``strategy_options.PART.OPTION``), and none of a
+        strategy that does not run (a profile's ``ewc`` options in a cell without EWC; a ``cv`` cell)."""
+        kept = {k: v for k, v in config.items() if not k.startswith("strategy_options")}
+        if self.predictor.trainable:
+            for part, values in factories.effective_options(self.config.strategy, self.config.strategy_options).items():
+                kept.update({f"strategy_options.{part}.{option}": value for option, value in values.items()})
+        return kept
+
     # --- the lifecycle ----------------------------------------------------------------------------
 
     def begin(self, driver: str, fingerprint_: str | None, config: Mapping[str, Any], run_name: str | None = None,
@@ -145,7 +155,7 @@ class Session:
         self._driver, self._fingerprint, self._path = driver, fingerprint_ or self.model_key, checkpoint
         self._saved = checkpoints.read(checkpoint, driver, self.model_key, fingerprint_) if resume else None
         own = self._saved is not None and self._saved["driver"] == driver
-        self.run.start(config, run_name or self.default_run_name(), self.run_tags(tags), parent,
+        self.run.start(self.tracked_config(config), run_name or self.default_run_name(), self.run_tags(tags), parent,
                        resumed=self._saved["run_info"] if own else None)
 
     @contextmanager

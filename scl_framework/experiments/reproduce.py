@@ -31,14 +31,14 @@ from scl_framework.core.errors import UserError
 from scl_framework.experiments import paper, plots, story, summary, tables
 from scl_framework.experiments.backends import BACKENDS, run_cells
 from scl_framework.experiments.cell import CellSpec
-from scl_framework.experiments.grid import METHODS, ORDERS, build_cells
+from scl_framework.experiments.grid import METHODS, ORDERS, REFERENCE_METHOD, build_cells
 from scl_framework.experiments.profiles import PROFILES
 from scl_framework.experiments.progress import GridProgress
 from scl_framework.experiments.store import CellStore
 from scl_framework.experiments.study import Study, check_orders
 from scl_framework.drivers.tracked import TrackedStudy
 from scl_framework.learning import factories
-from scl_framework.learning.factories import strategy_parts
+from scl_framework.learning.factories import strategy_options_of, strategy_parts
 from scl_framework.learning.plugin_set import PluginSet
 from scl_framework.sources.environment import build_environment, describe_environment
 
@@ -55,6 +55,9 @@ class Reproduction:
     seeds: int = 5
     agents: int | None = None
     methods: list[str] = field(default_factory=lambda: list(METHODS))
+    """Methods as written: a strategy (or ``cv``), with options where given (``lwf[lam=10]``)."""
+    reference: str = REFERENCE_METHOD
+    """The method the paired tests compare every other method with (``--reference``)."""
     orders: list[tuple[str, ...]] = field(default_factory=lambda: list(ORDERS))
     predictor: str = "lstm_grid"
     predictors: list[str] | None = None
@@ -106,9 +109,14 @@ class Reproduction:
         if any(m != "cv" for m in self.methods):
             for predictor in self.learned_predictors:
                 registry.get("predictors", predictor)
+        if self.reference != REFERENCE_METHOD and self.reference not in self.methods:
+            raise UserError(f"--reference {self.reference}: not one of the methods ({', '.join(self.methods)})")
+        if len(set(self.methods)) != len(self.methods):
+            raise UserError(f"--methods: a method named twice in {','.join(self.methods)}")
         for method in self.methods:
             if method != "cv":
                 strategy_parts(method)
+                strategy_options_of(method)  # options written with the method name its parts
         if self.study is not None:
             check_orders(self.study, self.orders)
             return
@@ -216,7 +224,7 @@ def _write_outputs(job: Reproduction, out: Path, results: list, extra: dict[str,
               "count as separate tracks (intervals too narrow, paired test per window); --fresh recomputes them",
               file=sys.stderr)
     rows = summary.rows(results, agents, job.predictor)
-    tests = summary.significance(results)
+    tests = summary.significance(results, job.reference)
     data = {"rows": rows, "significance": tests, "profile": job.profile, "seeds": job.seeds,
             "environments": environments_used(job), **extra,
             "cells_wall_s_sum": sum(c.wall_s for c in results),
@@ -224,7 +232,7 @@ def _write_outputs(job: Reproduction, out: Path, results: list, extra: dict[str,
                        "n_train": c.result["n_train"], "n_val": c.result["n_val"]} for c in results]}
     (out / "table.md").write_text(table_note + tables.markdown_table(rows, agents))
     (out / "table.tex").write_text(tables.latex_table(rows, agents))
-    (out / "significance.md").write_text(tables.significance_markdown(tests))
+    (out / "significance.md").write_text(tables.significance_markdown(tests, reference=job.reference))
     (out / "paper_comparison.md").write_text(paper.comparison_markdown(rows, agents, job.agents))
     order = plots.figure_order(job.orders)
     first = [c for c in results if c.cell.predictor in (None, job.learned_predictors[0])]  # the story's predictor

@@ -10,7 +10,9 @@ the last ``val_fraction`` = 20 % of each file), whose windows start every
 ``val_stride`` seconds of each track (default 1); one with ``bag`` is recorded
 in a ROS bag (optional ``tracks_topic``, ``map_topic``, ``val_fraction``,
 ``val_stride``), its map taken from the bag. ``[study] orders`` gives the
-task orders (default: every environment, in the file's order). Paths are
+task orders (default: every environment, in the file's order), ``[study] methods``
+the methods, with options as ``--methods`` takes them (``"lwf[lam=10]"``; default:
+``--methods``'s). Paths are
 relative to the file. A bad file is a one-line error naming the file and key.
 """
 from __future__ import annotations
@@ -70,6 +72,8 @@ class Study:
     path: str
     environments: dict[str, StudyEnvironment]
     orders: list[tuple[str, ...]] | None = None
+    methods: list[str] | None = None
+    """``[study] methods`` (None: the command line's ``--methods``, or the default methods)."""
 
     def fingerprint(self) -> dict[str, Any]:
         """What the study's cells depend on (the resume check): every entry, files by content."""
@@ -238,16 +242,30 @@ def load_study(file: str | Path) -> Study:
         environments[name] = (_simulated(path, name, table) if "env" in table else
                               _bagged(path, name, table) if "bag" in table else _recorded(path, name, table))
     study = data.get("study", {})
-    if not isinstance(study, dict) or set(study) - {"orders"}:
-        bad = sorted(set(study) - {"orders"}) if isinstance(study, dict) else ["study"]
-        raise _fail(path, f"study.{bad[0]}" if isinstance(study, dict) else "study", "unknown key; [study] has orders")
+    if not isinstance(study, dict) or set(study) - {"orders", "methods"}:
+        bad = sorted(set(study) - {"orders", "methods"}) if isinstance(study, dict) else ["study"]
+        raise _fail(path, f"study.{bad[0]}" if isinstance(study, dict) else "study",
+                    "unknown key; [study] has orders and methods")
+    methods = None
+    if "methods" in study:
+        given = study["methods"]
+        if not isinstance(given, list) or not all(isinstance(m, str) and m.strip() for m in given):
+            raise _fail(path, "study.methods", f"expected a list of methods like \"lwf[lam=10]\", got {given!r}")
+        from scl_framework.core.method_spec import parse_method
+
+        for method in given:
+            try:
+                parse_method(method)
+            except UserError as exc:
+                raise _fail(path, "study.methods", str(exc)) from None
+        methods = [m.strip() for m in given]
     orders = None
     if "orders" in study:
         given = study["orders"]
         if not isinstance(given, list) or not given or not all(isinstance(o, str) for o in given):
             raise _fail(path, "study.orders", f"expected a list of orders like \"a,b\", got {given!r}")
         orders = [tuple(n.strip() for n in order.split(",") if n.strip()) for order in given]
-    result = Study(str(path), environments, orders)
+    result = Study(str(path), environments, orders, methods)
     if orders:
         check_orders(result, orders, "study.orders")
     return result

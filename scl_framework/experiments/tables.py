@@ -16,6 +16,7 @@ from scl_framework.experiments.grid import METHODS
 
 LABELS = {"cv": "CV", "vanilla": "Vanilla", "ewc": "EWC", "coreset": "Coreset", "scl": "SCL", "si": "SI",
           "si+coreset": "SI+Coreset", "offline": "Offline", "agem": "A-GEM", "mas": "MAS"}
+"""Table labels of the built-in methods; any other method (``lwf``, ``lwf[lam=10]``) is named as written."""
 
 RowKey = tuple[str, Any, Any]
 """(method, agents, predictor) of a table row."""
@@ -108,12 +109,14 @@ def _p_text(value: float | None, alpha: float) -> str:
     return f"**{text}**" if value < alpha else text
 
 
-def significance_markdown(tests: Sequence[dict[str, Any]], alpha: float = 0.05) -> str:
-    """Per order: SCL against each baseline, per environment and metric, both tests (bold: p < alpha):
-    the paired test over tracks (Holm) first, the paper's Mann-Whitney U on windows second."""
+def significance_markdown(tests: Sequence[dict[str, Any]], alpha: float = 0.05, reference: str = "scl") -> str:
+    """Per order: ``reference`` (SCL by default) against each baseline, per environment and metric, both
+    tests (bold: p < alpha): the paired test over tracks (Holm) first, the paper's Mann-Whitney U on
+    windows second."""
     if not tests:
-        return "No significance tests (the reference method `scl` did not run).\n"
-    out = [f"SCL against each baseline on the errors after the last task; **bold**: p < {alpha}.\n",
+        return f"No significance tests (the reference method `{reference}` did not run).\n"
+    out = [f"{LABELS.get(reference, reference)} against each baseline on the errors after the last task; "
+           f"**bold**: p < {alpha}.\n",
            "- **paired over tracks** (read this one): two-sided Wilcoxon signed-rank test on the per-track "
            "mean errors (every method sees the same validation windows; a track is one pedestrian), "
            "Holm-corrected over the tests of the order; `n` = tracks paired.",

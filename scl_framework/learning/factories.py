@@ -28,6 +28,7 @@ import pluggy
 
 from scl_framework.core import registry
 from scl_framework.core.errors import UserError
+from scl_framework.core.method_spec import parse_method
 from scl_framework.learning import hookspecs
 from scl_framework.learning.strategy import Strategy
 
@@ -35,7 +36,9 @@ HOOKS_DOC = "docs/hooks.md"
 
 
 def strategy_parts(name: str) -> list[str]:
-    """``"scl+si"`` -> ``["ewc", "coreset", "si"]``: registered parts, aliases expanded, in order."""
+    """``"scl+si"`` -> ``["ewc", "coreset", "si"]``: registered parts, aliases expanded, in order
+    (options written with the name, ``lwf[lam=10]``, are left out: :func:`strategy_options_of`)."""
+    name = parse_method(name).strategy
     parts: list[str] = []
     for part in (p.strip() for p in name.split("+")):
         if not part:
@@ -49,8 +52,9 @@ def strategy_parts(name: str) -> list[str]:
 
 def build_strategies(name: str, options: Mapping[str, Mapping[str, Any]] | None = None, seed: int = 0
                      ) -> list[Any]:
-    """Instantiate every part of ``name``; each gets ``options[part]`` and, if it takes one, ``seed``."""
-    options = options or {}
+    """Instantiate every part of ``name``; each gets ``options[part]`` (updated by the options written
+    with the name, ``lwf[lam=10]``) and, if it takes one, ``seed``."""
+    options = strategy_options_of(name, options)
     unknown = sorted(set(options) - set(registry.names("strategies")))
     if unknown:
         raise UserError(f"options given for unknown strategy '{unknown[0]}'; known: "
@@ -69,6 +73,26 @@ def build_strategies(name: str, options: Mapping[str, Mapping[str, Any]] | None 
                             "see scl_framework.learning.strategy)")
         strategies.append(strategy)
     return strategies
+
+
+def strategy_options_of(name: str, options: Mapping[str, Mapping[str, Any]] | None = None
+                        ) -> dict[str, dict[str, Any]]:
+    """``options`` (per part) updated by the options written with ``name`` (``scl[ewc.lam=500]``)."""
+    merged = {part: dict(values) for part, values in (options or {}).items()}
+    written = parse_method(name)
+    for part, values in written.for_parts(strategy_parts(name)).items():
+        merged.setdefault(part, {}).update(values)
+    return merged
+
+
+def effective_options(name: str, options: Mapping[str, Mapping[str, Any]] | None = None
+                      ) -> dict[str, dict[str, Any]]:
+    """Every option of every part of ``name`` that runs, defaults included: what a record keeps."""
+    from scl_framework.learning.strategy_options import own_options
+
+    given = strategy_options_of(name, options)
+    return {part: {**own_options(registry.get("strategies", part)), **given.get(part, {})}
+            for part in strategy_parts(name)}
 
 
 def build_predictor(name: str, options: Mapping[str, Any] | None = None) -> Any:

@@ -36,7 +36,7 @@ def announce(args: argparse.Namespace, config: Any = None) -> str:
     else:
         from scl_framework.experiments.grid import METHODS, ORDERS
 
-        methods = split_names(getattr(args, "methods", None)) or list(METHODS)
+        methods = split_methods(getattr(args, "methods", None)) or list(METHODS)
         study = getattr(args, "tasks_file", None)
         orders = [o for o in args.orders.split(";") if o.strip()] if getattr(args, "orders", None) else \
             (None if study else ORDERS)  # None: the study file's, counted once it is read
@@ -60,6 +60,13 @@ def announce(args: argparse.Namespace, config: Any = None) -> str:
 
 def split_names(text: str | None) -> list[str] | None:
     return None if text is None else [t.strip() for t in text.split(",") if t.strip()]
+
+
+def split_methods(text: str | None) -> list[str] | None:
+    """``"vanilla,lwf[lam=10,x=1]"`` -> ``["vanilla", "lwf[lam=10,x=1]"]``: commas inside brackets stay."""
+    from scl_framework.core.method_spec import split_top
+
+    return None if text is None else split_top(text)
 
 
 def format_matrix(labels: list[str], matrix: list[list[float]], title: str) -> str:

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from scl_framework.cli.commands._common import announce, split_names, write_json
+from scl_framework.cli.commands._common import announce, split_methods, split_names, write_json
 from scl_framework.cli.options import add_compute_args, add_plugin_options, command_plugins
 from scl_framework.experiments import BACKENDS
 
@@ -18,8 +18,12 @@ def add_reproduce_args(parser, out: str = "reproduction", command: str = "reprod
     parser.add_argument("--quick", action="store_true", help="the quick profile (100 steps per task on 60 s of data)")
     parser.add_argument("--seeds", type=int, default=None, help="seeds per cell (default: 5, quick: 2)")
     parser.add_argument("--agents", type=int, help="pedestrians per environment (10/20: the dense rows)")
-    parser.add_argument("--methods", help="comma-separated methods (default: cv,vanilla,ewc,coreset,scl,si,"
+    parser.add_argument("--methods", help="comma-separated methods, each NAME or NAME[key=value,...], e.g. "
+                                          "'vanilla,scl,lwf[lam=10]' (default: cv,vanilla,ewc,coreset,scl,si,"
                                           "si+coreset,offline)")
+    parser.add_argument("--reference", default=None,
+                        help="the method the paired tests compare every other with, as written in --methods "
+                             "(default scl)")
     parser.add_argument("--orders", help="semicolon-separated task orders, e.g. 'square,obstacle,hall;"
                                          "hall,obstacle,square' (default: the paper's four)")
     parser.add_argument("--predictor", default="lstm_grid", help="the learned predictor (default lstm_grid)")
@@ -43,7 +47,7 @@ def add_reproduce_args(parser, out: str = "reproduction", command: str = "reprod
 
 
 def job_from_args(args):
-    from scl_framework.experiments.grid import METHODS, ORDERS
+    from scl_framework.experiments.grid import METHODS, ORDERS, REFERENCE_METHOD
     from scl_framework.experiments.reproduce import Reproduction
 
     study = None
@@ -59,7 +63,8 @@ def job_from_args(args):
     return Reproduction(
         out=Path(args.out), profile="quick" if args.quick else "paper",
         seeds=args.seeds if args.seeds is not None else (2 if args.quick else 5), agents=args.agents,
-        methods=split_names(args.methods) or list(METHODS), orders=orders, predictor=args.predictor,
+        methods=split_methods(args.methods) or (study.methods if study and study.methods else list(METHODS)),
+        reference=args.reference or REFERENCE_METHOD, orders=orders, predictor=args.predictor,
         predictors=predictors or None, study=study,
         backend=args.backend, address=args.address, workers=args.workers, threads=args.threads,
         device=args.device or "cpu", precision=args.precision or "fp32",
