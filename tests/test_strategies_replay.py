@@ -196,3 +196,33 @@ def test_the_example_lwf_package_is_short_installs_and_passes_the_checks(tmp_pat
                           env={**__import__("os").environ, "PYTHONPATH": str(site)}, cwd=tmp_path,
                           capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-2000:]
+
+
+# --- scl new strategy ------------------------------------------------------------------------------------
+
+def test_scl_new_strategy_writes_a_package_and_refuses_a_bad_name(tmp_path, capsys):
+    from scl_framework.cli.main import main
+
+    assert main(["new", "strategy", "my-lwf", "--out", str(tmp_path / "pkg")]) == 0
+    written = sorted(p.relative_to(tmp_path / "pkg").as_posix() for p in (tmp_path / "pkg").rglob("*") if p.is_file())
+    assert written == ["my_lwf.py", "pyproject.toml", "tests/test_my_lwf.py"]
+    assert 'my-lwf = "my_lwf:MyLwf"' in (tmp_path / "pkg" / "pyproject.toml").read_text()
+    assert main(["new", "strategy", "a+b", "--out", str(tmp_path / "other")]) == 2
+    assert "no +" in capsys.readouterr().err
+    assert main(["new", "strategy", "again", "--out", str(tmp_path / "pkg")]) == 2
+
+
+@pytest.mark.slow
+def test_the_skeleton_installs_and_passes_its_own_test(tmp_path):
+    import os
+
+    from scl_framework.cli.commands.new import skeleton
+
+    source, site = tmp_path / "pkg", tmp_path / "site"
+    skeleton("my-lwf", source)
+    subprocess.run([sys.executable, "-m", "pip", "install", "-q", "--no-deps", "--no-build-isolation",
+                    "--target", str(site), str(source)], check=True, capture_output=True)
+    done = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", str(source / "tests")],
+                          env={**os.environ, "PYTHONPATH": str(site)}, cwd=tmp_path, capture_output=True, text=True,
+                          timeout=300)
+    assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-2000:]
