@@ -68,5 +68,5 @@ def test_shrunk_share_counts_weights_that_lost_nine_tenths():
     start = {"w": torch.ones(10, 2), "bias": torch.ones(4)}
     end = {"w": torch.cat([torch.full((3, 2), 0.05), torch.full((7, 2), -0.5)]), "bias": torch.zeros(4)}
     assert checkpoint_io.shrunk_share(start, end) == 0.3  # biases are not weight matrices
-    assert checkpoint_io.shrunk_share_warning(0.3).startswith("warning: 30% of the model's weights shrank")
-    assert checkpoint_io.shrunk_share_warning(checkpoint_io.SHRUNK_WARN) is None
+    assert not hasattr(checkpoint_io, "shrunk_share_warning")  # a key of the run result, no warning: the paper's
+    # coupled L2 shrinks most weights in every default run (docs/predictors.md, "Online weight decay")

@@ -73,7 +73,8 @@ def add_learner_args(parser, seed_help: str = "seed of training (default 0)",
     parser.add_argument("--predictor", help=predictor_help)
     parser.add_argument("--strategy", help="strategy name or +-joined combination, e.g. si+coreset")
     parser.add_argument("--seed", type=int, help=seed_help)
-    parser.add_argument("--budget", choices=sorted(BUDGETS), help="training budget (default quick)")
+    parser.add_argument("--budget", choices=sorted(BUDGETS), help="training budget: quick (default, 50 steps per task), paper (250), "
+                        "reproduce-quick (a scl reproduce --quick cell: 100 steps on 60 s)")
     parser.add_argument("--config", help="TOML or JSON file with RunConfig fields")
 
 

@@ -111,19 +111,6 @@ def dead_share_warning(share: float) -> str | None:
             f"{DEAD_WARN:.0%}): they decayed away; use decoupled weight decay (train.decoupled_weight_decay = true)")
 
 
-SHRUNK_WARN = 0.25
-"""A run in which more than this share of the weights shrank (:func:`shrunk_share`) says so."""
-
-
-def shrunk_share_warning(share: float) -> str | None:
-    """The one-line warning for a run in which ``share`` of the weights shrank (None: below the threshold)."""
-    if share <= SHRUNK_WARN:
-        return None
-    return (f"warning: {share:.0%} of the model's weights shrank below {SHRUNK_FACTOR:g} of their starting magnitude "
-            "during adaptation (weight decay is erasing the pre-trained model; train.decoupled_weight_decay = true "
-            "keeps it)")
-
-
 def float_weights(state_dict: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
     """A copy of the floating-point tensors of ``state_dict`` (the start of a run, for :func:`shrunk_share`)."""
     return {k: v.detach().clone() for k, v in state_dict.items() if torch.is_tensor(v) and v.is_floating_point()}

@@ -65,7 +65,18 @@ BUDGETS: dict[str, dict[str, Any]] = {
     "paper": {"steps": 250, "eval_every": 50},
     # for demos and tests: a fifth of the steps, same data
     "quick": {"steps": 50, "eval_every": 10},
+    # a cell of `scl reproduce --quick` (experiments/profiles.py): 100 steps on 60 s of each environment
+    "reproduce-quick": {"steps": 100, "eval_every": 25},
 }
+"""Training budgets by name (``TrainConfig`` fields). One name, one meaning: ``quick`` is the same in
+``scl run`` and ``scl stream``; ``scl reproduce --quick`` runs ``reproduce-quick``, a budget of its own."""
+
+BUDGET_DATA: dict[str, dict[str, Any]] = {
+    "reproduce-quick": {"task_length": 60.0, "val_size": 60, "stride": 3, "environment_options": {"val_duration": 60.0}},
+}
+"""The data a budget implies, where it is not the run's default (``RunConfig`` fields, under any the
+configuration file or the command line sets): ``scl run --budget reproduce-quick`` learns on the data
+of a ``scl reproduce --quick`` cell."""
 
 
 @dataclass
@@ -130,6 +141,7 @@ class RunConfig:
         if budget not in BUDGETS:
             raise UserError(f"unknown budget '{budget}'; known: {', '.join(BUDGETS)}")
         train = {**BUDGETS[budget], **values.pop("train", {}), **train_overrides}
+        values = {**BUDGET_DATA.get(budget, {}), **values}
         known = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(values) - known)
         if unknown:

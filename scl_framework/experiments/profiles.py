@@ -21,7 +21,9 @@ Adam steps of the full model dominate a cell (docs/performance.md), so the
 training steps per task are the lever: 100 steps of batch 20 on 60 s of each
 environment (every third window), 60 validation windows from a separate 60 s
 stream, EWC importances on 500 examples; the paper's learning rate is kept.
-``scl demo`` runs it on one order (square -> obstacle -> hall) and one seed.
+``scl demo`` runs it on one order (square -> obstacle -> hall) and one seed. Its cells' budget is
+``reproduce-quick`` (:data:`~scl_framework.core.config.BUDGETS`), not ``scl run``'s ``quick`` (50 steps
+on 200 s tasks): ``scl run --budget reproduce-quick`` learns one such cell.
 """
 from __future__ import annotations
 
@@ -31,7 +33,7 @@ PROFILES: dict[str, dict[str, Any]] = {
     "paper": {"budget": "paper", "task_length": 200.0, "val_size": 100, "stride": 1,
               "train": {"eval_sets": "seen"},
               "strategy_options": {"ewc": {"fisher_examples": 300, "last_task": False}}},
-    "quick": {"budget": "quick", "task_length": 60.0, "val_size": 60, "stride": 3,
+    "quick": {"budget": "reproduce-quick", "task_length": 60.0, "val_size": 60, "stride": 3,
               "environment_options": {"val_duration": 60.0},
               "train": {"steps": 100, "eval_every": 25}, "strategy_options": {"ewc": {"fisher_examples": 500, "last_task": False}}},
 }

@@ -85,12 +85,11 @@ def print_run_summary(result: dict[str, Any], report: list[str], extra: str = ""
           f"seq-end FDE {result['seq_end_fde']:.3f} m")
     for line in validation_lines(result):
         print(line)
-    from scl_framework.core.checkpoint_io import dead_share_warning, shrunk_share_warning
+    from scl_framework.core.checkpoint_io import dead_share_warning
 
-    for warning in (dead_share_warning(result.get("dead_share", 0.0)),
-                    shrunk_share_warning(result.get("shrunk_share", 0.0))):
-        if warning:
-            print(warning)
+    warning = dead_share_warning(result.get("dead_share", 0.0))  # the shrink figure stays a result key only
+    if warning:
+        print(warning)
     for line in report:
         print(line)
     if extra:

@@ -15,7 +15,8 @@ def register(subparsers) -> None:
 
 
 def add_reproduce_args(parser, out: str = "reproduction", command: str = "reproduce") -> None:
-    parser.add_argument("--quick", action="store_true", help="the quick profile (100 steps per task on 60 s of data)")
+    parser.add_argument("--quick", action="store_true", help="the quick profile: cells of budget reproduce-quick (100 steps per task on 60 s "
+                        "of data; scl run's quick is 50 steps on 200 s)")
     parser.add_argument("--seeds", type=int, default=None, help="seeds per cell (default: 5, quick: 2)")
     parser.add_argument("--agents", type=int, help="pedestrians per environment (10/20: the dense rows)")
     parser.add_argument("--methods", help="comma-separated methods, each NAME or NAME[key=value,...], e.g. "

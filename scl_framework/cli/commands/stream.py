@@ -42,7 +42,8 @@ def register(subparsers) -> None:
     parser.add_argument("--predictor", help="predictor name (see `scl list`)")
     parser.add_argument("--strategy", help="strategy name or +-joined combination")
     parser.add_argument("--seed", type=int, help="seed of training (default 0)")
-    parser.add_argument("--budget", choices=sorted(BUDGETS), help="training budget (default quick)")
+    parser.add_argument("--budget", choices=sorted(BUDGETS), help="training budget: quick (default, 50 steps per task), paper (250), "
+                        "reproduce-quick (a scl reproduce --quick cell: 100 steps on 60 s)")
     parser.add_argument("--config", help="TOML or JSON file with RunConfig fields")
     parser.add_argument("--json", dest="json_out", help="write the run result JSON here")
     parser.add_argument("--checkpoint-dir", default=".scl-checkpoints",
