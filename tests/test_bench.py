@@ -15,7 +15,9 @@ RATIOS = ("trainer_vs_bare_loop", "ewc_step_vs_vanilla", "si_step_vs_vanilla", "
           # added in the second round
           "aggregate_realtime_factor", "eval_fraction",
           # added in the third round
-          "paper_cell_non_training_fraction")
+          "paper_cell_non_training_fraction",
+          # added in the fourth round
+          "lwf_step_vs_vanilla")
 CONTRACT = (*RATIOS, "sim_realtime_factor", "predict_latency_ms",
             "cli_start_s", "bf16_step_vs_fp32", "demo_cold_s")
 

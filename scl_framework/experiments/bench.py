@@ -115,6 +115,11 @@ STEP_CLOCK: Callable[[], float] = time.perf_counter
 thread's CPU time instead."""
 
 
+LWF_EXAMPLE = "lwf-example"
+"""``lwf_step_vs_vanilla`` times the third-party example (examples/lwf_strategy) where it is installed,
+else the built-in ``lwf``, the same method in the same hooks."""
+
+
 class _LoopTimer:
     """Wall time of each task's training loop: its first epoch's start to the task boundary.
 
@@ -576,12 +581,13 @@ def measure(quick: bool = False, predictor: str | None = None, steps: int | None
     first_steps = min(5, steps)  # gives a strategy its state; how long the first task trains costs nothing later
     vanilla = _Side(model, "vanilla", config, data, initial, first_steps)
     vanilla_steps: list[float] = []
-    for name in ("ewc", "si", "coreset"):
+    for name in ("ewc", "si", "coreset", "lwf"):
         key = f"{name}_step_vs_vanilla"
         if name not in registry.names("strategies"):
             result[key] = None
             continue
-        side = _Side(model, name, config, data, initial, first_steps)
+        side = _Side(model, LWF_EXAMPLE if name == "lwf" and LWF_EXAMPLE in registry.names("strategies") else name,
+                     config, data, initial, first_steps)
         (strategy_s, vanilla_s), stable = _rotate_until_stable(
             [lambda: side.step_s(timed, steps), lambda: vanilla.step_s(timed, steps)],
             lambda t: [_pairwise(t[0], t[1])], min_rounds, max_rounds, ratio_budget_s)
