@@ -226,3 +226,34 @@ def test_the_skeleton_installs_and_passes_its_own_test(tmp_path):
                           env={**os.environ, "PYTHONPATH": str(site)}, cwd=tmp_path, capture_output=True, text=True,
                           timeout=300)
     assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-2000:]
+
+
+# --- every driver ------------------------------------------------------------------------------------------
+
+@pytest.mark.slow
+def test_the_new_strategies_learn_live_and_in_a_task_free_stream(learns_one_task_live, write_stream, tmp_path,
+                                                                 tiny_config):
+    import json
+
+    from scl_framework.cli.main import main
+    from scl_framework.core.config import RunConfig
+    from scl_framework.sources.environment import build_environment
+
+    env = build_environment("square", agents=4, seed=3)
+    small = {"checkpoint": None, "ego": 4, "grid": 4, "social": 4, "joint": 8, "head": 8}
+    for strategy in ("derpp+lwf+ewc-online", "er+gem"):
+        config = RunConfig(predictor="lstm_grid", strategy=strategy, predictor_options=small, task_length=8.0,
+                           plugins=[], train=TrainConfig(steps=2, eval_every=0))
+        learns_one_task_live(config, env)
+    write_stream(tmp_path / "a.csv", "straight", 40.0)
+    write_stream(tmp_path / "b.csv", "circles", 40.0)
+    assert main(["stream", "--tracks", "a.csv,b.csv", "--predictor", "lstm", "--strategy", "der[alpha=0.5]+gem",
+                 "--config", str(tiny_config), "--boundaries", "fixed", "--task-length", "32", "--min-task-length",
+                 "0", "--adapt-every", "10", "--json", "r.json", "--tracking-uri",
+                 f"sqlite:///{tmp_path / 'mlflow.db'}"]) == 2  # options of a combination name their part
+    assert main(["stream", "--tracks", "a.csv,b.csv", "--predictor", "lstm", "--strategy", "der+gem[der.alpha=0.5]",
+                 "--config", str(tiny_config), "--boundaries", "fixed", "--task-length", "32", "--min-task-length",
+                 "0", "--adapt-every", "10", "--json", "r.json", "--tracking-uri",
+                 f"sqlite:///{tmp_path / 'mlflow.db'}"]) == 0
+    result = json.loads((tmp_path / "r.json").read_text())
+    assert result["strategy"] == "der+gem[der.alpha=0.5]" and result["boundaries"] == [32.0]
