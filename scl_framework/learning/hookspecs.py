@@ -325,7 +325,8 @@ def scl_after_step(task: "TaskInfo", model: torch.nn.Module, step: int) -> None:
 
 @hookspec
 def scl_after_batch(task: "TaskInfo", step: int, losses: Mapping[str, float]) -> None:
-    """A mini-batch was trained on; ``losses`` has ``task`` and ``penalty`` values."""
+    """A mini-batch was trained on; ``losses`` has ``task`` and ``penalty`` values (``penalty``: the
+    :func:`scl_loss_penalty` and :func:`scl_batch_loss` terms together)."""
 
 
 # --- evaluation -----------------------------------------------------------------------------

@@ -200,14 +200,20 @@ class Trainer:
         """The mean task loss and the sum of the ``scl_batch_loss`` terms, which get the predictions of
         the task loss's own forward pass (the model's first output while ``loss_fn`` runs)."""
         outputs: list = []
-        handle = self.model.register_forward_hook(lambda module, args, output: outputs.append(output) if not outputs
-                                                  else None)
+
+        def keep_first(module, args, output) -> None:
+            if not outputs:
+                outputs.append(output)
+
+        handle = self.model.register_forward_hook(keep_first)
         try:
             task_loss = self.loss_fn(self.model, batch).mean()
         finally:
             handle.remove()
-        predictions = outputs[0].get(schema.PRED_VEL) if outputs and isinstance(outputs[0], TensorDictBase) else \
-            (outputs[0] if outputs else None)
+        if not outputs:
+            raise UserError("scl_batch_loss needs the predictions of the task loss's forward pass, but the loss "
+                            "function did not call the model")
+        predictions = outputs[0].get(schema.PRED_VEL) if isinstance(outputs[0], TensorDictBase) else outputs[0]
         terms = [t for t in self.hooks.scl_batch_loss(task=task, model=self.model, batch=batch,
                                                       predictions=predictions) if t is not None]
         return task_loss, (torch.stack(terms).sum() if terms else None)
