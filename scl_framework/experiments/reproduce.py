@@ -284,6 +284,11 @@ def environments_used(job: Reproduction) -> dict[str, Any]:
     return used
 
 
+STORED_BUDGET = {"reproduce-quick": "quick"}
+"""The budget name a cell store's fingerprint keeps: the quick profile's budget got its own name
+(``reproduce-quick``) with the same steps, and its stores resume."""
+
+
 def fingerprint(job: Reproduction, run_options: dict[str, Any]) -> dict[str, Any]:
     """What a finished cell's result depends on beyond its (order, method, seed, agents)."""
     from scl_framework import __version__
@@ -293,8 +298,9 @@ def fingerprint(job: Reproduction, run_options: dict[str, Any]) -> dict[str, Any
         extra["predictors"] = job.learned_predictors
     if job.study is not None:
         extra["study"] = job.study.fingerprint()
+    stored = {**run_options, "budget": STORED_BUDGET.get(run_options.get("budget"), run_options.get("budget"))}
     return {"profile": job.profile, "predictor": job.predictor, "threads": job.threads,
-            "run_options": run_options, "version": __version__, "environments": environments_used(job), **extra}
+            "run_options": stored, "version": __version__, "environments": environments_used(job), **extra}
 
 
 def _start_study(tracked: TrackedStudy, job: Reproduction, store: CellStore, run_options: dict[str, Any], workers: int
