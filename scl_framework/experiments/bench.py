@@ -121,6 +121,11 @@ STEP_CLOCK: Callable[[], float] = time.perf_counter
 thread's CPU time instead."""
 
 
+LWF_EXAMPLE = "lwf-example"
+"""``lwf_step_vs_vanilla`` times the third-party example (examples/lwf_strategy) where it is installed,
+else the built-in ``lwf``, the same method in the same hooks."""
+
+
 class _LoopTimer:
     """Wall time of each task's training loop: its first epoch's start to the task boundary.
 
@@ -578,12 +583,13 @@ def _strategies_phase(b: _Bench) -> None:
     timed = _subset(b.data, TIMED_EXAMPLES)
     first_steps = min(5, steps)  # gives a strategy its state; how long the first task trains costs nothing later
     vanilla = _Side(b.model, "vanilla", b.config, b.data, b.initial, first_steps)
-    for name in ("ewc", "si", "coreset"):
+    for name in ("ewc", "si", "coreset", "lwf"):
         key = f"{name}_step_vs_vanilla"
         if name not in registry.names("strategies"):
             result[key] = None
             continue
-        side = _Side(b.model, name, b.config, b.data, b.initial, first_steps)
+        strategy = LWF_EXAMPLE if name == "lwf" and LWF_EXAMPLE in registry.names("strategies") else name
+        side = _Side(b.model, strategy, b.config, b.data, b.initial, first_steps)
         strategy_s, vanilla_s = b.until_stable(key, [lambda: side.step_s(timed, steps), lambda: vanilla.step_s(
             timed, steps)], lambda t: [_pairwise(t[0], t[1])])
         b.vanilla_steps += vanilla_s

@@ -32,14 +32,14 @@ from scl_framework.core.errors import UserError
 from scl_framework.experiments import paper, plots, story, summary, tables
 from scl_framework.experiments.backends import BACKENDS, run_cells
 from scl_framework.experiments.cell import CellSpec
-from scl_framework.experiments.grid import METHODS, ORDERS, build_cells
+from scl_framework.experiments.grid import METHODS, ORDERS, REFERENCE_METHOD, build_cells
 from scl_framework.experiments.profiles import PROFILES
 from scl_framework.experiments.progress import GridProgress
 from scl_framework.experiments.store import CellStore
 from scl_framework.experiments.study import Study, check_orders
 from scl_framework.drivers.tracked import TrackedStudy
 from scl_framework.learning import factories
-from scl_framework.learning.factories import strategy_parts
+from scl_framework.learning.factories import strategy_options_of, strategy_parts
 from scl_framework.learning.plugin_set import PluginSet
 from scl_framework.sources.environment import build_environment, describe_environment
 
@@ -56,6 +56,9 @@ class Reproduction:
     seeds: int = 5
     agents: int | None = None
     methods: list[str] = field(default_factory=lambda: list(METHODS))
+    """Methods as written: a strategy (or ``cv``), with options where given (``lwf[lam=10]``)."""
+    reference: str = REFERENCE_METHOD
+    """The method the paired tests compare every other method with (``--reference``)."""
     orders: list[tuple[str, ...]] = field(default_factory=lambda: list(ORDERS))
     predictor: str = "lstm_grid"
     predictors: list[str] | None = None
@@ -107,9 +110,14 @@ class Reproduction:
         if any(m != "cv" for m in self.methods):
             for predictor in self.learned_predictors:
                 registry.get("predictors", predictor)
+        if self.reference != REFERENCE_METHOD and self.reference not in self.methods:
+            raise UserError(f"--reference {self.reference}: not one of the methods ({', '.join(self.methods)})")
+        if len(set(self.methods)) != len(self.methods):
+            raise UserError(f"--methods: a method named twice in {','.join(self.methods)}")
         for method in self.methods:
             if method != "cv":
                 strategy_parts(method)
+                strategy_options_of(method)  # options written with the method name its parts
         if self.study is not None:
             check_orders(self.study, self.orders)
             return
@@ -217,7 +225,7 @@ def _write_outputs(job: Reproduction, out: Path, results: list, extra: dict[str,
               "count as separate tracks (intervals too narrow, paired test per window); --fresh recomputes them",
               file=sys.stderr)
     rows = summary.rows(results, agents, job.predictor)
-    tests = summary.significance(results)
+    tests = summary.significance(results, job.reference)
     data = {"rows": rows, "significance": tests, "profile": job.profile, "seeds": job.seeds,
             "environments": environments_used(job), **extra,
             "cells_wall_s_sum": sum(c.wall_s for c in results),
@@ -225,7 +233,7 @@ def _write_outputs(job: Reproduction, out: Path, results: list, extra: dict[str,
                        "n_train": c.result["n_train"], "n_val": c.result["n_val"]} for c in results]}
     write_atomic(out / "table.md", table_note + tables.markdown_table(rows, agents))
     write_atomic(out / "table.tex", tables.latex_table(rows, agents))
-    write_atomic(out / "significance.md", tables.significance_markdown(tests))
+    write_atomic(out / "significance.md", tables.significance_markdown(tests, reference=job.reference))
     write_atomic(out / "paper_comparison.md", paper.comparison_markdown(rows, agents, job.agents))
     order = plots.figure_order(job.orders)
     first = [c for c in results if c.cell.predictor in (None, job.learned_predictors[0])]  # the story's predictor
@@ -277,6 +285,11 @@ def environments_used(job: Reproduction) -> dict[str, Any]:
     return used
 
 
+STORED_BUDGET = {"reproduce-quick": "quick"}
+"""The budget name a cell store's fingerprint keeps: the quick profile's budget got its own name
+(``reproduce-quick``) with the same steps, and its stores resume."""
+
+
 def fingerprint(job: Reproduction, run_options: dict[str, Any]) -> dict[str, Any]:
     """What a finished cell's result depends on beyond its (order, method, seed, agents)."""
     from scl_framework import __version__
@@ -286,8 +299,9 @@ def fingerprint(job: Reproduction, run_options: dict[str, Any]) -> dict[str, Any
         extra["predictors"] = job.learned_predictors
     if job.study is not None:
         extra["study"] = job.study.fingerprint()
+    stored = {**run_options, "budget": STORED_BUDGET.get(run_options.get("budget"), run_options.get("budget"))}
     return {"profile": job.profile, "predictor": job.predictor, "threads": job.threads,
-            "run_options": run_options, "version": __version__, "environments": environments_used(job), **extra}
+            "run_options": stored, "version": __version__, "environments": environments_used(job), **extra}
 
 
 def _start_study(tracked: TrackedStudy, job: Reproduction, store: CellStore, run_options: dict[str, Any], workers: int

@@ -39,7 +39,7 @@ def announce(args: argparse.Namespace, config: Any = None) -> str:
     else:
         from scl_framework.experiments.grid import METHODS, ORDERS
 
-        methods = split_names(getattr(args, "methods", None)) or list(METHODS)
+        methods = split_methods(getattr(args, "methods", None)) or list(METHODS)
         study = getattr(args, "tasks_file", None)
         orders = [o for o in args.orders.split(";") if o.strip()] if getattr(args, "orders", None) else \
             (None if study else ORDERS)  # None: the study file's, counted once it is read
@@ -65,6 +65,13 @@ def split_names(text: str | None) -> list[str] | None:
     return None if text is None else [t.strip() for t in text.split(",") if t.strip()]
 
 
+def split_methods(text: str | None) -> list[str] | None:
+    """``"vanilla,lwf[lam=10,x=1]"`` -> ``["vanilla", "lwf[lam=10,x=1]"]``: commas inside brackets stay."""
+    from scl_framework.core.method_spec import split_top
+
+    return None if text is None else split_top(text)
+
+
 def format_matrix(labels: list[str], matrix: list[list[float]], title: str) -> str:
     """``matrix[i][j]`` (after task i, on task j) as an aligned text table."""
     width = max(10, *(len(l) + 2 for l in labels))
@@ -81,12 +88,11 @@ def print_run_summary(result: dict[str, Any], report: list[str], extra: str = ""
           f"seq-end FDE {result['seq_end_fde']:.3f} m")
     for line in validation_lines(result):
         print(line)
-    from scl_framework.core.checkpoint_io import dead_share_warning, shrunk_share_warning
+    from scl_framework.core.checkpoint_io import dead_share_warning
 
-    for warning in (dead_share_warning(result.get("dead_share", 0.0)),
-                    shrunk_share_warning(result.get("shrunk_share", 0.0))):
-        if warning:
-            print(warning)
+    warning = dead_share_warning(result.get("dead_share", 0.0))  # the shrink figure stays a result key only
+    if warning:
+        print(warning)
     for line in report:
         print(line)
     if extra:
