@@ -10,6 +10,7 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
+from scl_framework.core.atomic import write_atomic
 from scl_framework.core.errors import UserError
 
 MODULE = '''"""{title}: a strategy for scl-framework (describe the method here: what it keeps, what it adds to the loss)."""
@@ -108,7 +109,7 @@ def skeleton(name: str, out: Path) -> list[Path]:
              out / "tests" / f"test_{module}.py": TEST}
     for path, text in files.items():
         path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(text.format(**values))
+        write_atomic(path, text.format(**values))
     return list(files)
 
 
