@@ -27,7 +27,9 @@ def variants(tiny_job, tmp_path_factory):
     tracking = f"sqlite:///{tmp_path_factory.mktemp('mlflow') / 'mlflow.db'}"
     job = tiny_job(out, tracking, methods=["vanilla", "lwf[lam=10]", "lwf"], orders=[("synthetic", "synthetic")],
                    reference="lwf")
-    return out, reproduce(job), tracking
+    with pytest.MonkeyPatch.context() as patch:  # a module's fixture runs before the per-test chdir
+        patch.chdir(out)
+        return out, reproduce(job), tracking
 
 
 @pytest.mark.slow
@@ -47,6 +49,10 @@ def test_variants_are_rows_named_as_written_and_recorded_with_their_effective_op
     for method, run in runs.items():  # the profile's EWC options only where EWC runs: nowhere here
         assert not any(key.startswith("strategy_options.ewc") for key in run.data.params), method
     assert not any(key.startswith("strategy_options.") for key in runs["vanilla"].data.params)
+    study = [r for r in client.search_runs([client.get_experiment_by_name("test-experiments").experiment_id])
+             if "mlflow.parentRunId" not in r.data.tags]
+    assert len(study) == 1 and "seq_end_ade/lwf.lam-10/synthetic-synthetic" in study[0].data.metrics
+    assert not list(out.glob("mlflow-spool-*"))  # every write was sent: MLflow took the variant's keys
     groups = {g["strategy"]: g["runs"] for g in group_runs(list_runs(tracking, "test-experiments"), "strategy")}
     assert groups["lwf[lam=10]"] == 1 and groups["lwf"] == 1  # scl compare tells the variants apart
 

@@ -328,14 +328,18 @@ def _start_study(tracked: TrackedStudy, job: Reproduction, store: CellStore, run
     return name, study
 
 
+_TRACKED_OPTIONS = str.maketrans({"[": ".", "]": "", "=": "-", ",": "."})
+
+
 def headline_metrics(rows: list[dict[str, Any]], dense: bool) -> dict[str, float]:
     """``forgotten_ade/scl/square-obstacle-hall``: each row's figures under names a person reads in the
-    MLflow UI, and ``forgotten_ade/scl`` the mean over the orders (tracking names allow no ``,`` or ``+``)."""
+    MLflow UI, and ``forgotten_ade/scl`` the mean over the orders (tracking names allow no ``,``, ``+``,
+    brackets or ``=``: ``si+coreset`` is ``si and coreset``, ``lwf[lam=10]`` is ``lwf.lam-10``)."""
     metrics: dict[str, float] = {}
     by_method: dict[str, dict[str, list[float]]] = {}
     several = len(tables.predictors_of(rows)) > 1
     for row in rows:
-        method = row["method"].replace("+", " and ") + (f" n{row['agents']}" if dense else "")
+        method = row["method"].replace("+", " and ").translate(_TRACKED_OPTIONS) + (f" n{row['agents']}" if dense else "")
         if several and row["method"] != "cv":
             method += f" {row['predictor']}"
         for key, value in row.items():
