@@ -109,7 +109,7 @@ def test_comparison_with_the_paper_puts_our_row_beside_its_row():
     text = comparison_markdown([ours, {**ours, "agents": 10}, {**ours, "method": "si"}], agents=6)
     (line,) = [l for l in text.splitlines() if "SCL" in l]
     assert line.startswith("| obstacle → hall → square | SCL | +0.10 / +0.04 / +0.06 | 0.30 / 0.17 / +0.13 |")
-    assert len(text.splitlines()) == 3  # head, rule, one row: the dense and the SI rows are not in the paper
+    assert len([l for l in text.splitlines() if l.startswith("|")]) == 3  # head, rule, one row: no dense, no SI
     dense = [{**ours, "agents": 20}, {**ours, "agents": 20, "method": "vanilla"}]
     (line,) = [l for l in comparison_markdown(dense, agents=20, dense=20).splitlines() if "SCL" in l]
     assert line.startswith("| obstacle → hall → square | SCL-20 | +0.10 / +0.03 / +0.07 | 0.30 / 0.22 / +0.08 |")
@@ -130,4 +130,17 @@ def test_the_comparison_marks_a_paper_figure_outside_our_interval():
     assert "/ +0.04 /" in cells[2] and "†" not in cells[2]  # inside [0.03, 0.08]
     assert "/ 0.17† /" in cells[3]  # below [0.25, 0.35]
     assert "†" not in cells[4] + cells[5]  # no interval
-    assert text.rstrip().endswith("† the paper's figure lies outside our 95 % interval.")
+    assert "† the paper's figure lies outside our 95 % interval." in text.splitlines()
+
+
+def test_the_agreement_count_takes_the_tolerance_or_the_interval():
+    from scl_framework.experiments.paper import agreement, comparison_markdown
+
+    # the paper (obstacle -> hall -> square): SCL forgets +0.04 and ends at 0.17; Vanilla +0.18 and 0.26
+    scl = {"order": "obstacle,hall,square", "method": "scl", "agents": 6, "forgotten_ade": 0.09,  # 0.05 off
+           "seq_end_ade": 0.30, "seq_end_ade_ci": [0.10, 0.35], "forgotten_fde": 0.0, "seq_end_fde": 0.0}
+    vanilla = {**scl, "method": "vanilla", "forgotten_ade": 0.30, "seq_end_ade": 0.40, "seq_end_ade_ci": [0.35, 0.45]}
+    cv = {**scl, "method": "cv", "forgotten_ade": 0.0, "seq_end_ade": 3.0}
+    assert agreement([scl, vanilla, cv], agents=6) == (2, 4)  # SCL's two agree, Vanilla's two do not
+    assert agreement([scl], agents=10) == (0, 0)
+    assert "2 of the 4 ADE figures" in comparison_markdown([scl, vanilla, cv], agents=6)

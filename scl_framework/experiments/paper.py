@@ -5,7 +5,7 @@ from ``scl_paper.tex``: per (order, method), forgotten and seq-end ADE / FDE.
 :func:`comparison_markdown` writes, per order and method of a reproduction
 that the paper also reports, our value, the paper's, and the difference, so
 agreement and disagreement are read off one table instead of two; a paper figure outside our
-95 % interval is marked ``†``.
+95 % interval is marked ``†``. :func:`agreement` counts the ADE figures that agree with the paper's.
 """
 from __future__ import annotations
 
@@ -31,6 +31,8 @@ _DENSE: dict[int, tuple[tuple[float, float, float, float], ...]] = {
     20: ((0.04, 0.22, 0.10, 0.49), (0.02, 0.20, 0.05, 0.46), (0.04, 0.21, 0.08, 0.47), (0.03, 0.22, 0.06, 0.50)),
 }
 KEYS = ("forgotten_ade", "seq_end_ade", "forgotten_fde", "seq_end_fde")
+AGREEMENT_TOLERANCE = 0.05
+"""metres: a figure of ours within this of the paper's agrees with it (or the paper's inside our interval)."""
 
 PAPER_ROWS: dict[tuple[str, str, int | None], dict[str, float]] = {
     **{(order, method, None): dict(zip(KEYS, values))
@@ -72,4 +74,23 @@ def comparison_markdown(rows: Sequence[dict[str, Any]], agents: int, dense: int 
         return "No (order, method) of this reproduction is in the paper's table.\n"
     if outside_any:
         lines += ["", "† the paper's figure lies outside our 95 % interval."]
+    agree, total = agreement(rows, agents, dense)
+    lines += ["", f"{agree} of the {total} ADE figures (forgotten and seq. end) agree with the paper's: within "
+                  f"{AGREEMENT_TOLERANCE:.2f} m of it, or the paper's inside our 95 % interval. CV is not counted."]
     return "\n".join(lines) + "\n"
+
+
+def agreement(rows: Sequence[dict[str, Any]], agents: int, dense: int | None = None) -> tuple[int, int]:
+    """(figures that agree, figures compared): forgotten and seq-end ADE of every learned method's row
+    of ``agents`` pedestrians the paper also reports; a figure agrees within ``AGREEMENT_TOLERANCE`` of
+    the paper's or with the paper's inside its 95 % interval."""
+    agree = total = 0
+    for row in rows:
+        paper = PAPER_ROWS.get((row["order"], row["method"], dense))
+        if paper is None or row["agents"] != agents or row["method"] == "cv":
+            continue
+        for key in KEYS[:2]:
+            low, high = row.get(f"{key}_ci") or (float("inf"), float("-inf"))
+            total += 1
+            agree += abs(row[key] - paper[key]) <= AGREEMENT_TOLERANCE + 1e-9 or low <= paper[key] <= high
+    return agree, total
