@@ -251,13 +251,15 @@ def test_loo_means_and_paired_changes_come_from_the_folds_replicates():
 @pytest.mark.slow
 def test_loo_trains_per_fold_and_writes_a_table_that_resumes(tmp_path):
     from scl_framework.experiments.loo import run_loo
+    from scl_framework.experiments.recipe import ProtocolSpec
 
     data = tmp_path / "data"
     data.mkdir()
     for index, scene in enumerate(s for files in FOLDS.values() for s in files + VALIDATION):
         write_scene(data / f"{scene}.txt", [(index, 0, 1.0, 0.1 * index, 0.03), (0, index, -0.8, 0.5, -0.02)])
-    rows = run_loo(["cv", "lstm_grid"], str(data), tmp_path / "loo", epochs=1, stride=4, folds=["ETH", "UNIV"],
-                   encoder_steps=1)
+    recipe = {"epochs": 1, "stride": 4}
+    rows = run_loo(["cv", "lstm_grid"], str(data), ProtocolSpec(tmp_path / "loo", recipe, ("ETH", "UNIV"),
+                                                                encoder_steps=1))
     assert [(r["fold"], r["predictor"]) for r in rows] == [("ETH", "cv"), ("ETH", "lstm_grid"),
                                                            ("UNIV", "cv"), ("UNIV", "lstm_grid"),
                                                            ("mean of scenes", "cv"), ("mean of scenes", "lstm_grid")]
@@ -269,6 +271,6 @@ def test_loo_trains_per_fold_and_writes_a_table_that_resumes(tmp_path):
     assert rows[2]["counts"].keys() == {"students001", "students003", "uni_examples"}
     assert (tmp_path / "loo" / "eth-lstm_grid.pt").is_file()
     assert "| UNIV |" in (tmp_path / "loo" / "loo.md").read_text()
-    again = run_loo(["cv", "lstm_grid"], str(data), tmp_path / "loo", epochs=1, stride=4, folds=["ETH"],
-                    encoder_steps=1, resume=True)  # the finished state file: nothing retrained, same numbers
+    again = run_loo(["cv", "lstm_grid"], str(data), ProtocolSpec(tmp_path / "loo", recipe, ("ETH",), resume=True,
+                                                                 encoder_steps=1))  # nothing retrained, same numbers
     assert again[1]["ade"] == pytest.approx(rows[1]["ade"])

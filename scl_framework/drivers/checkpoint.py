@@ -129,10 +129,9 @@ def write(path: str | Path, driver: str, model_key: str, fingerprint: str, parts
 
 
 def read(path: str | Path | None, driver: str, model_key: str, fingerprint: str | None = None,
-         another: str = "configuration") -> dict[str, Any] | None:
+         ) -> dict[str, Any] | None:
     """The checkpoint at ``path`` that ``driver`` may continue (None where there is none), checked
-    but not yet loaded. ``fingerprint``: the run it must belong to (None: any run of ``model_key``);
-    ``another``: what a checkpoint of another fingerprint is called in the error."""
+    but not yet loaded. ``fingerprint``: the run it must belong to (None: any run of ``model_key``)."""
     if path is None or not Path(path).is_file():
         return None
     state = checkpoint_io.load(path)
@@ -149,5 +148,6 @@ def read(path: str | Path | None, driver: str, model_key: str, fingerprint: str 
     if state["model_key"] != model_key:
         raise UserError(f"{path}: checkpoint of another predictor or strategy; remove it or start without it")
     if fingerprint is not None and state["fingerprint"] != fingerprint:
+        another = "pre-training configuration" if driver == "pretrain" else "configuration"
         raise UserError(f"{path}: checkpoint of another {another}; remove it or run without --resume")
     return state

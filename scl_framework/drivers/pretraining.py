@@ -26,11 +26,10 @@ import hashlib
 import inspect
 import json
 import math
-import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Iterator, Mapping, Sequence
 
 import torch
 from tensordict import TensorDict
@@ -39,11 +38,12 @@ from scl_framework.core import checkpoint_io, registry, schema
 from scl_framework.core.config import TrainConfig
 from scl_framework.core.errors import UserError
 from scl_framework.core.types import EvalResult, TaskInfo
-from scl_framework.drivers import checkpoint as checkpoints
 from scl_framework.drivers.checkpoint import Part, RngState, StatefulParts
 from scl_framework.drivers.epoch_progress import EpochProgress
+from scl_framework.drivers.session import Lifecycle
 from scl_framework.features.grid import GridPatches
 from scl_framework.features.grid_encoder import train_grid_encoder
+from scl_framework.learning.plugin_set import PluginSet
 from scl_framework.learning.metrics import LOSSES, displacement_errors, evaluate, model_device
 from scl_framework.learning.trainer import Trainer, adam
 from scl_framework.learning.weight_average import WeightAverage
@@ -51,8 +51,9 @@ from scl_framework.pipeline.scenes import augmented, backwards, mirrored, scaled
 from scl_framework.sources.eth_ucy import scene_path
 
 __all__ = ["PRETRAIN", "EpochProgress", "WeightAverage", "PretrainSpec", "PretrainResult", "EpochRecord",
-           "pretrain", "run_pretraining", "fresh_predictor", "save_pretrained", "evaluate_scenes",
-           "distance_from_cv", "pretrain_to_file", "pretrain_tracked", "scene_examples", "augmented", "backwards", "mirrored", "scaled"]
+           "TrackedSpec", "Pretrained", "pretrain", "pretraining", "fresh_predictor", "save_pretrained",
+           "evaluate_scenes", "evaluate_tracked", "distance_from_cv", "pretrain_to_file", "pretrain_tracked",
+           "scene_examples", "augmented", "backwards", "mirrored", "scaled"]
 
 PRETRAIN = TrainConfig(steps=0, batch_size=20, lr=1e-3, weight_decay=5e-4, decoupled_weight_decay=True,
                        grad_clip=0.5, eval_every=0)
@@ -109,43 +110,36 @@ class PretrainResult:
         return next((r for r in self.history if r.epoch == self.best_epoch), None)
 
 
-def pretrain(model: torch.nn.Module, examples: TensorDict, epochs: int, hooks, seed: int,
-             config: TrainConfig = PRETRAIN, precision: str = "fp32",
-             validation: TensorDict | None = None, state_path: str | Path | None = None,
-             resume: bool = False, fingerprint: str = "", progress: "EpochProgress | None" = None,
-             loss: str = "mse", schedule: str = "constant", average: WeightAverage | None = None
-             ) -> PretrainResult:
-    """``epochs`` passes over ``examples`` (shuffled batches, seeded) with the framework's trainer
-    and one optimiser, on the model's device; after each epoch an evaluation on ``validation``
-    (logged through ``scl_evaluation`` as ``val``) and, with ``state_path``, the state file.
+def pretrain(model: torch.nn.Module, examples: TensorDict, spec: "PretrainSpec", session: Lifecycle,
+             validation: TensorDict | None = None, progress: "EpochProgress | None" = None,
+             average: WeightAverage | None = None) -> PretrainResult:
+    """``spec.epochs`` passes over ``examples`` (shuffled batches, seeded by ``spec.seed``) with the
+    framework's trainer and one optimiser, on the model's device; after each epoch an evaluation on
+    ``validation`` (logged through ``scl_evaluation`` as ``val``) and the session's checkpoint (the
+    state file), which a resumed session continues.
 
-    ``resume``: continue the state file at ``state_path`` (it must carry ``fingerprint``, the
-    configuration's). The model ends with the weights of the best validation epoch (the last
-    epoch without ``validation``). ``progress``: the :class:`EpochProgress` registered in
-    ``hooks``, whose epoch losses go into the history (NaN without); ``loss``: a name in
-    :data:`~scl_framework.learning.metrics.LOSSES`; ``schedule``: see :attr:`PretrainSpec.schedule`;
-    ``average``: the :class:`WeightAverage` registered in ``hooks``: then every epoch is validated,
-    and the checkpoint taken, with the averaged weights.
+    The model ends with the weights of the best validation epoch (the last epoch without
+    ``validation``). ``progress``: the :class:`EpochProgress` joined to ``session``, whose epoch
+    losses go into the history (NaN without); ``average``: the :class:`WeightAverage` joined to
+    ``session``: then every epoch is validated, and the checkpoint taken, with the averaged weights.
     """
+    config, hooks, precision = spec.train, session.hooks, session.precision
     steps_per_epoch = math.ceil(len(examples) / config.batch_size)
     examples = examples.to(model_device(model))
     trainable = [p for p in model.parameters() if p.requires_grad]
     optimizer = adam(trainable, config)
-    generator = torch.Generator().manual_seed(seed)
-    trainer = Trainer(model, hooks, config, loss_fn=LOSSES[loss], generator=generator, precision=precision,
+    generator = torch.Generator().manual_seed(spec.seed)
+    trainer = Trainer(model, hooks, config, loss_fn=LOSSES[spec.loss], generator=generator, precision=precision,
                       optimizer=optimizer)
     result = PretrainResult()
-    parts = _parts(model, optimizer, generator, trainer, result, average)
-    saved = checkpoints.read(state_path, "pretrain", MODEL_KEY, fingerprint,
-                             another="pre-training configuration") if resume else None
-    if saved is not None:
-        parts.load_state_dict(saved["parts"], state_path)
+    _register_parts(session.parts, model, optimizer, generator, trainer, result, average)
+    if session.restore() is not None:
         result.steps, result.resumed_from = trainer.step, len(result.history)
-    for epoch in range(len(result.history), epochs):
+    for epoch in range(len(result.history), spec.epochs):
         started = time.perf_counter()
-        if schedule == "cosine":
+        if spec.schedule == "cosine":
             for group in optimizer.param_groups:
-                group["lr"] = config.lr * 0.5 * (1 + math.cos(math.pi * epoch / epochs))
+                group["lr"] = config.lr * 0.5 * (1 + math.cos(math.pi * epoch / spec.epochs))
         info = TaskInfo(index=0, name="eth_ucy", n_tasks=1, steps=steps_per_epoch)
         sets = {"val": validation} if validation is not None else None
         results = trainer.adapt(info, examples, sets if average is None else None)
@@ -163,18 +157,15 @@ def pretrain(model: torch.nn.Module, examples: TensorDict, epochs: int, hooks, s
                 result.best_epoch = record.epoch
                 result.best_state = {k: v.detach().cpu().clone() for k, v in model.state_dict().items()}
         result.steps = trainer.step
-        if state_path is not None:
-            hooks.scl_before_checkpoint(path=Path(state_path))
-            checkpoints.write(state_path, "pretrain", MODEL_KEY, fingerprint, parts, len(result.history), {})
+        session.checkpoint(len(result.history), {})
     if result.best_state is not None:
         model.load_state_dict(result.best_state)
     return result
 
 
-def _parts(model, optimizer, generator, trainer, result: PretrainResult, average: WeightAverage | None
-           ) -> StatefulParts:
+def _register_parts(parts: StatefulParts, model, optimizer, generator, trainer, result: PretrainResult,
+                    average: WeightAverage | None) -> None:
     """Every stateful part of a pre-training run, as its state file holds them."""
-    parts = StatefulParts()
     parts.register("model", model)
     parts.register("optimizer", optimizer)
     parts.register("rng", RngState(generator))
@@ -186,7 +177,6 @@ def _parts(model, optimizer, generator, trainer, result: PretrainResult, average
                    setattr(result, "best_epoch", s["best_epoch"]), setattr(result, "best_state", s["best_state"]))))
     if average is not None:
         parts.register("average", average)
-    return parts
 
 
 @dataclass(frozen=True)
@@ -254,57 +244,81 @@ def fresh_predictor(name: str, seed: int = 0, encoder_steps: int = 300, options:
     return model, encoder_loss
 
 
-def run_pretraining(spec: PretrainSpec, hooks, device: torch.device | str = "cpu", precision: str = "fp32",
-                    state_path: str | Path | None = None, resume: bool = False,
-                    progress: "EpochProgress | None" = None, average: WeightAverage | None = None
-                    ) -> tuple[torch.nn.Module, PretrainResult, dict]:
-    """Build, feed and train ``spec``'s predictor; returns the model (best validation epoch), the
-    outcome and a summary of the data (counts, sizes). ``progress`` and ``average`` (a
-    :class:`WeightAverage` of decay ``spec.average``) must be registered in ``hooks``."""
-    if bool(spec.average) != (average is not None) or (average is not None and average.decay != spec.average):
-        raise ValueError("run_pretraining: pass a WeightAverage of decay spec.average, registered in hooks")
-    model, encoder_loss = fresh_predictor(spec.predictor, spec.seed, spec.encoder_steps, dict(spec.options))
-    model = model.to(device)
-    if average is not None:
-        average.attach(model)
+@dataclass(frozen=True)
+class TrackedSpec:
+    """Where a pre-training or an evaluation runs and how the plugins record it."""
+
+    plugins: PluginSet = field(default_factory=lambda: PluginSet([]))
+    """The command's plugins, configured (default: none)."""
+    device: torch.device | str = "cpu"
+    precision: str = "fp32"
+    state: Path | None = None
+    """The state file, written after every epoch (None: none)."""
+    resume: bool = False
+    """Continue ``state`` where it exists."""
+    run_name: str = ""
+    """The tracked run's name (empty: ``pretrain PREDICTOR eEPOCHS sSEED``)."""
+    tags: Mapping[str, str] = field(default_factory=dict)
+    config: Mapping[str, Any] | None = None
+    """The run's parameters as trackers record them (None: the spec's, :meth:`PretrainSpec.flat`)."""
+
+
+@dataclass
+class Pretrained:
+    """A pre-training run inside its session: the model (its best epoch), the outcome, the data summary."""
+
+    model: torch.nn.Module
+    outcome: PretrainResult
+    data: dict[str, Any]
+    session: Lifecycle
+
+
+def _load_data(spec: PretrainSpec, model: torch.nn.Module) -> tuple[TensorDict, TensorDict | None, dict[str, Any]]:
+    """The training and validation examples of ``spec`` for ``model``, and their counts."""
     extractors = model.feature_extractors()
     examples, counts = scene_examples(spec.data, spec.scenes, extractors, spec.stride, mirror=spec.mirror,
                                       scales=spec.scales, reverse=spec.reverse)
     validation, val_counts = (scene_examples(spec.data, spec.val_scenes, extractors, spec.val_stride)
                               if spec.val_scenes else (None, {}))
-    print(f"{spec.predictor}: {len(examples)} training examples ({counts}), "
-          f"{len(validation) if validation is not None else 0} validation ({val_counts})", file=sys.stderr)
-    outcome = pretrain(model, examples, spec.epochs, hooks, spec.seed, spec.train, precision,
-                       validation=validation, state_path=state_path, resume=resume,
-                       fingerprint=spec.fingerprint(), progress=progress, loss=spec.loss,
-                       schedule=spec.schedule, average=average)
-    data = {"n_train": len(examples), "train_counts": counts, "val_counts": val_counts,
-            "n_val": len(validation) if validation is not None else 0, "encoder_loss": encoder_loss,
-            "val_cv_distance_m": distance_from_cv(model, validation) if validation is not None else None}
-    return model, outcome, data
+    return examples, validation, {"n_train": len(examples), "train_counts": counts, "val_counts": val_counts,
+                                  "n_val": len(validation) if validation is not None else 0}
 
 
-def pretrain_tracked(spec: PretrainSpec, plugins: Sequence[Any], plugin_options: dict | None,
-                     device: torch.device | str, state: Path, resume: bool, run_name: str,
-                     tags: dict[str, str]) -> tuple[torch.nn.Module, PretrainResult]:
-    """One protocol fold's pre-training as one tracked run (``scl_run_start`` ... ``scl_run_end``),
-    with its own epoch progress and weight average; ``resume`` continues ``state`` if it exists.
-    Without the run, a tracker would get the epochs' metrics with no record to put them in."""
-    from scl_framework.drivers.session import plugin_hooks
-    from scl_framework.drivers.tracked import TrackedRun
-
-    progress = EpochProgress(spec.epochs)
+@contextlib.contextmanager
+def pretraining(spec: PretrainSpec, where: TrackedSpec) -> Iterator[Pretrained]:
+    """Build, feed and train ``spec``'s predictor as one tracked run (its epoch progress and weight
+    average joined to ``where.plugins``); the body gets it trained and ends the run
+    (``Pretrained.session.end``). Without the run, a tracker would get the epochs' metrics with no
+    record to put them in."""
+    resuming = where.resume and where.state is not None and where.state.is_file()
+    done = checkpoint_io.load(where.state).get("tasks_learned", 0) if resuming else 0  # epochs
+    progress = EpochProgress(spec.epochs, done=min(done, spec.epochs))
     average = WeightAverage(spec.average) if spec.average else None
-    run = TrackedRun(plugin_hooks([*plugins, progress, *([average] if average else [])], plugin_options))
-    run.start(spec.flat(), run_name, tags=tags)
-    with run.failing():
-        model, outcome, data = run_pretraining(spec, run.hooks, device, state_path=state,
-                                               resume=resume and state.is_file(), progress=progress, average=average)
+    session = Lifecycle(where.plugins, [progress, *([average] if average else [])], MODEL_KEY, where.device,
+                        where.precision)
+    name = where.run_name or f"pretrain {spec.predictor} e{spec.epochs} s{spec.seed}"
+    with session.running("pretrain", spec.fingerprint(), where.config or spec.flat(), name, where.tags,
+                         checkpoint=where.state, resume=resuming):
+        model, encoder_loss = fresh_predictor(spec.predictor, spec.seed, spec.encoder_steps, dict(spec.options))
+        model = model.to(where.device)
+        if average is not None:
+            average.attach(model)
+        examples, validation, data = _load_data(spec, model)
+        outcome = pretrain(model, examples, spec, session, validation, progress, average)
         progress.close()
-        best = outcome.best
-        run.end({**spec.flat(), "steps": outcome.steps, "best_epoch": outcome.best_epoch, "n_train": data["n_train"],
-                 "val": best and {"ade": best.val_ade, "fde": best.val_fde}})
-    return model, outcome
+        data.update(encoder_loss=encoder_loss,
+                    val_cv_distance_m=distance_from_cv(model, validation) if validation is not None else None)
+        yield Pretrained(model, outcome, data, session)
+
+
+def pretrain_tracked(spec: PretrainSpec, where: TrackedSpec) -> tuple[torch.nn.Module, PretrainResult]:
+    """One protocol fold's pre-training as one tracked run (:func:`pretraining`): the model of its
+    best epoch and the outcome."""
+    with pretraining(spec, where) as run:
+        best = run.outcome.best
+        run.session.end({**spec.flat(), "steps": run.outcome.steps, "best_epoch": run.outcome.best_epoch,
+                         "n_train": run.data["n_train"], "val": best and {"ade": best.val_ade, "fde": best.val_fde}})
+    return run.model, run.outcome
 
 
 def save_pretrained(model: torch.nn.Module, path: str | Path, **meta: Any) -> Path:
@@ -316,31 +330,18 @@ def save_pretrained(model: torch.nn.Module, path: str | Path, **meta: Any) -> Pa
     return model.to("cpu").save(path, **meta)
 
 
-def pretrain_to_file(spec: PretrainSpec, plugins: Sequence[Any], out: str | Path, state: Path, resume: bool,
-                     test_scenes: Sequence[str], test_stride: int, device: torch.device, precision: str,
-                     config: dict[str, Any]) -> tuple[dict[str, Any], EvalResult | None]:
-    """One tracked pre-training run, start to end: ``spec`` trained (continuing ``state`` with
-    ``resume``), its best epoch saved to ``out`` and evaluated on ``test_scenes``; ``plugins``: the
-    command's (configured) plugins, which record it as one run (``config``: its parameters). Returns
-    the summary (the ``--json`` of ``scl pretrain``) and the test result."""
-    from scl_framework.drivers.tracked import TrackedRun
-    from scl_framework.learning.factories import plugin_manager
-
+def pretrain_to_file(spec: PretrainSpec, where: TrackedSpec, out: str | Path, test_scenes: Sequence[str],
+                     test_stride: int) -> tuple[dict[str, Any], EvalResult | None]:
+    """One tracked pre-training run, start to end (:func:`pretraining`): its best epoch saved to
+    ``out`` and evaluated on ``test_scenes``. Returns the summary (the ``--json`` of ``scl pretrain``)
+    and the test result."""
     started = time.perf_counter()
-    done = checkpoint_io.load(state).get("tasks_learned", 0) if resume else 0  # epochs
-    progress = EpochProgress(spec.epochs, done=min(done, spec.epochs))
-    average = WeightAverage(spec.average) if spec.average else None
-    hooks = plugin_manager([*plugins, progress, *([average] if average else [])]).hook
-    run = TrackedRun(hooks)
-    run.start(config, f"pretrain {spec.predictor} e{spec.epochs} s{spec.seed}",
-              tags={"command": "pretrain", "predictor": spec.predictor, "seed": str(spec.seed)})
-    with run.failing():
-        model, outcome, data = run_pretraining(spec, hooks, device, precision, state, resume, progress, average)
-        progress.close()
-        result, test_counts = (evaluate_scenes(model, spec.data, test_scenes, test_stride, precision)
+    with pretraining(spec, where) as run:
+        model, outcome, data = run.model, run.outcome, run.data
+        result, test_counts = (evaluate_scenes(model, spec.data, test_scenes, test_stride, where.precision)
                                if test_scenes else (None, {}))
         if result is not None:
-            hooks.scl_evaluation(task=TaskInfo(0, "eth_ucy"), step=outcome.steps, results={"test": result})
+            run.session.hooks.scl_evaluation(task=TaskInfo(0, "eth_ucy"), step=outcome.steps, results={"test": result})
         # this sitting's epochs; the median, as the first also waits for the tracking store
         epoch_s = sorted(r.seconds for r in outcome.history[outcome.resumed_from:])
         median_epoch_s = epoch_s[len(epoch_s) // 2] if epoch_s else None
@@ -351,6 +352,20 @@ def pretrain_to_file(spec: PretrainSpec, plugins: Sequence[Any], out: str | Path
                    "step_s": median_epoch_s and median_epoch_s / -(-data["n_train"] // spec.train.batch_size),
                    "dead_share": checkpoint_io.dead_share(model.state_dict()),
                    "val": outcome.best and {"ade": outcome.best.val_ade, "fde": outcome.best.val_fde},
-                   "test": result and result.summary(), "test_counts": test_counts, "out": str(out), **run.info}
+                   "test": result and result.summary(), "test_counts": test_counts, "out": str(out),
+                   **run.session.run.info}
         save_pretrained(model, out, **{k: v for k, v in summary.items() if isinstance(v, (int, float, str))})
-        return run.end({**summary, "wall_s": time.perf_counter() - started}), result
+        final, _ = run.session.end({**summary, "wall_s": time.perf_counter() - started})
+    return final, result
+
+
+def evaluate_tracked(model: torch.nn.Module, data: str | Path, scenes: Sequence[str], stride: int,
+                     where: TrackedSpec) -> tuple[EvalResult, dict[str, Any]]:
+    """:func:`evaluate_scenes` as one tracked run (``where.config``: its parameters): the result and
+    the run result (summary, window counts, parameters and what the plugins add)."""
+    result, counts = evaluate_scenes(model, data, scenes, stride, where.precision)
+    session = Lifecycle(where.plugins, [], "evaluate", where.device, where.precision)
+    with session.running("evaluate", None, dict(where.config or {}), where.run_name, where.tags):
+        session.hooks.scl_evaluation(task=TaskInfo(0, "eth_ucy"), step=0, results={"eth_ucy": result})
+        final, _ = session.end({**result.summary(), "counts": counts, **(where.config or {})})
+    return result, final

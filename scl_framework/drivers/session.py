@@ -1,19 +1,22 @@
 """One session: the objects of a run, its lifecycle, and every stateful part in one checkpoint.
 
-Three drivers run through a :class:`Session`: the sequence driver
+Every driver runs through a :class:`Lifecycle`: the plugins' record of the run, its
+stateful parts and its checkpoint. A :class:`Session` is the lifecycle of a
+continual-learning run: the sequence driver
 (:func:`~scl_framework.drivers.sequence.run_sequence`: ``scl run``, ``scl stream``,
 the cells of ``scl reproduce``), the task-free driver
 (:func:`~scl_framework.drivers.task_free.run_task_free`: ``scl stream --boundaries``)
-and the live learner (:class:`~scl_framework.drivers.online_learner.OnlineLearner`);
-pre-training keeps its own lifecycle (:mod:`scl_framework.drivers.pretraining`).
+and the live learner (:class:`~scl_framework.drivers.online_learner.OnlineLearner`).
 From a :class:`~scl_framework.core.config.RunConfig` it builds the predictor, the
-strategies, the plugin manager that joins them with the command's plugins
-(:class:`~scl_framework.learning.plugin_set.PluginSet`) and the trainer, and
-registers every stateful part (model, strategies, RNGs, trainer step; a driver
-adds its own, e.g. the boundary detector) in one
-:class:`~scl_framework.drivers.checkpoint.StatefulParts`.
+strategies and the trainer, and registers every stateful part (model, strategies,
+RNGs, trainer step; a driver adds its own, e.g. the boundary detector) in one
+:class:`~scl_framework.drivers.checkpoint.StatefulParts`. Pre-training and the
+evaluation protocols build their own objects and run them through a plain
+:class:`Lifecycle` (:mod:`scl_framework.drivers.pretraining`). The run's own hook
+objects (strategies, recorders) join the command's one plugin manager
+(:class:`~scl_framework.learning.plugin_set.PluginSet`) for the run's time.
 
-The lifecycle is the session's: :meth:`Session.running` flushes subnormal floats
+The lifecycle is the session's: :meth:`Lifecycle.running` flushes subnormal floats
 (:mod:`scl_framework.core.numerics`), reads the checkpoint to continue, starts
 the tracked run (:class:`~scl_framework.drivers.tracked.TrackedRun`) and
 reports a failure to the plugins; inside it a driver calls
@@ -60,16 +63,81 @@ def model_key(config: RunConfig) -> str:
                         "strategy": config.strategy, "strategy_options": config.strategy_options})
 
 
-def plugin_hooks(plugins: Sequence[Any], options: Mapping[str, Any] | None = None):
-    """The hooks of ``plugins`` (objects) in one plugin manager, configured with ``options``
-    (None: they are configured already, e.g. a command's :class:`PluginSet`)."""
-    hooks = factories.plugin_manager(plugins).hook
-    if options is not None:
-        hooks.scl_configure(options=dict(options))
-    return hooks
+class Lifecycle:
+    """A run's record in the plugins, its stateful parts and its checkpoint: what every driver's run
+    shares (see module docstring). ``plugins``: the command's :class:`PluginSet`, configured;
+    ``joined``: the run's own hook objects, joined to it until the run ends; ``model_key``: what a
+    checkpoint's parts must fit; ``device`` and ``precision``: where the run computes."""
+
+    def __init__(self, plugins: PluginSet, joined: Sequence[Any], model_key_: str,
+                 device: torch.device | str = "cpu", precision: str = "fp32") -> None:
+        self.device, self.precision = device, precision
+        self.plugin_set, self.joined = plugins, list(joined)
+        self.hooks = plugins.join(self.joined)
+        self.run = TrackedRun(self.hooks)
+        self.model_key = model_key_
+        self.parts = StatefulParts()
+        """Every stateful part a checkpoint holds; drivers register their own (:meth:`StatefulParts.register`)."""
+        self._driver, self._fingerprint, self._path = "sequence", "", None
+        self._saved: dict[str, Any] | None = None
+
+    def begin(self, driver: str, fingerprint_: str | None, config: Mapping[str, Any], run_name: str,
+              tags: Mapping[str, str] | None = None, parent: Mapping[str, Any] | None = None,
+              checkpoint: str | Path | None = None, resume: bool = False) -> None:
+        """Read the checkpoint to continue (with ``resume``; checked, loaded by :meth:`restore`) and
+        start the tracked run (``scl_run_start``; a continued run continues its record).
+        ``fingerprint_``: the run a checkpoint must belong to (None: any of the model key)."""
+        self._driver, self._fingerprint, self._path = driver, fingerprint_ or self.model_key, checkpoint
+        self._saved = checkpoints.read(checkpoint, driver, self.model_key, fingerprint_) if resume else None
+        own = self._saved is not None and self._saved["driver"] == driver
+        self.run.start(config, run_name, tags, parent, resumed=self._saved["run_info"] if own else None)
+
+    @contextmanager
+    def running(self, driver: str, fingerprint_: str | None, config: Mapping[str, Any],
+                run_name: Any = None, tags: Mapping[str, str] | None = None,
+                parent: Mapping[str, Any] | None = None, checkpoint: str | Path | None = None,
+                resume: bool = False) -> Iterator[Any]:
+        """The run's body: :meth:`begin`, subnormals flushed, a failure reported (``scl_run_failed``);
+        the run's own hook objects leave the plugin set at its end (:meth:`close`)."""
+        try:
+            with numerics.subnormals_flushed():
+                self.begin(driver, fingerprint_, config, run_name, tags, parent, checkpoint, resume)
+                with self.run.failing():
+                    yield self
+        finally:
+            self.close()
+
+    def restore(self) -> dict[str, Any] | None:
+        """Load the checkpoint :meth:`begin` read into every registered part; the driver's position
+        (what it passed to :meth:`checkpoint`), or None for a fresh run."""
+        if self._saved is None:
+            return None
+        self.parts.load_state_dict(self._saved["parts"], self._path, self._saved["driver"] == self._driver)
+        return {"tasks_learned": self._saved["tasks_learned"], "driver": self._saved["driver"],
+                **self._saved["progress"]}
+
+    def checkpoint(self, tasks_learned: int, progress: Mapping[str, Any]) -> Path | None:
+        """Write every registered part and the driver's position (no-op without a checkpoint path),
+        after the plugins sent what they tracked (``scl_before_checkpoint``)."""
+        if self._path is None:
+            return None
+        self.hooks.scl_before_checkpoint(path=Path(self._path))
+        return checkpoints.write(self._path, self._driver, self.model_key, self._fingerprint, self.parts,
+                                 tasks_learned, progress, self.run.info)
+
+    def end(self, result: Mapping[str, Any]) -> tuple[dict[str, Any], list[str]]:
+        """End the tracked run (``scl_run_end``): the final result and the plugins' report lines."""
+        final = self.run.end(result)
+        lines = self.run.report_lines(final)
+        self.close()
+        return final, lines
+
+    def close(self) -> None:
+        """The run's own hook objects leave the command's plugin set (again: nothing happens)."""
+        self.plugin_set.leave(self.joined)
 
 
-class Session:
+class Session(Lifecycle):
     """Everything one run is made of, built from ``config``, and its lifecycle (see module docstring).
 
     ``plugins``: the command's :class:`PluginSet` (configured once for the whole command); without
@@ -94,29 +162,20 @@ class Session:
         self.predictor = self.predictor.to(self.device)
         config.train = resolve_decay(config.train, self.predictor)  # the predictor's default weight decay
         self.strategies = factories.build_strategies(config.strategy, config.strategy_options, config.seed)
-        self.plugin_set = plugins if plugins is not None else PluginSet(names=config.plugins)
-        if not self.plugin_set.configured:
-            self.plugin_set.configure(plugin_options)
-        self.plugins = [*self.plugin_set.plugins, *extra_plugins]
-        manager = factories.plugin_manager([*self.strategies, *self.plugins])
-        if self.strategies or extra_plugins:  # configured like the command's plugins
-            manager.subset_hook_caller("scl_configure", remove_plugins=self.plugin_set.plugins)(
-                options=dict(self.plugin_set.options))
-        self.hooks = manager.hook
+        plugin_set = plugins if plugins is not None else PluginSet(names=config.plugins)
+        if not plugin_set.configured:
+            plugin_set.configure(plugin_options)
+        super().__init__(plugin_set, [*self.strategies, *extra_plugins], model_key(config), self.device,
+                         self.precision)
+        self.plugins = [*plugin_set.plugins, *extra_plugins]
         self.generator = torch.Generator().manual_seed(config.seed)
         self.trainer = Trainer(self.predictor, self.hooks, config.train, generator=self.generator,
                                precision=self.precision)
-        self.run = TrackedRun(self.hooks)
-        self.model_key = model_key(config)
-        self.parts = StatefulParts()
-        """Every stateful part a checkpoint holds; drivers register their own (:meth:`StatefulParts.register`)."""
         self.parts.register("model", self.predictor)
         self.parts.register("strategies", PartList(self.strategies))
         self.parts.register("rng", RngState(self.generator))
         self.parts.register("trainer", Part(lambda: {"step": self.trainer.step},
                                             lambda state: setattr(self.trainer, "step", state["step"])))
-        self._driver, self._fingerprint, self._path = "sequence", "", None
-        self._saved: dict[str, Any] | None = None
 
     @property
     def method(self) -> str:
@@ -145,50 +204,10 @@ class Session:
                 kept.update({f"strategy_options.{part}.{option}": value for option, value in values.items()})
         return kept
 
-    # --- the lifecycle ----------------------------------------------------------------------------
-
     def begin(self, driver: str, fingerprint_: str | None, config: Mapping[str, Any], run_name: str | None = None,
               tags: Mapping[str, str] | None = None, parent: Mapping[str, Any] | None = None,
               checkpoint: str | Path | None = None, resume: bool = False) -> None:
-        """Read the checkpoint to continue (with ``resume``; checked, loaded by :meth:`restore`) and
-        start the tracked run (``scl_run_start``; a continued run continues its record).
-        ``fingerprint_``: the run a checkpoint must belong to (None: any of the model key)."""
-        self._driver, self._fingerprint, self._path = driver, fingerprint_ or self.model_key, checkpoint
-        self._saved = checkpoints.read(checkpoint, driver, self.model_key, fingerprint_) if resume else None
-        own = self._saved is not None and self._saved["driver"] == driver
-        self.run.start(self.tracked_config(config), run_name or self.default_run_name(), self.run_tags(tags), parent,
-                       resumed=self._saved["run_info"] if own else None)
-
-    @contextmanager
-    def running(self, driver: str, fingerprint_: str | None, config: Mapping[str, Any],
-                run_name: str | None = None, tags: Mapping[str, str] | None = None,
-                parent: Mapping[str, Any] | None = None, checkpoint: str | Path | None = None,
-                resume: bool = False) -> Iterator["Session"]:
-        """The run's body: :meth:`begin`, subnormals flushed, a failure reported (``scl_run_failed``)."""
-        with numerics.subnormals_flushed():
-            self.begin(driver, fingerprint_, config, run_name, tags, parent, checkpoint, resume)
-            with self.run.failing():
-                yield self
-
-    def restore(self) -> dict[str, Any] | None:
-        """Load the checkpoint :meth:`begin` read into every registered part; the driver's position
-        (what it passed to :meth:`checkpoint`), or None for a fresh run."""
-        if self._saved is None:
-            return None
-        self.parts.load_state_dict(self._saved["parts"], self._path, self._saved["driver"] == self._driver)
-        return {"tasks_learned": self._saved["tasks_learned"], "driver": self._saved["driver"],
-                **self._saved["progress"]}
-
-    def checkpoint(self, tasks_learned: int, progress: Mapping[str, Any]) -> Path | None:
-        """Write every registered part and the driver's position (no-op without a checkpoint path),
-        after the plugins sent what they tracked (``scl_before_checkpoint``)."""
-        if self._path is None:
-            return None
-        self.hooks.scl_before_checkpoint(path=Path(self._path))
-        return checkpoints.write(self._path, self._driver, self.model_key, self._fingerprint, self.parts,
-                                 tasks_learned, progress, self.run.info)
-
-    def end(self, result: Mapping[str, Any]) -> tuple[dict[str, Any], list[str]]:
-        """End the tracked run (``scl_run_end``): the final result and the plugins' report lines."""
-        final = self.run.end(result)
-        return final, self.run.report_lines(final)
+        """:meth:`Lifecycle.begin` with ``config`` as trackers record it (:meth:`tracked_config`), the
+        run's tags (:meth:`run_tags`) and, without ``run_name``, :meth:`default_run_name`."""
+        super().begin(driver, fingerprint_, self.tracked_config(config), run_name or self.default_run_name(),
+                      self.run_tags(tags), parent, checkpoint, resume)

@@ -50,7 +50,7 @@ from scl_framework.core.atomic import write_atomic
 from scl_framework.core.frame import DT
 from scl_framework.drivers.pretraining import pretrain_tracked, save_pretrained
 from scl_framework.experiments.bootstrap import CONFIDENCE, RESAMPLES, cluster_bootstrap_means
-from scl_framework.experiments.recipe import CHECKPOINTS, fold_spec, recipe_of
+from scl_framework.experiments.recipe import CHECKPOINTS, ProtocolSpec, fold_spec, recipe_of
 from scl_framework.pipeline.aggregation import TaskAggregator
 from scl_framework.sources.eth_ucy import FRAME_IDS_PER_STEP, frames_from_rows, read_rows, resample, scene_path
 
@@ -244,18 +244,16 @@ def learned(name: str) -> bool:
     return "checkpoint" in inspect.signature(factory).parameters and callable(getattr(factory, "save", None))
 
 
-def run_eth_ucy(predictors: Sequence[str], data: str | Path, out: str | Path, samples: int = 1,
-                recipe: Mapping[str, Any] | None = None, resume: bool = False, folds: Sequence[str] = tuple(FOLDS),
-                mode: str = "strict", seed: int = 0, encoder_steps: int = 300, plugins: Sequence = (),
-                plugin_options: dict | None = None, device: str = "cpu", shipped: bool = False) -> dict[str, Any]:
-    """The benchmark table; writes ``out/eth_ucy.json`` and ``out/eth_ucy.md`` after every row (a
-    killed run keeps its rows; ``resume`` continues the per-fold pre-training state files and
+def run_eth_ucy(predictors: Sequence[str], data: str | Path, spec: ProtocolSpec, samples: int = 1,
+                mode: str = "strict", shipped: bool = False) -> dict[str, Any]:
+    """The benchmark table; writes ``spec.out/eth_ucy.json`` and ``eth_ucy.md`` after every row (a
+    killed run keeps its rows; ``spec.resume`` continues the per-fold pre-training state files and
     reuses finished per-fold checkpoints). ``shipped``: learned predictors are evaluated with their
     shipped checkpoints instead of per-fold models (no pre-training; each row says whether the
     checkpoint was trained or validated on the fold's test files, ``seen``)."""
     if mode not in MODES:
         raise ValueError(f"mode must be one of {MODES}")
-    out = Path(out)
+    out, seed, device, folds = Path(spec.out), spec.seed, spec.device, spec.folds or tuple(FOLDS)
     out.mkdir(parents=True, exist_ok=True)
     split = out / "split"
     rows: list[dict] = []
@@ -271,8 +269,7 @@ def run_eth_ucy(predictors: Sequence[str], data: str | Path, out: str | Path, sa
             if learned(name) and shipped:
                 model, extra = registry.create("predictors", name).to(device), _shipped_extra(name, fold)
             elif learned(name):
-                model, extra = _fold_model(name, data, fold, out, split, recipe, resume, seed, encoder_steps,
-                                           plugins, plugin_options, device, recipes)
+                model, extra = _fold_model(name, data, fold, split, spec, recipes)
             else:
                 model, extra = registry.create("predictors", name).to(device), {}
             windows = benchmark_windows(data, FOLDS[fold], model.feature_extractors(), mode)
@@ -300,22 +297,22 @@ def _shipped_extra(name: str, fold: str) -> dict[str, Any]:
     return {"checkpoint": "shipped", "seen": sorted(scenes & set(FOLDS[fold]))}
 
 
-def _fold_model(name, data, fold, out, split, recipe, resume, seed, encoder_steps, plugins, plugin_options, device,
-                recipes) -> tuple[torch.nn.Module, dict]:
+def _fold_model(name: str, data: str | Path, fold: str, split: Path, protocol: ProtocolSpec,
+                recipes: dict[str, dict]) -> tuple[torch.nn.Module, dict]:
     files = training_files(fold)
     split_files(data, files, split)
-    spec = fold_spec(name, str(split), [f"{f}.train" for f in files], [f"{f}.val" for f in files], recipe, seed,
-                     encoder_steps)
+    spec = fold_spec(name, str(split), [f"{f}.train" for f in files], [f"{f}.val" for f in files], protocol.recipe,
+                     protocol.seed, protocol.encoder_steps)
     recipes[name] = recipe_of(spec)
+    out, device = Path(protocol.out), protocol.device
     checkpoint, state, done = (out / f"{fold}-{name}{suffix}" for suffix in (".pt", ".state.pt", ".done.json"))
-    if resume and checkpoint.is_file() and done.is_file():
+    if protocol.resume and checkpoint.is_file() and done.is_file():
         record = json.loads(done.read_text())
         if record.get("fingerprint") == spec.fingerprint():  # this recipe's finished fold: no retraining
             model = registry.create("predictors", name, {"checkpoint": str(checkpoint)}).to(device)
             return model, {k: record[k] for k in ("val_ade", "best_epoch")}
     print(f"eth-ucy {fold}: pre-training {name} on {', '.join(files)}", file=sys.stderr)
-    model, outcome = pretrain_tracked(spec, plugins, plugin_options, device, state, resume, f"eth-ucy {fold} {name}",
-                                      {"command": "evaluate", "protocol": "eth-ucy", "fold": fold, "predictor": name})
+    model, outcome = pretrain_tracked(spec, protocol.fold_run("eth-ucy", fold, name, state))
     save_pretrained(model, checkpoint, fold=fold, best_epoch=outcome.best_epoch)
     best = outcome.best
     extra = {"val_ade": best.val_ade if best else None, "best_epoch": outcome.best_epoch}

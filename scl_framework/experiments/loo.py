@@ -29,7 +29,7 @@ from scl_framework.core.atomic import write_atomic
 from scl_framework.core import registry, schema
 from scl_framework.drivers.pretraining import pretrain_tracked, save_pretrained
 from scl_framework.experiments.eth_ucy_protocol import averaged_replicates, interval, mean_row, summarise
-from scl_framework.experiments.recipe import fold_spec, recipe_of
+from scl_framework.experiments.recipe import ProtocolSpec, fold_spec, recipe_of
 from scl_framework.learning.metrics import evaluate
 from scl_framework.pipeline.scenes import scene_examples
 
@@ -48,34 +48,29 @@ def fold_scenes(held_out: str) -> tuple[str, ...]:
     return tuple(s for name, scenes in FOLDS.items() if name != held_out for s in scenes)
 
 
-def run_loo(predictors: Sequence[str], data: str, out: str | Path, epochs: int | None = None, seed: int = 0,
-            stride: int | None = None, eval_stride: int = 5, resume: bool = False, plugins: Sequence = (),
-            plugin_options: dict | None = None, folds: Sequence[str] = tuple(FOLDS),
-            encoder_steps: int = 300, device: str = "cpu", recipe: dict | None = None) -> list[dict]:
-    """One row per (fold, predictor): ADE/FDE on the fold's test files; writes ``out/loo.json``
+def run_loo(predictors: Sequence[str], data: str, spec: ProtocolSpec, eval_stride: int = 5) -> list[dict]:
+    """One row per (fold, predictor): ADE/FDE on the fold's test files; writes ``spec.out/loo.json``
     (rows so far, after every fold: a partial table survives a kill) and per-fold checkpoints.
     Learned predictors train with the shipped recipe (:mod:`~scl_framework.experiments.recipe`),
-    ``recipe`` (and ``epochs``/``stride`` when given) replacing its parts; each row names its recipe."""
-    out = Path(out)
+    ``spec.recipe`` replacing its parts; each row names its recipe."""
+    out, seed = Path(spec.out), spec.seed
     out.mkdir(parents=True, exist_ok=True)
     rows: list[dict] = []
     replicates: dict[tuple[str, str], tuple[np.ndarray, np.ndarray]] = {}
+    folds = spec.folds or tuple(FOLDS)
     for fold in folds:
         cv_clusters = None  # the windows' (scene, pedestrian) keys of the fold's CV row, for the paired change
         for name in predictors:
             if _learned(name):
-                state = out / f"{fold.lower()}-{name}.state.pt"
-                given = {**(recipe or {}), **{k: v for k, v in (("epochs", epochs), ("stride", stride))
-                                              if v is not None}}
-                spec = fold_spec(name, data, fold_scenes(fold), VALIDATION, given, seed, encoder_steps)
-                model, outcome = pretrain_tracked(spec, plugins, plugin_options, device, state, resume,
-                                                  f"loo {fold} {name}", {"command": "evaluate", "protocol": "loo",
-                                                                         "fold": fold, "predictor": name})
+                fold_recipe = fold_spec(name, data, fold_scenes(fold), VALIDATION, spec.recipe, seed,
+                                        spec.encoder_steps)
+                model, outcome = pretrain_tracked(fold_recipe, spec.fold_run(
+                    "loo", fold, name, out / f"{fold.lower()}-{name}.state.pt"))
                 save_pretrained(model, out / f"{fold.lower()}-{name}.pt", fold=fold, best_epoch=outcome.best_epoch)
-                model.to(device)
+                model.to(spec.device)
                 best = outcome.best
             else:
-                model, best, spec = registry.create("predictors", name).to(device), None, None
+                model, best, fold_recipe = registry.create("predictors", name).to(spec.device), None, None
             examples, counts = scene_examples(data, FOLDS[fold], model.feature_extractors(), eval_stride)
             result = evaluate(model, examples)
             clusters = torch.stack([examples.get(schema.META_TASK), examples.get(schema.META_AGENT)], -1).numpy()
@@ -89,7 +84,7 @@ def run_loo(predictors: Sequence[str], data: str, out: str | Path, epochs: int |
                                replicates[fold, name], replicates[fold, "cv"])
             rows.append({**result.summary(), **row, "counts": counts,
                          "val_ade": best.val_ade if best else None, "best_epoch": best.epoch if best else None,
-                         "recipe": recipe_of(spec) if spec else None})
+                         "recipe": recipe_of(fold_recipe) if fold_recipe else None})
             write_atomic(out / "loo.json", json.dumps(rows, indent=1))
     rows += mean_rows(rows, replicates, folds)
     write_atomic(out / "loo.json", json.dumps(rows, indent=1))

@@ -13,16 +13,43 @@ from __future__ import annotations
 
 import dataclasses
 import json
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
 import scl_framework
-from scl_framework.drivers.pretraining import PRETRAIN, PretrainSpec
+from scl_framework.drivers.pretraining import PRETRAIN, PretrainSpec, TrackedSpec
+from scl_framework.learning.plugin_set import PluginSet
 
 CHECKPOINTS = Path(scl_framework.__file__).parent / "data" / "checkpoints"
 OVERRIDABLE = ("epochs", "stride", "mirror", "loss", "schedule", "scales", "reverse", "average", "options", "lr",
                "weight_decay")
 """The recipe's parts a protocol option may replace (``scl pretrain``'s flags of the same names)."""
+
+
+@dataclass(frozen=True)
+class ProtocolSpec:
+    """How a protocol trains its per-fold models, and where it writes and records them."""
+
+    out: str | Path
+    """The folder of the table, the rows and the per-fold checkpoints and state files."""
+    recipe: Mapping[str, Any] = field(default_factory=dict)
+    """What replaces the shipped recipe (keys of :data:`OVERRIDABLE`)."""
+    folds: tuple[str, ...] | None = None
+    """Only these folds (None: all of the protocol's)."""
+    resume: bool = False
+    """Continue the per-fold state files in ``out``."""
+    seed: int = 0
+    encoder_steps: int = 300
+    plugins: PluginSet = field(default_factory=lambda: PluginSet([]))
+    """The command's plugins, configured: each fold's pre-training is a run of theirs (default: none)."""
+    device: str = "cpu"
+
+    def fold_run(self, protocol: str, fold: str, name: str, state: Path) -> TrackedSpec:
+        """How the pre-training of ``name`` on ``fold`` runs and is recorded, its state file ``state``."""
+        return TrackedSpec(self.plugins, self.device, state=state, resume=self.resume,
+                           run_name=f"{protocol} {fold} {name}",
+                           tags={"command": "evaluate", "protocol": protocol, "fold": fold, "predictor": name})
 
 
 def shipped_recipe(name: str) -> dict[str, Any]:

@@ -6,7 +6,9 @@ instantiated once. While the parser is built, every plugin adds its flags
 (``scl_add_options``) and the set records which flags are whose; once the
 command line is parsed, :meth:`PluginSet.configure_from` hands each plugin the
 values of its own flags (``scl_configure``), never the rest of the command
-line. Every session of the command registers these same objects. A caller of
+line. The set's one plugin manager is the command's: every session of the command joins its own
+objects (strategies, a driver's recorders) to it for the session's time (:meth:`PluginSet.join`,
+:meth:`PluginSet.leave`), so that the plugins that added the flags are the ones that run. A caller of
 the Python API passes a plain options dict instead (:meth:`PluginSet.configure`):
 every plugin sees all of it.
 
@@ -35,6 +37,29 @@ class PluginSet:
         """The values the plugins were configured with: what a worker process configures its own with."""
         self.configured = False
         self._manager = factories.plugin_manager(self.plugins)
+
+    @property
+    def hooks(self) -> Any:
+        """The hooks of the plugins and of every object joined to them."""
+        return self._manager.hook
+
+    def join(self, objects: Iterable[Any]) -> Any:
+        """Register ``objects`` after the plugins (their hooks checked), configured with the plugins'
+        options (:attr:`options`); returns :attr:`hooks`. :meth:`leave` unregisters them."""
+        objects = list(objects)
+        for obj in objects:
+            self._manager.register_checked(obj)
+        self._manager.check()
+        if objects:
+            others = [p for p in self._manager.get_plugins() if not any(p is o for o in objects)]
+            self._manager.subset_hook_caller("scl_configure", remove_plugins=others)(options=dict(self.options))
+        return self.hooks
+
+    def leave(self, objects: Iterable[Any]) -> None:
+        """Unregister ``objects`` joined with :meth:`join` (those still registered)."""
+        for obj in objects:
+            if self._manager.is_registered(obj):
+                self._manager.unregister(obj)
 
     def add_options(self, parser: Any, command: str) -> None:
         """Every plugin's flags for ``scl COMMAND`` on ``parser`` (an argument group), recorded per plugin."""

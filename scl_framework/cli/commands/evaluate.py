@@ -80,11 +80,9 @@ def run(args) -> int:
 
 def _run(args) -> int:
     from scl_framework.core import numerics
-    from scl_framework.drivers.tracked import TrackedRun
-    from scl_framework.learning import factories as build
     from scl_framework.core.errors import UserError
-    from scl_framework.drivers.pretraining import evaluate_scenes
-    from scl_framework.core.types import TaskInfo
+    from scl_framework.drivers.pretraining import TrackedSpec, evaluate_tracked
+    from scl_framework.learning import factories as build
 
     if args.threads:
         import torch
@@ -102,19 +100,14 @@ def _run(args) -> int:
         raise UserError("--predictor and --scenes (at least one name) are needed, and --stride must be >= 1")
     options = {"checkpoint": args.checkpoint} if args.checkpoint else {}
     predictor = build.build_predictor(args.predictor, options).to(device)
-    result, counts = evaluate_scenes(predictor, args.data, scenes, args.stride, precision)
-    summary = result.summary()
     config = {"command": "evaluate", "predictor": args.predictor, "checkpoint": args.checkpoint or "default",
               "data": args.data, "scenes": ",".join(scenes), "stride": args.stride, "device": str(device),
               "precision": precision}
-    hooks = build.plugin_manager(command_plugins(args).plugins).hook
-    run = TrackedRun(hooks)
-    run.start(config, f"evaluate {args.predictor} {'-'.join(scenes)}",
-              tags={"command": "evaluate", "predictor": args.predictor})
-    with run.failing():
-        hooks.scl_evaluation(task=TaskInfo(0, "eth_ucy"), step=0, results={"eth_ucy": result})
-        final = run.end({**summary, "counts": counts, **config})
-    write_json(args.json_out, {**summary, "counts": counts,
+    where = TrackedSpec(command_plugins(args), device, precision, run_name=f"evaluate {args.predictor} "
+                        f"{'-'.join(scenes)}", tags={"command": "evaluate", "predictor": args.predictor}, config=config)
+    result, final = evaluate_tracked(predictor, args.data, scenes, args.stride, where)
+    summary = result.summary()
+    write_json(args.json_out, {**summary, "counts": final["counts"],
                                **{k: v for k, v in final.items() if k not in summary and k not in config}})
     print(f"{args.predictor} on {','.join(scenes)}: ADE {summary['ade']:.3f} m (std {summary['ade_std']:.3f}), "
           f"FDE {summary['fde']:.3f} m (std {summary['fde_std']:.3f}), n={summary['n']}")
@@ -133,13 +126,18 @@ def _run_loo(args, device) -> int:
     if unknown or bad or (args.epochs is not None and args.epochs < 1):
         raise UserError(f"unknown predictor(s) {', '.join(unknown) or '-'} or fold(s) {', '.join(bad) or '-'} "
                         f"(folds: {', '.join(FOLDS)}), or --epochs < 1")
-    plugins = command_plugins(args, {"own_progress": True}).plugins  # each fold draws its epoch bar
-    recipe = recipe_overrides(args)
-    rows = run_loo(predictors, args.data, args.out, args.epochs, eval_stride=args.stride, resume=args.resume,
-                   plugins=plugins, folds=folds, device=device, recipe=recipe, encoder_steps=args.encoder_steps)
+    rows = run_loo(predictors, args.data, _protocol_spec(args, folds, device), eval_stride=args.stride)
     write_json(args.json_out, rows)
     print((Path(args.out) / "loo.md").read_text(), end="")
     return 0
+
+
+def _protocol_spec(args, folds: list[str], device):
+    from scl_framework.experiments.recipe import ProtocolSpec
+
+    return ProtocolSpec(args.out, recipe_overrides(args), tuple(folds), args.resume, encoder_steps=args.encoder_steps,
+                        plugins=command_plugins(args, {"own_progress": True}),  # each fold draws its epoch bar
+                        device=device)
 
 
 def recipe_overrides(args) -> dict:
@@ -173,10 +171,8 @@ def _run_eth_ucy(args, device) -> int:
     if unknown or bad or args.samples < 1 or (args.epochs is not None and args.epochs < 1):
         raise UserError(f"unknown predictor(s) {', '.join(unknown) or '-'} or fold(s) {', '.join(bad) or '-'} "
                         f"(folds: {', '.join(FOLDS)}), or --samples / --epochs < 1")
-    plugins = command_plugins(args, {"own_progress": True}).plugins  # each fold draws its epoch bar
-    result = run_eth_ucy(predictors, args.data, args.out, args.samples, recipe_overrides(args), args.resume, folds,
-                         args.windows, encoder_steps=args.encoder_steps, plugins=plugins,
-                         device=device, shipped=args.shipped)
+    result = run_eth_ucy(predictors, args.data, _protocol_spec(args, folds, device), args.samples, args.windows,
+                         args.shipped)
     write_json(args.json_out, result)
     print((Path(args.out) / "eth_ucy.md").read_text(), end="")
     return 0

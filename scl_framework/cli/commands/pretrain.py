@@ -80,7 +80,7 @@ def _run(args) -> int:
 
     from scl_framework.core import numerics
     from scl_framework.core.errors import UserError
-    from scl_framework.drivers.pretraining import PRETRAIN, PretrainSpec, pretrain_to_file
+    from scl_framework.drivers.pretraining import PRETRAIN, PretrainSpec, TrackedSpec, pretrain_to_file
 
     if args.epochs < 0 or args.stride < 1:
         raise UserError("--epochs must be >= 0 and --stride >= 1")
@@ -103,14 +103,15 @@ def _run(args) -> int:
     resuming = args.resume and state.is_file()
     if args.resume and not resuming:
         print(f"no state file {state}: starting from the first epoch", file=sys.stderr)
-    plugins = command_plugins(args, {"own_progress": True}).plugins  # one bar over the epochs: EpochProgress
+    plugins = command_plugins(args, {"own_progress": True})  # one bar over the epochs: EpochProgress
     config = {"command": "pretrain", **spec.flat(), "data": "shipped" if args.data == str(DATA_DIR) else args.data,
               "threads": torch.get_num_threads(), "device": str(device), "precision": precision}
-    summary, result = pretrain_to_file(spec, plugins, args.out, state, resuming, test_scenes, EVAL_STRIDE, device,
-                                       precision, config)
+    where = TrackedSpec(plugins, device, precision, state, resuming, config=config,
+                        tags={"command": "pretrain", "predictor": spec.predictor, "seed": str(spec.seed)})
+    summary, result = pretrain_to_file(spec, where, args.out, test_scenes, EVAL_STRIDE)
     write_json(args.json_out, summary)
     test = (f"test ADE {result.summary()['ade']:.3f} m FDE {result.summary()['fde']:.3f} m on {result.n} windows"
             if result is not None else "no test scenes")
     print(f"saved {args.out}: epoch {summary['best_epoch']} of {len(summary['history'])} (best validation ADE), "
-          f"{summary['steps']} steps; {test}; {summary['dead_share']:.1%} of the parameters zero or subnormal")
+          f"{summary['steps']} steps on {summary['n_train']} examples ({summary['n_val']} validation); {test}; {summary['dead_share']:.1%} of the parameters zero or subnormal")
     return 0
