@@ -113,10 +113,10 @@ class FoxgloveScene:
             raise UserError(f"--mcap {self.mcap}: the file name must end in .mcap")
 
     @hookimpl(tryfirst=True)  # a refused run is refused before any tracker opens a record
-    def scl_run_start(self, config) -> None:
+    def scl_run_start(self, plays_frames: bool) -> None:
         if not self.active:
             return
-        if config.get("boundaries") not in (None, "files"):  # the task-free driver replays no frames
+        if not plays_frames:  # the task-free driver replays no frames
             from scl_framework.core.errors import UserError
 
             raise UserError("--mcap and --foxglove-port work with --boundaries files (and the live learner)")

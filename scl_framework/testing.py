@@ -30,7 +30,8 @@ from tensordict import TensorDict, TensorDictBase
 from scl_framework.core import checkpoint_io, registry, schema
 from scl_framework.core.config import TrainConfig
 from scl_framework.core.types import TaskInfo
-from scl_framework.learning.factories import build_strategies, plugin_manager, strategy_parts
+from scl_framework.learning.factories import build_strategies, strategy_parts
+from scl_framework.learning.plugin_set import PluginSet
 from scl_framework.learning.predictor import Predictor
 from scl_framework.learning.strategy_options import RUN_ARGUMENTS, options_of, own_options
 from scl_framework.learning.trainer import Trainer
@@ -70,7 +71,7 @@ def check_strategy(name: str, *, seed: int = 0, steps: int = 6, **options: Any) 
     listed = {part: _listed_options(part) for part in parts}
     build_strategies(name, {}, seed)  # with its defaults
     strategies = build_strategies(name, per_part, seed)
-    plugin_manager(strategies)  # every hook implementation against the hookspecs
+    PluginSet(strategies)  # every hook implementation against the hookspecs
     hooks = {part: sorted(a for a in dir(s) if a.startswith("scl_") and callable(getattr(s, a)))
              for part, s in zip(parts, strategies)}
     with tempfile.TemporaryDirectory() as folder:
@@ -110,7 +111,7 @@ def _run_parts(name: str, per_part: Mapping[str, Any], seed: int, steps: int):
     torch.manual_seed(seed)
     model = TinyPredictor()
     strategies = build_strategies(name, per_part, seed)
-    trainer = Trainer(model, plugin_manager(strategies).hook, TrainConfig(steps=steps, batch_size=8, eval_every=0),
+    trainer = Trainer(model, PluginSet(strategies).hooks, TrainConfig(steps=steps, batch_size=8, eval_every=0),
                       generator=torch.Generator().manual_seed(seed))
     return model, strategies, trainer
 

@@ -116,7 +116,7 @@ def test_a_failed_run_leaves_no_scene_file(tmp_path):
 
     scene = FoxgloveScene()
     scene.scl_configure({"mcap": str(tmp_path / "s.mcap")})
-    scene.scl_run_start(config={})
+    scene.scl_run_start(plays_frames=True)
     assert (tmp_path / "s.mcap.partial").exists()
     scene.scl_run_failed()
     assert list(tmp_path.iterdir()) == []
@@ -213,7 +213,7 @@ def test_a_port_in_use_is_a_one_line_error_and_opens_no_file(tmp_path):
         scene = FoxgloveScene()
         scene.scl_configure({"mcap": str(tmp_path / "s.mcap"), "foxglove_port": taken.getsockname()[1]})
         with pytest.raises(UserError, match="--foxglove-port .*: cannot serve on 127.0.0.1"):
-            scene.scl_run_start(config={})
+            scene.scl_run_start(plays_frames=True)
     assert list(tmp_path.iterdir()) == []
 
 
@@ -224,7 +224,7 @@ def test_the_task_free_stream_refuses_a_scene():
     scene = FoxgloveScene()
     scene.scl_configure({"mcap": "s.mcap"})
     with pytest.raises(UserError, match="--boundaries files"):
-        scene.scl_run_start(config={"boundaries": "error-drift"})  # the task-free driver's run
+        scene.scl_run_start(plays_frames=False)  # the task-free driver's run
     quiet = FoxgloveScene()
     quiet.scl_configure({})
-    quiet.scl_run_start(config={"boundaries": "error-drift"})  # no scene asked for: nothing to refuse
+    quiet.scl_run_start(plays_frames=False)  # no scene asked for: nothing to refuse

@@ -43,6 +43,8 @@ from scl_framework.learning import factories
 from scl_framework.learning.plugin_set import PluginSet
 from scl_framework.learning.trainer import Trainer
 
+PLAYS_FRAMES = ("sequence", "online")
+"""The drivers that play the stream's frames to the plugins (``scl_stream_frames``)."""
 _NOT_CONFIG = ("device", "plugins", "train.eval_batch_size")
 """Fields that change where a run computes or what records it, not what it learns."""
 _ADDED = {"precision": "fp32", "train.eval_sets": "all", "train.decoupled_weight_decay": False}
@@ -90,7 +92,8 @@ class Lifecycle:
         self._driver, self._fingerprint, self._path = driver, fingerprint_ or self.model_key, checkpoint
         self._saved = checkpoints.read(checkpoint, driver, self.model_key, fingerprint_) if resume else None
         own = self._saved is not None and self._saved["driver"] == driver
-        self.run.start(config, run_name, tags, parent, resumed=self._saved["run_info"] if own else None)
+        self.run.start(config, run_name, tags, parent, self._saved["run_info"] if own else None,
+                       plays_frames=driver in PLAYS_FRAMES)
 
     @contextmanager
     def running(self, driver: str, fingerprint_: str | None, config: Mapping[str, Any],

@@ -27,11 +27,13 @@ class TrackedRun:
         self.active = False
 
     def start(self, config: Mapping[str, Any], run_name: str, tags: Mapping[str, str] | None = None,
-              parent: Mapping[str, Any] | None = None, resumed: Mapping[str, Any] | None = None) -> dict[str, Any]:
+              parent: Mapping[str, Any] | None = None, resumed: Mapping[str, Any] | None = None,
+              plays_frames: bool = False) -> dict[str, Any]:
         self.active = True  # a plugin that refuses the run: those that started it close their record
         with self.failing():
             for part in self.hooks.scl_run_start(config=dict(config), run_name=run_name, tags=dict(tags or {}),
-                                                 parent=dict(parent or {}), resumed=dict(resumed or {})):
+                                                 parent=dict(parent or {}), resumed=dict(resumed or {}),
+                                                 plays_frames=plays_frames):
                 self.info.update(part or {})
         return self.info
 

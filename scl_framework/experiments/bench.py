@@ -33,9 +33,10 @@ from scl_framework.experiments.bench_cell import PAPER_STEPS, paper_cell_parts
 from scl_framework.experiments.bench_input_shift import input_shift_window_ms
 from scl_framework.experiments.bench_latency import predict_latency_ms
 from scl_framework.experiments.bench_simulation import aggregate_realtime_factors, sim_realtime_factors
-from scl_framework.learning.factories import build_predictor, build_strategies, plugin_manager
+from scl_framework.learning.factories import build_predictor, build_strategies
 from scl_framework.learning.hookspecs import hookimpl
 from scl_framework.learning.metrics import prediction_loss
+from scl_framework.learning.plugin_set import PluginSet
 from scl_framework.learning.trainer import TrainConfig, Trainer, adam
 from scl_framework.pipeline.examples import aggregate_task
 
@@ -166,7 +167,7 @@ class _Side:
         self.model = model
         self.strategies = build_strategies(strategy, seed=0)
         self.timer = _LoopTimer()
-        self.trainer = Trainer(model, plugin_manager([*self.strategies, self.timer]).hook, config,
+        self.trainer = Trainer(model, PluginSet([*self.strategies, self.timer]).hooks, config,
                                generator=torch.Generator().manual_seed(0))
         model.load_state_dict(weights)
         self.trainer.adapt(TaskInfo(0, "first", 2, steps=first_steps), data)
@@ -189,7 +190,7 @@ def _fresh_step_s(model: nn.Module, weights: dict, data, steps: int, config: Tra
     """Seconds per step of a first task learned from ``weights`` with vanilla (a run's first task)."""
     timer = _LoopTimer()
     model.load_state_dict(weights)
-    trainer = Trainer(model, plugin_manager([*build_strategies("vanilla"), timer]).hook, config,
+    trainer = Trainer(model, PluginSet([*build_strategies("vanilla"), timer]).hooks, config,
                       generator=torch.Generator().manual_seed(0), precision=precision)
     trainer.adapt(TaskInfo(0, "bench", 1, steps=steps), data)
     return timer.loop_s[-1] / steps
@@ -483,7 +484,7 @@ def eval_fraction_quick(model: nn.Module, weights: dict, data, steps: int = 50,
     validation = {f"task{i}": data[order[100 * i:100 * (i + 1)].sort().values] for i in range(3)}
     timer = _EvalTimer()
     model.load_state_dict(weights)
-    trainer = Trainer(model, plugin_manager([*build_strategies("vanilla"), timer]).hook,
+    trainer = Trainer(model, PluginSet([*build_strategies("vanilla"), timer]).hooks,
                       TrainConfig(steps=steps, eval_every=eval_every), generator=torch.Generator().manual_seed(0))
     trainer.adapt(TaskInfo(0, "bench", 3, steps=steps), data, validation)
     return timer.tasks
@@ -542,7 +543,7 @@ class _Bench:
     def trainer_run(self, weights: dict) -> float:
         """Seconds per step of the whole adaptation (vanilla, a first task from ``weights``)."""
         self.model.load_state_dict(weights)
-        trainer = Trainer(self.model, plugin_manager(build_strategies("vanilla")).hook, self.config,
+        trainer = Trainer(self.model, PluginSet(build_strategies("vanilla")).hooks, self.config,
                           generator=torch.Generator().manual_seed(0))
         return _timed(lambda: trainer.adapt(TaskInfo(0, "bench", 1, steps=self.steps), self.data)) / self.steps
 
@@ -613,7 +614,7 @@ def _adapt_flops_phase(b: _Bench) -> None:
         adapt = [v * paper_steps for v in b.vanilla_steps]
     else:  # measured
         b.model.load_state_dict(b.initial)
-        trainer = Trainer(b.model, plugin_manager(build_strategies("vanilla")).hook,
+        trainer = Trainer(b.model, PluginSet(build_strategies("vanilla")).hooks,
                           TrainConfig(steps=paper_steps, eval_every=0), generator=torch.Generator().manual_seed(0))
         adapt = [_timed(lambda: trainer.adapt(TaskInfo(0, "bench", 1, steps=paper_steps), b.data))]
     _put_ratio(b.result, "adapt_realtime_factor", [a / task_length for a in adapt])

@@ -38,7 +38,6 @@ from scl_framework.experiments.progress import GridProgress
 from scl_framework.experiments.store import CellStore
 from scl_framework.experiments.study import Study, check_orders
 from scl_framework.drivers.tracked import TrackedStudy
-from scl_framework.learning import factories
 from scl_framework.learning.factories import strategy_options_of, strategy_parts
 from scl_framework.learning.plugin_set import PluginSet
 from scl_framework.sources.environment import build_environment, describe_environment
@@ -175,7 +174,7 @@ def reproduce(job: Reproduction) -> dict[str, Any]:
     if plugins is None:
         plugins = PluginSet()
         plugins.configure({**job.plugin_options, "own_progress": True})  # the grid draws its own bars
-    with TrackedStudy(factories.plugin_manager(plugins.plugins).hook) as tracked:
+    with TrackedStudy(plugins.hooks) as tracked:
         return _run_study(job, tracked, out, store, cells, finished, pending, run_options, workers, started)
 
 

@@ -163,11 +163,13 @@ def scl_configure(options: Mapping[str, Any]) -> None:
 
 @hookspec
 def scl_run_start(config: dict[str, Any], run_name: str, tags: Mapping[str, str],
-                  parent: Mapping[str, Any], resumed: Mapping[str, Any]) -> dict[str, Any] | None:
+                  parent: Mapping[str, Any], resumed: Mapping[str, Any], plays_frames: bool) -> dict[str, Any] | None:
     """A run begins. ``config``: the fully resolved configuration (flat dict); ``tags``: labels of
     the run (method, strategy, predictor, seed, tasks, and a study's cell tags); ``parent``: the
     study info of the study this run belongs to (empty outside one); ``resumed``: what the plugins
-    returned at the start of the run this one continues (empty for a fresh run).
+    returned at the start of the run this one continues (empty for a fresh run); ``plays_frames``:
+    whether the driver plays the stream's frames to the plugins (:func:`scl_stream_frames`) during
+    the run (the task-free driver, pre-training and evaluation do not).
 
     Return a dict of run info (e.g. ``{"mlflow_run_id": ...}``): it goes into checkpoints, so that
     a resumed run continues the same record."""
