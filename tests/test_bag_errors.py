@@ -7,7 +7,7 @@ from scl_framework.cli.main import main
 from scl_framework.core.frame import DT, Frame
 from scl_framework.core.maps import OccupancyMap
 from scl_framework.sources import bag_types
-from scl_framework.sources.bag_write import write_bag
+from scl_framework.sources.bag_write import BagLayout, write_bag
 
 
 def frames(n: int = 40, t0: float = 1.0):
@@ -70,7 +70,7 @@ def test_several_tracker_topics_are_listed_as_candidates(tmp_path, capsys):
 
 def test_a_missing_transform_names_both_frames_and_the_stamp(tmp_path, capsys):
     occupancy = OccupancyMap.empty(10, 10)
-    bag = write_bag(tmp_path / "noodom.bag", frames(), "ros1", occupancy=occupancy, odom=lambda t: (0.0, 0.0, 0.0))
+    bag = write_bag(tmp_path / "noodom.bag", frames(), "ros1", occupancy, BagLayout(odom=lambda t: (0.0, 0.0, 0.0)))
     # the same bag without /tf: tracks in odom, the map in map
     from rosbags.rosbag1 import Reader, Writer
 
@@ -94,7 +94,7 @@ def test_a_transform_that_ends_before_the_tracks_names_the_stamp(tmp_path, capsy
     import numpy as np
 
     occupancy = OccupancyMap.empty(10, 10)
-    bag = write_bag(tmp_path / "short", frames(), "mcap", occupancy=occupancy, odom=lambda t: (0.1 * t, 0.0, 0.0))
+    bag = write_bag(tmp_path / "short", frames(), "mcap", occupancy, BagLayout(odom=lambda t: (0.1 * t, 0.0, 0.0)))
     from rosbags.rosbag2 import Reader, StoragePlugin, Writer
 
     cut = tmp_path / "cut"

@@ -15,7 +15,7 @@ from scl_framework.core.maps import OccupancyMap, load_ros_map
 from scl_framework.sources import bag_types
 from scl_framework.sources.bag import bag_label, read_bag, read_bag_rows
 from scl_framework.sources.bag_map import rotated_map
-from scl_framework.sources.bag_write import write_bag
+from scl_framework.sources.bag_write import BagLayout, write_bag
 from scl_framework.sources.recorded import read_tracks
 
 OFFSET = 1_700_000_000.0
@@ -47,8 +47,8 @@ def write(path, folder, fmt: str, msgtype: str = TRACKED, tracker_in_odom=None, 
     """The stream as a bag: tracks in ``odom`` (or in ``tracker``, fixed in odom by /tf_static),
     ``map -> odom`` moving in /tf, the map on /map."""
     recording, occupancy = stream(folder)
-    return write_bag(path, recording.frames, fmt, msgtype=msgtype, occupancy=occupancy, odom=odom,
-                     tracker_in_odom=tracker_in_odom, time_offset=OFFSET, **options)
+    layout = BagLayout(msgtype=msgtype, odom=odom, tracker_in_odom=tracker_in_odom, time_offset=OFFSET, **options)
+    return write_bag(path, recording.frames, fmt, occupancy, layout)
 
 
 def read_csv(path) -> dict:
@@ -258,7 +258,7 @@ def test_convert_without_a_map_writes_the_tracks_in_the_trackers_frame(tmp_path,
     from scl_framework.core.frame import DT, Frame
 
     frames = [Frame(1.0 + k * DT, [4], [[k * 0.2, 1.0]], [[1.0, 0.0]]) for k in range(20)]
-    bag = write_bag(tmp_path / "nomap.bag", frames, "ros1", frame="base_link")
+    bag = write_bag(tmp_path / "nomap.bag", frames, "ros1", layout=BagLayout(frame="base_link"))
     assert main(["convert", str(bag), "--out", "out"]) == 0
     assert "no map" in capsys.readouterr().out
     assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["tracks.csv"]

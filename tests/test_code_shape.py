@@ -1,7 +1,6 @@
 """Functions short enough to read and signatures small enough to call (issue 38): no function of
 scl_framework/ (linked folders included) over 80 lines, and no public function with more than 8
-parameters (a constructor is public) but those listed in WIDE, which wait for typed specs and are not
-to grow in number."""
+parameters (a constructor is public) but those listed in WIDE, which are not to grow in number."""
 from __future__ import annotations
 
 import ast
@@ -10,9 +9,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 MAX_LINES, MAX_PARAMETERS = 80, 8
-WIDE = {"drivers/pretraining.py:pretrain", "drivers/pretraining.py:pretrain_to_file", "drivers/sequence.py:run_sequence",
-        "drivers/task_free.py:run_task_free", "experiments/eth_ucy_protocol.py:run_eth_ucy",
-        "experiments/loo.py:run_loo", "sources/bag_write.py:write_bag", "sources/recorded.py:recording_task",
+WIDE = {"drivers/task_free.py:run_task_free",  # its owner groups it into a typed spec next
         # options of a class built by name (predictor_options, --detector-options): keyword options by design
         "predictors/attention.py:__init__", "detectors/error_drift.py:__init__"}
 

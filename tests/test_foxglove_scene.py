@@ -17,7 +17,7 @@ import pytest
 from scl_framework.cli.main import main
 from scl_framework.core.frame import DT
 from scl_framework.core.maps import load_ros_map
-from scl_framework.sources.bag_write import write_bag
+from scl_framework.sources.bag_write import BagLayout, write_bag
 from scl_framework.sources.recorded import read_tracks
 
 OFFSET = 1_700_000_000.0
@@ -27,7 +27,7 @@ FOXGLOVE = 'plugins = ["foxglove"]\npredictor_options = {hidden = 8}\nval_size =
 def bag_of(folder, path):
     occupancy = load_ros_map(folder / "map.yaml")
     recording = read_tracks(folder / "tracks.csv", occupancy=occupancy)
-    return write_bag(path, recording.frames, "mcap", occupancy=occupancy, time_offset=OFFSET), recording
+    return write_bag(path, recording.frames, "mcap", occupancy, BagLayout(time_offset=OFFSET)), recording
 
 
 def decoder(schema):

@@ -40,10 +40,9 @@ from scl_framework.core.errors import UserError
 from scl_framework.core.types import EvalResult, TaskInfo
 from scl_framework.drivers.checkpoint import Part, RngState, StatefulParts
 from scl_framework.drivers.epoch_progress import EpochProgress
-from scl_framework.drivers.session import Lifecycle
+from scl_framework.drivers.session import Lifecycle, SessionSpec
 from scl_framework.features.grid import GridPatches
 from scl_framework.features.grid_encoder import train_grid_encoder
-from scl_framework.learning.plugin_set import PluginSet
 from scl_framework.learning.metrics import LOSSES, displacement_errors, evaluate, model_device
 from scl_framework.learning.trainer import Trainer, adam
 from scl_framework.learning.weight_average import WeightAverage
@@ -245,20 +244,13 @@ def fresh_predictor(name: str, seed: int = 0, encoder_steps: int = 300, options:
 
 
 @dataclass(frozen=True)
-class TrackedSpec:
-    """Where a pre-training or an evaluation runs and how the plugins record it."""
+class TrackedSpec(SessionSpec):
+    """Where a pre-training or an evaluation runs, and how the plugins record it (default: no
+    plugins; ``checkpoint``: the state file written after every epoch, which ``resume`` continues
+    where it exists; an empty ``run_name``: ``pretrain PREDICTOR eEPOCHS sSEED``)."""
 
-    plugins: PluginSet = field(default_factory=lambda: PluginSet([]))
-    """The command's plugins, configured (default: none)."""
     device: torch.device | str = "cpu"
     precision: str = "fp32"
-    state: Path | None = None
-    """The state file, written after every epoch (None: none)."""
-    resume: bool = False
-    """Continue ``state`` where it exists."""
-    run_name: str = ""
-    """The tracked run's name (empty: ``pretrain PREDICTOR eEPOCHS sSEED``)."""
-    tags: Mapping[str, str] = field(default_factory=dict)
     config: Mapping[str, Any] | None = None
     """The run's parameters as trackers record them (None: the spec's, :meth:`PretrainSpec.flat`)."""
 
@@ -290,15 +282,16 @@ def pretraining(spec: PretrainSpec, where: TrackedSpec) -> Iterator[Pretrained]:
     average joined to ``where.plugins``); the body gets it trained and ends the run
     (``Pretrained.session.end``). Without the run, a tracker would get the epochs' metrics with no
     record to put them in."""
-    resuming = where.resume and where.state is not None and where.state.is_file()
-    done = checkpoint_io.load(where.state).get("tasks_learned", 0) if resuming else 0  # epochs
+    state = Path(where.checkpoint) if where.checkpoint is not None else None
+    resuming = where.resume and state is not None and state.is_file()
+    done = checkpoint_io.load(state).get("tasks_learned", 0) if resuming else 0  # epochs
     progress = EpochProgress(spec.epochs, done=min(done, spec.epochs))
     average = WeightAverage(spec.average) if spec.average else None
-    session = Lifecycle(where.plugins, [progress, *([average] if average else [])], MODEL_KEY, where.device,
+    session = Lifecycle(where.plugin_set([]), [progress, *([average] if average else [])], MODEL_KEY, where.device,
                         where.precision)
     name = where.run_name or f"pretrain {spec.predictor} e{spec.epochs} s{spec.seed}"
     with session.running("pretrain", spec.fingerprint(), where.config or spec.flat(), name, where.tags,
-                         checkpoint=where.state, resume=resuming):
+                         where.parent, state, resuming):
         model, encoder_loss = fresh_predictor(spec.predictor, spec.seed, spec.encoder_steps, dict(spec.options))
         model = model.to(where.device)
         if average is not None:
@@ -364,7 +357,7 @@ def evaluate_tracked(model: torch.nn.Module, data: str | Path, scenes: Sequence[
     """:func:`evaluate_scenes` as one tracked run (``where.config``: its parameters): the result and
     the run result (summary, window counts, parameters and what the plugins add)."""
     result, counts = evaluate_scenes(model, data, scenes, stride, where.precision)
-    session = Lifecycle(where.plugins, [], "evaluate", where.device, where.precision)
+    session = Lifecycle(where.plugin_set([]), [], "evaluate", where.device, where.precision)
     with session.running("evaluate", None, dict(where.config or {}), where.run_name, where.tags):
         session.hooks.scl_evaluation(task=TaskInfo(0, "eth_ucy"), step=0, results={"eth_ucy": result})
         final, _ = session.end({**result.summary(), "counts": counts, **(where.config or {})})

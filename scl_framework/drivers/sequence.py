@@ -8,50 +8,48 @@ checkpoints. It knows no strategy or plugin by name.
 """
 from __future__ import annotations
 
+import dataclasses
 import time
-from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Any, Sequence
 
 from scl_framework.core import checkpoint_io
 from scl_framework.core.config import RunConfig
 from scl_framework.core.types import EvalResult, TaskInfo
 from scl_framework.drivers.outcome import CurveRecorder, RunOutcome, environments_record, matrix_result
 from scl_framework.drivers.run_data import example_source, played_frames, validation_sets
-from scl_framework.drivers.session import Session, fingerprint
-from scl_framework.learning.plugin_set import PluginSet
+from scl_framework.drivers.session import Session, SessionSpec, fingerprint
 from scl_framework.pipeline.example_cache import ExampleCache
 from scl_framework.pipeline.examples import aggregate_task, validation_size
 from scl_framework.sources.tasks import TaskSpec, simulated_tasks, task_labels
 
 __all__ = ["RunOutcome", "matrix_result", "environments_record", "example_source", "validation_sets",
-           "run_sequence"]
+           "SessionSpec", "run_sequence"]
 
 
-def run_sequence(config: RunConfig, tasks: Sequence[TaskSpec] | None = None, run_name: str | None = None,
-                 extra_plugins: Sequence[Any] = (), cache: ExampleCache | None = None,
-                 checkpoint: str | Path | None = None, resume: bool = False,
-                 plugin_options: Mapping[str, Any] | None = None, tags: Mapping[str, str] | None = None,
-                 parent: Mapping[str, Any] | None = None, plugins: PluginSet | None = None) -> RunOutcome:
+def run_sequence(config: RunConfig, tasks: Sequence[TaskSpec] | None = None, cache: ExampleCache | None = None,
+                 spec: SessionSpec | None = None, **fields: Any) -> RunOutcome:
     """Learn ``tasks`` (default: the simulated environments of ``config.tasks``) one after another.
 
     With a ``cache``, the aggregated examples of tasks with a ``key`` are reused across runs.
-    With a ``checkpoint`` path, the session is saved after every task; with ``resume`` a run
-    continues after the last saved task (:mod:`scl_framework.drivers.checkpoint`).
-    ``plugins``: the command's plugins (else built from ``config.plugins`` and configured with
-    ``plugin_options``, e.g. ``{"tracking_uri": ...}``); ``tags`` and ``parent`` (a study's info)
-    label the run for trackers. The session flushes subnormal floats to zero while it runs.
+    ``spec``: how the run is recorded and kept (:class:`SessionSpec`; or its ``fields`` as
+    keywords: ``checkpoint=path, resume=True``). With a checkpoint path, the session is saved after
+    every task; with ``resume`` a run continues after the last saved task
+    (:mod:`scl_framework.drivers.checkpoint`). The session flushes subnormal floats to zero while it runs.
     """
+    spec = dataclasses.replace(spec or SessionSpec(), **fields)
     if tasks is None:
         tasks = simulated_tasks(config.tasks, config.seed, config.task_length, config.agents,
                                 **config.environment_options)
     labels = task_labels(tasks)
     recorder = CurveRecorder(labels)
-    session = Session(config, plugin_options, [*extra_plugins, recorder], plugins=plugins)
+    session = Session(config, spec.plugin_options, [*spec.extra_plugins, recorder], plugins=spec.plugins)
     predictor, hooks, trainer = session.predictor, session.hooks, session.trainer
     start_weights = checkpoint_io.float_weights(predictor.state_dict())
     environments = [task.environment for task in tasks]
-    stamp = fingerprint(config.flat(), [labels, environments] if any(environments) else labels)
-    with session.running("sequence", stamp, config.flat(), run_name, tags, parent, checkpoint, resume):
+    flat = config.flat()
+    stamp = fingerprint(flat, [labels, environments] if any(environments) else labels)
+    with session.running("sequence", stamp, flat, spec.run_name, spec.tags, spec.parent, spec.checkpoint,
+                         spec.resume):
         extractors = predictor.feature_extractors()
         examples, window = example_source(config, cache)
         validation, data_stats = validation_sets(config, tasks, labels, extractors, examples, window)

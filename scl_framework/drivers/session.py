@@ -29,6 +29,7 @@ from __future__ import annotations
 import hashlib
 import json
 from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterator, Mapping, Sequence
 
@@ -50,6 +51,35 @@ _NOT_CONFIG = ("device", "plugins", "train.eval_batch_size")
 _ADDED = {"precision": "fp32", "train.eval_sets": "all", "train.decoupled_weight_decay": False}
 """Fields left out of fingerprints at their defaults, so that a checkpoint keeps its fingerprint
 when such a field is added to the configuration."""
+
+
+@dataclass(frozen=True)
+class SessionSpec:
+    """How a run is recorded and kept, beside what it learns (its :class:`RunConfig`)."""
+
+    plugins: PluginSet | None = None
+    """The command's plugins, configured (None: those ``config.plugins`` names, configured with
+    ``plugin_options``, e.g. ``{"tracking_uri": ...}``)."""
+    plugin_options: Mapping[str, Any] | None = None
+    extra_plugins: Sequence[Any] = ()
+    """The caller's own hook objects, registered after the plugins."""
+    run_name: str | None = None
+    tags: Mapping[str, str] | None = None
+    """Labels of the run for trackers, beside the session's own."""
+    parent: Mapping[str, Any] | None = None
+    """The info of the study the run belongs to."""
+    checkpoint: str | Path | None = None
+    """Where the session is saved after every task (None: nowhere)."""
+    resume: bool = False
+    """Continue the checkpoint."""
+
+    def plugin_set(self, names: Sequence[str] | None = None) -> PluginSet:
+        """:attr:`plugins`, or those ``names`` names (None: every installed one) configured with
+        :attr:`plugin_options`."""
+        plugins = self.plugins if self.plugins is not None else PluginSet(names=names)
+        if not plugins.configured:
+            plugins.configure(self.plugin_options)
+        return plugins
 
 
 def fingerprint(config_flat: Mapping[str, Any], extra: Any = None) -> str:
@@ -165,9 +195,7 @@ class Session(Lifecycle):
         self.predictor = self.predictor.to(self.device)
         config.train = resolve_decay(config.train, self.predictor)  # the predictor's default weight decay
         self.strategies = factories.build_strategies(config.strategy, config.strategy_options, config.seed)
-        plugin_set = plugins if plugins is not None else PluginSet(names=config.plugins)
-        if not plugin_set.configured:
-            plugin_set.configure(plugin_options)
+        plugin_set = SessionSpec(plugins, plugin_options).plugin_set(config.plugins)
         super().__init__(plugin_set, [*self.strategies, *extra_plugins], model_key(config), self.device,
                          self.precision)
         self.plugins = [*plugin_set.plugins, *extra_plugins]

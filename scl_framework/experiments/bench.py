@@ -468,11 +468,11 @@ def eval_fraction_run(predictor: str, seed: int = 0) -> dict[str, Any]:
     """A paper-budget ``scl run`` (3 tasks, 250 steps each, an evaluation every 50, validation sets of
     100) timed by :class:`_EvalTimer` (no other plugins: tracking is not part of it)."""
     from scl_framework.core.config import RunConfig
-    from scl_framework.drivers.sequence import run_sequence
+    from scl_framework.drivers.sequence import SessionSpec, run_sequence
 
     timer = _EvalTimer()
     config = RunConfig.resolve(predictor=predictor, budget="paper", seed=seed, plugins=[])
-    outcome = run_sequence(config, extra_plugins=[timer])
+    outcome = run_sequence(config, spec=SessionSpec(extra_plugins=[timer]))
     return {"tasks": timer.tasks, "timing": outcome.result.get("timing", {})}
 
 

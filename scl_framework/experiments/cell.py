@@ -119,7 +119,7 @@ def cell_config(cell: Cell, spec: CellSpec) -> RunConfig:
 def run_cell(cell: Cell, spec: CellSpec, index: int = 0, queue: Any = None, extra_plugins: tuple = ()) -> CellResult:
     """Run one cell (see module docstring); ``queue`` receives ``(index, steps)`` progress messages;
     ``extra_plugins`` join the run (``scl bench`` times a cell's parts with one)."""
-    from scl_framework.drivers.sequence import run_sequence
+    from scl_framework.drivers.sequence import SessionSpec, run_sequence
 
     torch.set_num_threads(spec.threads)
     started = time.perf_counter()
@@ -135,10 +135,9 @@ def run_cell(cell: Cell, spec: CellSpec, index: int = 0, queue: Any = None, extr
         from scl_framework.experiments.study import study_tasks
 
         tasks = study_tasks(spec.environments, cell.order, config)
-    outcome = run_sequence(config, tasks, run_name=cell.run_name, extra_plugins=plugins,
-                           cache=ExampleCache(spec.cache_dir), tags=tags,
-                           plugin_options={**spec.plugin_options, "own_progress": True},  # the grid draws bars
-                           parent=spec.study)
+    outcome = run_sequence(config, tasks, ExampleCache(spec.cache_dir), SessionSpec(
+        plugin_options={**spec.plugin_options, "own_progress": True},  # the grid draws its bars
+        extra_plugins=plugins, run_name=cell.run_name, tags=tags, parent=spec.study))
     trajectories = {}
     if cell.seed == 0 and tuple(cell.order) == spec.qualitative_order:
         examples = outcome.validation[outcome.result["tasks"][0]]

@@ -41,14 +41,14 @@ class ProtocolSpec:
     """Continue the per-fold state files in ``out``."""
     seed: int = 0
     encoder_steps: int = 300
-    plugins: PluginSet = field(default_factory=lambda: PluginSet([]))
+    plugins: PluginSet | None = None
     """The command's plugins, configured: each fold's pre-training is a run of theirs (default: none)."""
     device: str = "cpu"
 
     def fold_run(self, protocol: str, fold: str, name: str, state: Path) -> TrackedSpec:
         """How the pre-training of ``name`` on ``fold`` runs and is recorded, its state file ``state``."""
-        return TrackedSpec(self.plugins, self.device, state=state, resume=self.resume,
-                           run_name=f"{protocol} {fold} {name}",
+        return TrackedSpec(self.plugins, checkpoint=state, resume=self.resume, run_name=f"{protocol} {fold} {name}",
+                           device=self.device,
                            tags={"command": "evaluate", "protocol": protocol, "fold": fold, "predictor": name})
 
 

@@ -30,7 +30,8 @@ from scl_framework.core.config import RunConfig
 from scl_framework.core.errors import UserError
 from scl_framework.core.frame import DT
 from scl_framework.sources.environment import build_environment
-from scl_framework.sources.recorded import TIME_UNITS, parse_columns, read_tracks, recording_task, val_stride_steps
+from scl_framework.sources.recorded import (TIME_UNITS, RecordedPlace, parse_columns, read_tracks, recording_task,
+                                            val_stride_steps)
 from scl_framework.sources.tasks import TaskSpec, simulated_tasks
 
 RECORDED_KEYS = ("tracks", "map", "columns", "time_unit", "validation", "val_fraction", "val_stride")
@@ -303,9 +304,9 @@ def study_tasks(environments: dict[str, StudyEnvironment], order: Sequence[str],
                                   entry.val_stride, key=f"recorded|{entry.digest}"))
             continue
         if entry.recorded:
-            tasks.append(recording_task(name, entry.tracks, entry.map, entry.columns, entry.time_unit,
-                                        entry.validation, entry.val_fraction, entry.val_stride,
-                                        key=f"recorded|{entry.digest}"))
+            place = RecordedPlace(entry.tracks, entry.map, entry.columns, entry.time_unit, entry.validation,
+                                  entry.val_fraction, entry.val_stride)
+            tasks.append(recording_task(name, place, key=f"recorded|{entry.digest}"))
             continue
         occurrence = list(order[:index]).count(name)
         own = dict(entry.options)

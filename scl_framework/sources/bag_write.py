@@ -10,6 +10,7 @@ own motion taken out of the velocities).
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Iterable, Sequence
 
@@ -106,17 +107,30 @@ class _Messages:
         return T[bag_types.OCCUPANCY_GRID](header=self.header(ns, frame), info=info, data=data)
 
 
-def write_bag(path: str | Path, frames: Iterable[Frame], fmt: str = "mcap", *,
-              msgtype: str = "spencer_tracking_msgs/msg/TrackedPersons", topic: str = "/tracked_persons",
-              occupancy: OccupancyMap | None = None, frame: str = "map",
-              odom: Callable[[float], Pose2D] | None = None, tracker_in_odom: Pose2D | None = None,
-              time_offset: float = 0.0, tf_period: float = 0.1) -> Path:
-    """Write ``frames`` to a new bag at ``path`` (``fmt``: ros1 -> a ``.bag`` file; db3 or mcap -> a
-    ROS 2 bag folder). ``frame``: the map's frame, and the tracks' without ``odom``.
-    ``odom(t)``: the pose of ``odom`` in ``frame`` at stream time t; with it the
-    tracks are written in ``odom`` (or in ``tracker``, placed at ``tracker_in_odom`` on /tf_static),
-    /tf samples it every ``tf_period`` s from before the first to after the last frame. Stamps are
-    ``time + time_offset`` seconds. Returns the path."""
+@dataclass(frozen=True)
+class BagLayout:
+    """How a written bag lays out the stream: the tracker topic and its type, frames and stamps."""
+
+    msgtype: str = "spencer_tracking_msgs/msg/TrackedPersons"
+    topic: str = "/tracked_persons"
+    frame: str = "map"
+    """The map's frame, and the tracks' without ``odom``."""
+    odom: Callable[[float], Pose2D] | None = None
+    """The pose of ``odom`` in ``frame`` at stream time t; with it the tracks are written in ``odom``
+    (or in ``tracker``, placed at ``tracker_in_odom`` on /tf_static), and /tf samples it every
+    ``tf_period`` s from before the first to after the last frame."""
+    tracker_in_odom: Pose2D | None = None
+    time_offset: float = 0.0
+    """Stamps are ``time + time_offset`` seconds."""
+    tf_period: float = 0.1
+
+
+def write_bag(path: str | Path, frames: Iterable[Frame], fmt: str = "mcap", occupancy: OccupancyMap | None = None,
+              layout: BagLayout = BagLayout()) -> Path:
+    """Write ``frames`` (and ``occupancy`` on /map) to a new bag at ``path`` (``fmt``: ros1 -> a
+    ``.bag`` file; db3 or mcap -> a ROS 2 bag folder), laid out as ``layout`` says. Returns the path."""
+    msgtype, topic, frame, odom = layout.msgtype, layout.topic, layout.frame, layout.odom
+    tracker_in_odom, time_offset, tf_period = layout.tracker_in_odom, layout.time_offset, layout.tf_period
     if fmt not in FORMATS:
         raise ValueError(f"unknown bag format {fmt!r}; known: {', '.join(FORMATS)}")
     path = Path(path)

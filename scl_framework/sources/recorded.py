@@ -345,14 +345,27 @@ def back_to_back(parts: Sequence[Iterable[Frame]]) -> Iterator[Frame]:
             yield frame
 
 
-def recording_task(name: str, tracks: Sequence[str | Path], map_path: str | Path | None = None,
-                   columns: Mapping[str, str] | None = None, time_unit: str = "s",
-                   validation: Sequence[str | Path] = (), val_fraction: float = 0.2,
-                   val_stride: float | None = 1.0, key: str | None = None) -> TaskSpec:
-    """One task made of one or more recordings of one place (a study's recorded environment):
-    training on every file (played back to back), validation on the ``validation`` files, or,
-    without them, on the last ``val_fraction`` of each file's span. Files are read when the
-    frames are asked for (a cached task is never read)."""
+@dataclass(frozen=True)
+class RecordedPlace:
+    """Recordings of one place (a study's recorded environment): the tracker files, their map and
+    format, and what validates them."""
+
+    tracks: Sequence[str | Path]
+    map: str | Path | None = None
+    columns: Mapping[str, str] | None = None
+    time_unit: str = "s"
+    validation: Sequence[str | Path] = ()
+    """Validation files (none: the last ``val_fraction`` of each file's span)."""
+    val_fraction: float = 0.2
+    val_stride: float | None = 1.0
+
+
+def recording_task(name: str, place: RecordedPlace, key: str | None = None) -> TaskSpec:
+    """One task made of the recordings of ``place``: training on every file (played back to
+    back), validation on the validation files, or, without them, on the last ``val_fraction`` of
+    each file's span. Files are read when the frames are asked for (a cached task is never read)."""
+    tracks, map_path, columns, time_unit = place.tracks, place.map, place.columns, place.time_unit
+    validation, val_fraction, val_stride = place.validation, place.val_fraction, place.val_stride
     if not 0 < val_fraction < 1:
         raise UserError(f"validation fraction must be in (0, 1), got {val_fraction}")
     stride = val_stride_steps(val_stride)

@@ -103,8 +103,9 @@ def _run(args) -> int:
     config = {"command": "evaluate", "predictor": args.predictor, "checkpoint": args.checkpoint or "default",
               "data": args.data, "scenes": ",".join(scenes), "stride": args.stride, "device": str(device),
               "precision": precision}
-    where = TrackedSpec(command_plugins(args), device, precision, run_name=f"evaluate {args.predictor} "
-                        f"{'-'.join(scenes)}", tags={"command": "evaluate", "predictor": args.predictor}, config=config)
+    where = TrackedSpec(command_plugins(args), run_name=f"evaluate {args.predictor} {'-'.join(scenes)}",
+                        tags={"command": "evaluate", "predictor": args.predictor}, device=device, precision=precision,
+                        config=config)
     result, final = evaluate_tracked(predictor, args.data, scenes, args.stride, where)
     summary = result.summary()
     write_json(args.json_out, {**summary, "counts": final["counts"],

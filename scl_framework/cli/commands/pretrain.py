@@ -106,8 +106,8 @@ def _run(args) -> int:
     plugins = command_plugins(args, {"own_progress": True})  # one bar over the epochs: EpochProgress
     config = {"command": "pretrain", **spec.flat(), "data": "shipped" if args.data == str(DATA_DIR) else args.data,
               "threads": torch.get_num_threads(), "device": str(device), "precision": precision}
-    where = TrackedSpec(plugins, device, precision, state, resuming, config=config,
-                        tags={"command": "pretrain", "predictor": spec.predictor, "seed": str(spec.seed)})
+    where = TrackedSpec(plugins, tags={"command": "pretrain", "predictor": spec.predictor, "seed": str(spec.seed)},
+                        checkpoint=state, resume=resuming, device=device, precision=precision, config=config)
     summary, result = pretrain_to_file(spec, where, args.out, test_scenes, EVAL_STRIDE)
     write_json(args.json_out, summary)
     test = (f"test ADE {result.summary()['ade']:.3f} m FDE {result.summary()['fde']:.3f} m on {result.n} windows"

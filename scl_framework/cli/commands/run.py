@@ -32,7 +32,7 @@ def register(subparsers) -> None:
 
 def run(args) -> int:
     from scl_framework.core import numerics
-    from scl_framework.drivers.sequence import run_sequence
+    from scl_framework.drivers.sequence import SessionSpec, run_sequence
 
     config = RunConfig.resolve(
         args.config, predictor=args.predictor, strategy=args.strategy, tasks=split_names(args.tasks),
@@ -40,7 +40,7 @@ def run(args) -> int:
         train={"eval_every": args.eval_every, "eval_sets": args.eval_sets},
     )
     numerics.prepare(config.device, config.precision)  # before anything computes; one-line errors
-    outcome = run_sequence(config, plugins=command_plugins(args))
+    outcome = run_sequence(config, spec=SessionSpec(plugins=command_plugins(args)))
     write_json(args.json_out, outcome.result)
     print_run_summary(outcome.result, outcome.report, compute_line(outcome.result))
     return 0
