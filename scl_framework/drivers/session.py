@@ -74,12 +74,9 @@ class SessionSpec:
     """Continue the checkpoint."""
 
     def plugin_set(self, names: Sequence[str] | None = None) -> PluginSet:
-        """:attr:`plugins`, or those ``names`` names (None: every installed one) configured with
-        :attr:`plugin_options`."""
-        plugins = self.plugins if self.plugins is not None else PluginSet(names=names)
-        if not plugins.configured:
-            plugins.configure(self.plugin_options)
-        return plugins
+        """:attr:`plugins`, or those ``names`` names (None: every installed one), configured
+        (:meth:`PluginSet.given`)."""
+        return PluginSet.given(self.plugins, names, self.plugin_options)
 
 
 def fingerprint(config_flat: Mapping[str, Any], extra: Any = None) -> str:
@@ -187,6 +184,7 @@ class Session(Lifecycle):
     def __init__(self, config: RunConfig, plugin_options: Mapping[str, Any] | None = None,
                  extra_plugins: Sequence[Any] = (), predictor: torch.nn.Module | None = None,
                  plugins: PluginSet | None = None) -> None:
+        key = model_key(config)
         self.device, self.precision = numerics.prepare(config.device, config.precision)
         torch.manual_seed(config.seed)
         self.config = config
@@ -195,9 +193,8 @@ class Session(Lifecycle):
         self.predictor = self.predictor.to(self.device)
         config.train = resolve_decay(config.train, self.predictor)  # the predictor's default weight decay
         self.strategies = factories.build_strategies(config.strategy, config.strategy_options, config.seed)
-        plugin_set = SessionSpec(plugins, plugin_options).plugin_set(config.plugins)
-        super().__init__(plugin_set, [*self.strategies, *extra_plugins], model_key(config), self.device,
-                         self.precision)
+        plugin_set = PluginSet.given(plugins, config.plugins, plugin_options)
+        super().__init__(plugin_set, [*self.strategies, *extra_plugins], key, self.device, self.precision)
         self.plugins = [*plugin_set.plugins, *extra_plugins]
         self.generator = torch.Generator().manual_seed(config.seed)
         self.trainer = Trainer(self.predictor, self.hooks, config.train, generator=self.generator,

@@ -38,6 +38,16 @@ class PluginSet:
         self.configured = False
         self._manager = factories.plugin_manager(self.plugins)
 
+    @classmethod
+    def given(cls, plugins: "PluginSet | None", names: Iterable[str] | None = None,
+              options: Mapping[str, Any] | None = None) -> "PluginSet":
+        """``plugins`` (a command's), or a set of the plugins ``names`` names (None: every installed
+        one); configured, with ``options`` where it was not yet."""
+        plugins = plugins if plugins is not None else cls(names=names)
+        if not plugins.configured:
+            plugins.configure(options)
+        return plugins
+
     @property
     def hooks(self) -> Any:
         """The hooks of the plugins and of every object joined to them."""
