@@ -15,7 +15,7 @@ import torch
 from scl_framework.core.types import TaskInfo
 from scl_framework.core.config import TrainConfig
 from scl_framework.features.grid_encoder import GridEncoder
-from scl_framework.learning.factories import plugin_manager
+from scl_framework.learning.plugin_set import PluginSet
 from scl_framework.learning.metrics import evaluate, prediction_loss
 from scl_framework.learning.trainer import Trainer
 from scl_framework.pipeline.examples import aggregate_task
@@ -67,7 +67,7 @@ out["cv_train_loss"] = prediction_loss(cv, train).mean().item()
 for name, make in models.items():
     torch.manual_seed(0)
     model = make()
-    trainer = Trainer(model, plugin_manager([]).hook, TrainConfig(steps=STEPS, eval_every=0),
+    trainer = Trainer(model, PluginSet([]).hooks, TrainConfig(steps=STEPS, eval_every=0),
                       generator=torch.Generator().manual_seed(0))
     start = time.perf_counter()
     trainer.adapt(TaskInfo(index=0, name="square", n_tasks=1, steps=STEPS), train)

@@ -84,8 +84,8 @@ def main() -> None:
         for name in args.strategies:
             sides[name] = bench._Side(model, name, config, data, initial, 5)
             clocks[name] = StepClock()
-            sides[name].trainer.hooks = bench.plugin_manager(  # the same plugins, and the clock
-                [*sides[name].strategies, sides[name].timer, clocks[name]]).hook
+            sides[name].trainer.hooks = bench.PluginSet(  # the same plugins, and the clock
+                [*sides[name].strategies, sides[name].timer, clocks[name]]).hooks
         for round_ in range(args.rounds):
             for name in args.strategies if round_ % 2 == 0 else args.strategies[::-1]:
                 sides[name].step_s(timed, args.steps)

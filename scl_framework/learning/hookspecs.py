@@ -21,8 +21,9 @@ Rules for implementations:
 - What a hook contributes, it returns, and it leaves its arguments as they are, with one
   exception: ``scl_loss_penalty`` may add its term's closed-form gradient to ``param.grad``
   of the ``model`` it is handed (instead of returning a term to backpropagate).
-- The strategies of a run (the parts of ``a+b``), the command's plugins and the
-  run's own recorders are registered in one plugin manager. Where a hook
+- The command's plugins, then a run's strategies (the parts of ``a+b``) and the
+  run's own recorders are registered in one plugin manager, the command's (the
+  strategies and recorders leave it when the run ends). Where a hook
   returns something, every implementation's result is collected (penalties
   are summed, rehearsal data joined, run info and result fields merged),
   except for a ``firstresult`` hook, where one answer is wanted: the first
