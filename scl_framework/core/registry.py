@@ -102,11 +102,3 @@ def construct(kind: str, name: str, factory: Any, options: Mapping[str, Any]) ->
 def create(kind: str, name: str, options: Mapping[str, Any] | None = None) -> Any:
     """The registered ``name`` of ``kind`` built with ``options`` (clear errors for a bad name or option)."""
     return construct(_SINGULAR[kind], name, get(kind, name), dict(options or {}))
-
-
-def refresh() -> None:
-    """Forget cached discoveries (after installing a distribution at run time)."""
-    _discover.cache_clear()
-    _entry_point_names.cache_clear()
-    entry_points.cache_clear()
-    importlib.invalidate_caches()

@@ -4,14 +4,18 @@ Scenes -> frames (:mod:`scl_framework.sources.eth_ucy`) -> :class:`TaskAggregato
 with the predictor's feature extractors -> one set of examples -> the
 :class:`Trainer` with the plugin manager's hooks (MLflow tracking, progress
 bars), exactly as online adaptation runs; only the budget differs: epochs over
-the whole set, one optimiser (AdamW) kept over all of them.
+the whole set, one optimiser (AdamW) kept over all of them. Each pre-training
+(:func:`pretraining`) and each evaluation of recorded scenes (:func:`evaluate_tracked`)
+is one run of the session's :class:`~scl_framework.drivers.session.Lifecycle`, whose
+hooks are the command's plugins and the run's epoch bar and weight average.
 
 After every epoch the model is evaluated on the validation scenes (never a test
 scene) and the whole state is written atomically to a *state file*, a session
 checkpoint (:mod:`scl_framework.drivers.checkpoint`, driver ``pretrain``) of
 every stateful part: model, optimiser, RNGs (the batch order), trainer step,
 weight average, best epoch so far and per-epoch history. A run killed at any
-point continues from its last finished epoch with ``resume=True`` and ends
+point continues from its last finished epoch (``resume``), continuing its tracked
+record, and ends
 where an uninterrupted run ends. The checkpoint shipped at the end is the epoch
 with the lowest validation ADE (early stopping by model selection). The
 scenes' examples and their augmented versions come from

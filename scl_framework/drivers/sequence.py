@@ -42,10 +42,10 @@ def run_sequence(config: RunConfig, tasks: Sequence[TaskSpec] | None = None, cac
                                 **config.environment_options)
     labels = task_labels(tasks)
     recorder = CurveRecorder(labels)
-    environments = [task.environment for task in tasks]
-    flat = config.flat()
-    stamp = fingerprint(flat, [labels, environments] if any(environments) else labels)
     session = Session(config, spec.plugin_options, [*spec.extra_plugins, recorder], plugins=spec.plugins)
+    environments = [task.environment for task in tasks]
+    flat = config.flat()  # with the weight decay the session resolved
+    stamp = fingerprint(flat, [labels, environments] if any(environments) else labels)
     predictor, hooks, trainer = session.predictor, session.hooks, session.trainer
     start_weights = checkpoint_io.float_weights(predictor.state_dict())
     with session.running("sequence", stamp, flat, spec.run_name, spec.tags, spec.parent, spec.checkpoint,
