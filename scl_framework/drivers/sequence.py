@@ -22,8 +22,7 @@ from scl_framework.pipeline.example_cache import ExampleCache
 from scl_framework.pipeline.examples import aggregate_task, validation_size
 from scl_framework.sources.tasks import TaskSpec, simulated_tasks, task_labels
 
-__all__ = ["RunOutcome", "matrix_result", "environments_record", "example_source", "validation_sets",
-           "SessionSpec", "run_sequence"]
+__all__ = ["SessionSpec", "run_sequence"]
 
 
 def run_sequence(config: RunConfig, tasks: Sequence[TaskSpec] | None = None, cache: ExampleCache | None = None,
