@@ -39,7 +39,7 @@ from scl_framework.core import numerics
 from scl_framework.core.config import RunConfig, resolve_decay
 from scl_framework.drivers import checkpoint as checkpoints
 from scl_framework.drivers.checkpoint import Part, PartList, RngState, StatefulParts
-from scl_framework.drivers.tracked import TrackedRun, TrackedStudy  # noqa: F401  (the lifecycle's records)
+from scl_framework.drivers.tracked import TrackedRun
 from scl_framework.learning import factories
 from scl_framework.learning.plugin_set import PluginSet
 from scl_framework.learning.trainer import Trainer

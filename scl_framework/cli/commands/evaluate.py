@@ -116,29 +116,30 @@ def _run(args) -> int:
 
 
 def _run_loo(args, device) -> int:
-    from scl_framework.core import registry
-    from scl_framework.core.errors import UserError
     from scl_framework.experiments.loo import FOLDS, run_loo
 
-    predictors = split_names(args.predictors)
-    unknown = [p for p in predictors if p not in registry.names("predictors")]
-    folds = split_names(args.folds) if args.folds else list(FOLDS)
-    bad = [f for f in folds if f not in FOLDS]
-    if unknown or bad or (args.epochs is not None and args.epochs < 1):
-        raise UserError(f"unknown predictor(s) {', '.join(unknown) or '-'} or fold(s) {', '.join(bad) or '-'} "
-                        f"(folds: {', '.join(FOLDS)}), or --epochs < 1")
-    rows = run_loo(predictors, args.data, _protocol_spec(args, folds, device), eval_stride=args.stride)
+    predictors, spec = _protocol(args, device, FOLDS, split_names(args.folds or ""))
+    rows = run_loo(predictors, args.data, spec, eval_stride=args.stride)
     write_json(args.json_out, rows)
     print((Path(args.out) / "loo.md").read_text(), end="")
     return 0
 
 
-def _protocol_spec(args, folds: list[str], device):
+def _protocol(args, device, known_folds, folds: list[str]):
+    """The protocol's predictors and :class:`~scl_framework.experiments.recipe.ProtocolSpec`, checked."""
+    from scl_framework.core import registry
+    from scl_framework.core.errors import UserError
     from scl_framework.experiments.recipe import ProtocolSpec
 
-    return ProtocolSpec(args.out, recipe_overrides(args), tuple(folds), args.resume, encoder_steps=args.encoder_steps,
-                        plugins=command_plugins(args, {"own_progress": True}),  # each fold draws its epoch bar
-                        device=device)
+    predictors = split_names(args.predictors)
+    unknown = [p for p in predictors if p not in registry.names("predictors")]
+    bad = [f for f in folds if f not in known_folds]
+    if unknown or bad or args.samples < 1 or (args.epochs is not None and args.epochs < 1):
+        raise UserError(f"unknown predictor(s) {', '.join(unknown) or '-'} or fold(s) {', '.join(bad) or '-'} "
+                        f"(folds: {', '.join(known_folds)}), or --samples / --epochs < 1")
+    return predictors, ProtocolSpec(args.out, recipe_overrides(args), tuple(folds or known_folds), args.resume,
+                                    encoder_steps=args.encoder_steps, device=device,
+                                    plugins=command_plugins(args, {"own_progress": True}))  # each fold: its bar
 
 
 def recipe_overrides(args) -> dict:
@@ -161,19 +162,10 @@ def recipe_overrides(args) -> dict:
 
 
 def _run_eth_ucy(args, device) -> int:
-    from scl_framework.core import registry
-    from scl_framework.core.errors import UserError
     from scl_framework.experiments.eth_ucy_protocol import FOLDS, run_eth_ucy
 
-    predictors = split_names(args.predictors)
-    unknown = [p for p in predictors if p not in registry.names("predictors")]
-    folds = [f.lower() for f in split_names(args.folds)] if args.folds else list(FOLDS)
-    bad = [f for f in folds if f not in FOLDS]
-    if unknown or bad or args.samples < 1 or (args.epochs is not None and args.epochs < 1):
-        raise UserError(f"unknown predictor(s) {', '.join(unknown) or '-'} or fold(s) {', '.join(bad) or '-'} "
-                        f"(folds: {', '.join(FOLDS)}), or --samples / --epochs < 1")
-    result = run_eth_ucy(predictors, args.data, _protocol_spec(args, folds, device), args.samples, args.windows,
-                         args.shipped)
+    predictors, spec = _protocol(args, device, FOLDS, [f.lower() for f in split_names(args.folds or "")])
+    result = run_eth_ucy(predictors, args.data, spec, args.samples, args.windows, args.shipped)
     write_json(args.json_out, result)
     print((Path(args.out) / "eth_ucy.md").read_text(), end="")
     return 0
