@@ -6,10 +6,12 @@ handing a simulated stream to ROS tools: a tracker topic of one of the types
 with ``map -> odom`` on ``/tf`` and a fixed ``odom -> tracker`` on
 ``/tf_static``), and the occupancy map on ``/map``. Positions and velocities
 are written as a tracker fixed in that frame would see them (a moving frame's
-own motion taken out of the velocities).
+own motion taken out of the velocities). :func:`stream_messages` gives the same
+messages without writing them (``scl play --ros2`` publishes them on DDS).
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Iterable, Sequence
 
@@ -106,6 +108,61 @@ class _Messages:
         return T[bag_types.OCCUPANCY_GRID](header=self.header(ns, frame), info=info, data=data)
 
 
+@dataclass
+class Layout:
+    """How a stream of frames becomes a tracker's messages (the fields of :func:`write_bag`)."""
+
+    msgtype: str = "spencer_tracking_msgs/msg/TrackedPersons"
+    topic: str = "/tracked_persons"
+    occupancy: OccupancyMap | None = None
+    frame: str = "map"
+    odom: Callable[[float], Pose2D] | None = None
+    tracker_in_odom: Pose2D | None = None
+    time_offset: float = 0.0
+    tf_period: float = 0.1
+
+
+def stream_messages(frames: Sequence[Frame], layout: Layout, ros1: bool = False
+                    ) -> tuple[Any, list[tuple[int, str, Any, str]]]:
+    """(type store, ``(stamp ns, topic, message, type)`` in time order): the tracker topic, ``/tf``,
+    ``/tf_static`` and ``/map`` messages of ``frames`` laid out as :func:`write_bag` writes them
+    (rosbags message objects; ``scl play --ros2`` publishes the same on DDS)."""
+    msgs = _Messages(ros1)
+    messages: list[tuple[int, str, Any, str]] = []
+    odom, tracker_in_odom, frame = layout.odom, layout.tracker_in_odom, layout.frame
+
+    def ns(t: float) -> int:  # offset apart: Unix seconds in a float resolve only ~0.2 us
+        return int(round(t * 1e9)) + int(round(layout.time_offset * 1e9))
+
+    source = frame
+    if odom is not None and frames:
+        source = "tracker" if tracker_in_odom is not None else "odom"
+        t0, t1 = frames[0].time - 1.0, frames[-1].time + 1.0
+        for t in np.arange(t0, t1 + layout.tf_period / 2, layout.tf_period):
+            messages.append((ns(t), "/tf", msgs.transforms(ns(t), [(frame, "odom", odom(float(t)))]),
+                             bag_types.TF_MESSAGE))
+        if tracker_in_odom is not None:
+            messages.append((ns(t0), "/tf_static", msgs.transforms(ns(t0), [("odom", "tracker", tracker_in_odom)]),
+                             bag_types.TF_MESSAGE))
+    if layout.occupancy is not None:
+        first = frames[0].time - 0.5 if frames else 0.0
+        messages.append((ns(first), "/map", msgs.grid(ns(first), frame, layout.occupancy), bag_types.OCCUPANCY_GRID))
+    h = 1e-4
+    for f in frames:
+        pos, vel = np.asarray(f.positions, np.float64), np.asarray(f.velocities, np.float64)
+        if odom is not None:
+            def local(t: float, p: np.ndarray) -> np.ndarray:
+                q = _inverse_apply(odom(t), p)
+                return _inverse_apply(tracker_in_odom, q) if tracker_in_odom is not None else q
+
+            vel = (local(f.time + h, pos + vel * h) - local(f.time - h, pos - vel * h)) / (2 * h)
+            pos = local(f.time, pos)
+        messages.append((ns(f.time), layout.topic, msgs.tracker(layout.msgtype, ns(f.time), source, f.ids.tolist(),
+                                                                 pos, vel), layout.msgtype))
+    messages.sort(key=lambda m: m[0])
+    return msgs.store, messages
+
+
 def write_bag(path: str | Path, frames: Iterable[Frame], fmt: str = "mcap", *,
               msgtype: str = "spencer_tracking_msgs/msg/TrackedPersons", topic: str = "/tracked_persons",
               occupancy: OccupancyMap | None = None, frame: str = "map",
@@ -120,9 +177,8 @@ def write_bag(path: str | Path, frames: Iterable[Frame], fmt: str = "mcap", *,
     if fmt not in FORMATS:
         raise ValueError(f"unknown bag format {fmt!r}; known: {', '.join(FORMATS)}")
     path = Path(path)
-    frames = list(frames)
-    msgs = _Messages(fmt == "ros1")
-    store = msgs.store
+    layout = Layout(msgtype, topic, occupancy, frame, odom, tracker_in_odom, time_offset, tf_period)
+    store, messages = stream_messages(list(frames), layout, fmt == "ros1")
     serialize = store.serialize_ros1 if fmt == "ros1" else store.serialize_cdr
     if fmt == "ros1":
         from rosbags.rosbag1 import Writer
@@ -132,37 +188,6 @@ def write_bag(path: str | Path, frames: Iterable[Frame], fmt: str = "mcap", *,
         from rosbags.rosbag2 import StoragePlugin, Writer
 
         writer = Writer(path, version=9, storage_plugin=StoragePlugin.MCAP if fmt == "mcap" else StoragePlugin.SQLITE3)
-    messages: list[tuple[int, str, Any, str]] = []  # (ns, topic, message, type)
-
-    def ns(t: float) -> int:  # offset apart: Unix seconds in a float resolve only ~0.2 us
-        return int(round(t * 1e9)) + int(round(time_offset * 1e9))
-
-    source = frame
-    if odom is not None:
-        source = "tracker" if tracker_in_odom is not None else "odom"
-        t0, t1 = frames[0].time - 1.0, frames[-1].time + 1.0
-        for t in np.arange(t0, t1 + tf_period / 2, tf_period):
-            messages.append((ns(t), "/tf", msgs.transforms(ns(t), [(frame, "odom", odom(float(t)))]),
-                             bag_types.TF_MESSAGE))
-        if tracker_in_odom is not None:
-            messages.append((ns(t0), "/tf_static", msgs.transforms(ns(t0), [("odom", "tracker", tracker_in_odom)]),
-                             bag_types.TF_MESSAGE))
-    if occupancy is not None:
-        first = frames[0].time - 0.5 if frames else 0.0
-        messages.append((ns(first), "/map", msgs.grid(ns(first), frame, occupancy), bag_types.OCCUPANCY_GRID))
-    h = 1e-4
-    for f in frames:
-        pos, vel = np.asarray(f.positions, np.float64), np.asarray(f.velocities, np.float64)
-        if odom is not None:
-            def local(t: float, p: np.ndarray) -> np.ndarray:
-                q = _inverse_apply(odom(t), p)
-                return _inverse_apply(tracker_in_odom, q) if tracker_in_odom is not None else q
-
-            vel = (local(f.time + h, pos + vel * h) - local(f.time - h, pos - vel * h)) / (2 * h)
-            pos = local(f.time, pos)
-        messages.append((ns(f.time), topic, msgs.tracker(msgtype, ns(f.time), source, f.ids.tolist(), pos, vel),
-                         msgtype))
-    messages.sort(key=lambda m: m[0])
     with writer:
         connections: dict[str, Any] = {}
         for stamp, name, message, kind in messages:
