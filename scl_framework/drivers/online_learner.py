@@ -50,6 +50,7 @@ thereby read at 5 Hz), and the aggregator's counts are in :attr:`stats`.
 """
 from __future__ import annotations
 
+import copy
 import dataclasses
 import logging
 import os
@@ -72,6 +73,7 @@ from scl_framework.core.maps import OccupancyMap
 from scl_framework.core.types import TaskInfo
 from scl_framework.core.config import RunConfig
 from scl_framework.drivers.checkpoint import Part
+from scl_framework.drivers.live_record import LiveRecord, cut_time, frames_from_state, frames_state
 from scl_framework.drivers.session import Session
 from scl_framework.drivers.serving import Hindsight, StreamingPredictor, frozen_copy, future_positions
 from scl_framework.core.map_change import map_change
@@ -79,6 +81,7 @@ from scl_framework.features.input_summary import input_summary
 from scl_framework.learning.boundary import BoundaryDetector, Observation
 from scl_framework.learning.boundary_factory import build_detector, onset
 from scl_framework.learning.trainer import all_finite
+from scl_framework.sources.recorded import val_stride_steps
 
 log = logging.getLogger(__name__)
 
@@ -97,6 +100,8 @@ class LiveSpec:
     max_task_length: float | None = None
     adapt_every: float | None = None
     mcap: str | Path | None = None
+    val_fraction: float = 0.0
+    val_stride: float = 1.0
 
 
 class OnlineLearner:
@@ -117,7 +122,12 @@ class OnlineLearner:
     as ``scl stream --adapt-every``), so that the serving model follows the environment it is in
     (None or 0: adapt only at boundaries). The checkpoint carries the detector's state as it was
     at the last task boundary. ``mcap``: write what is served as a Foxglove scene to this file
-    (the ``foxglove`` plugin's ``mcap`` option)."""
+    (the ``foxglove`` plugin's ``mcap`` option). ``val_fraction``: hold out the last fraction of each
+    task's span for validation and record the run result's error matrix
+    (:mod:`~scl_framework.drivers.live_record`; ``val_stride`` seconds between a track's validation
+    windows); 0: learn everything, no matrix. A checkpoint is written after every adaptation (also
+    those inside a task) and carries the task in progress: its examples, frames, start, detector
+    state and signals, so that a restarted learner goes on with it."""
 
     def __init__(self, config: RunConfig | None = None, spec: LiveSpec | None = None, *,
                  predictor: torch.nn.Module | None = None, plugins: Sequence[Any] = (),
@@ -165,7 +175,10 @@ class OnlineLearner:
         self.tasks_learned = 0
         """Tasks whose adaptation ended (successfully or rolled back): the stream position."""
         self._detector_state = self.detector.state_dict()
-        """The detector's state at the last task boundary: what a checkpoint keeps of it."""
+        """The detector's state with the task in progress of the last checkpoint: what it keeps of it."""
+        self._record = None if not spec.val_fraction else LiveRecord(
+            config, spec.val_fraction, val_stride_steps(spec.val_stride), model.feature_extractors(), frozen_copy(model),
+            self.session.precision)
         self._begin(config.predictor if predictor is None else type(predictor).__name__)
         self._serving = StreamingPredictor(frozen_copy(model))
         self._tasks_closed = self.tasks_learned
@@ -186,6 +199,7 @@ class OnlineLearner:
                                           initializer=self._lower_worker_priority)
         self._closed = False
         self._interim: Future | None = None  # the latest adaptation without consolidation handed to the worker
+        self._continue_task(self._position.get("task") if self._position else None)
 
     @property
     def run_info(self) -> dict[str, Any]:
@@ -216,6 +230,8 @@ class OnlineLearner:
             self._task_start = frame.time if self._carried is None else min(self._began, frame.time)
             self._last_interim = frame.time
             self._task_map = frame.occupancy
+        if self._record is not None:
+            self._record.add(frame)
         completed = self._aggregator.observe(frame)
         if completed:
             self._inputs = input_summary(self._aggregator.latest(completed))
@@ -275,7 +291,12 @@ class OnlineLearner:
         (adaptation slower than the stream), both are learned as one task: the queue never holds
         more than one task.
         """
+        start = self._task_start
         examples, self._carried = self._split(self.task_examples(), at)
+        frames = self._record.take_frames(at) if self._record is not None else []
+        closing = None if self._record is None or start is None else (
+            frames, start, self._record.end_of(frames, at, start),
+            self.boundaries[-1] if self.boundaries and self.boundaries[-1] == self._last_time else None)
         self._began = at
         self.stats.update(self._aggregator.stats)
         self._task_start = None
@@ -290,14 +311,17 @@ class OnlineLearner:
         waiting = self._queued
         if waiting is not None and waiting[0].cancel():
             index, examples = waiting[1], torch.cat([waiting[2], examples])
+            if closing is not None and waiting[3] is not None:  # one task: both spans and their frames
+                closing = (waiting[3][0] + closing[0], waiting[3][1], *closing[2:])
             self.stats["merged_tasks"] += 1
         else:
             index, self._tasks_closed = self._tasks_closed, self._tasks_closed + 1
         self._pending = [f for f in self._pending if not f.done()]
         self._aggregator = self._new_aggregator()
-        future = self._worker.submit(self._adapt, index, examples, signals, detector_state)
+        snapshot = self._snapshot(self._carried, self._began)
+        future = self._worker.submit(self._adapt, index, examples, signals, detector_state, True, closing, snapshot)
         self._pending.append(future)
-        self._queued = (future, index, examples)
+        self._queued = (future, index, examples, closing)
         return future
 
     def _split(self, examples: TensorDictBase, at: float | None) -> tuple[TensorDictBase, TensorDictBase | None]:
@@ -319,7 +343,10 @@ class OnlineLearner:
         if self._interim is not None:
             self._interim.cancel()
         self._pending = [f for f in self._pending if not f.done()]
-        self._interim = self._worker.submit(self._adapt, self._tasks_closed, examples, (), None, False)
+        snapshot = self._snapshot(examples, self._task_start)
+        cut = None if self._record is None else cut_time(self._task_start, self._last_time + DT,
+                                                         self._record.val_fraction)
+        self._interim = self._worker.submit(self._adapt, self._tasks_closed, examples, (), None, False, cut, snapshot)
         self._pending.append(self._interim)
         return True
 
@@ -342,9 +369,11 @@ class OnlineLearner:
         """The serving model (frozen; replaced after each successful adaptation)."""
         return self._serving.predictor
 
-    def close(self, error: BaseException | None = None) -> dict[str, Any]:
+    def close(self, error: BaseException | None = None, extra: Mapping[str, Any] | None = None) -> dict[str, Any]:
         """Finish the running adaptation, then end the tracking run, once: ``scl_run_end`` with the
-        learner's summary (returned), or ``scl_run_failed`` if ``error`` stopped the caller."""
+        learner's summary (returned) and, with ``val_fraction``, its record's run-result keys
+        (:meth:`~scl_framework.drivers.live_record.LiveRecord.result`) and ``extra`` (a caller's
+        keys), or ``scl_run_failed`` if ``error`` stopped the caller."""
         if self._closed:
             return {}
         self._closed = True
@@ -352,8 +381,9 @@ class OnlineLearner:
         if error is not None:
             self.session.run.fail(error)
             return {}
+        record = self._record.result() if self._record is not None else {}
         return self.session.end({"tasks_learned": self.tasks_learned, "stats": dict(self.stats),
-                                 "adapt_s": list(self.adapt_s)})[0]
+                                 "adapt_s": list(self.adapt_s), **record, **dict(extra or {})})[0]
 
     def __enter__(self) -> "OnlineLearner":
         return self
@@ -406,8 +436,11 @@ class OnlineLearner:
         session.begin("online", None, {"mode": "online", **config.flat(), "predictor": name},
                       f"online {session.method} s{config.seed} {name}", {"mode": "online", "tasks": ""},
                       checkpoint=self._checkpoint, resume=self._checkpoint is not None)
+        if self._record is not None:
+            session.parts.register("record", Part(self._record.state_dict, self._record.load_state_dict), own=True)
         with session.run.failing():
             position = session.restore()
+        self._position = position
         if position is not None:
             self.tasks_learned = position["tasks_learned"]
             self._detector_state = self.detector.state_dict()
@@ -427,20 +460,26 @@ class OnlineLearner:
                 log.warning("could not lower the adaptation thread's priority: %s", exc)
 
     def _adapt(self, index: int, examples, signals: Sequence[tuple[float, dict[str, float], bool]] = (),
-               detector_state: dict[str, Any] | None = None, consolidate: bool = True) -> bool:
+               detector_state: dict[str, Any] | None = None, consolidate: bool = True, held: Any = None,
+               snapshot: dict[str, Any] | None = None) -> bool:
         """Learn one task on the learning model (``consolidate=False``: its examples so far, the task
         goes on); publish it if it is sound. Runs in the worker, which first hands the task's
-        detector signals to the plugins (``scl_boundary_signal``). A task's end writes the checkpoint
-        (with ``detector_state``, the detector's at the boundary)."""
+        detector signals to the plugins (``scl_boundary_signal``). ``held``: what the record holds
+        out (at a task's end its frames, start, end and detection time; inside a task the cut).
+        Every adaptation then writes the checkpoint, with ``snapshot``: the task in progress when
+        this one was handed over (``detector_state``: the detector's at the boundary)."""
         torch.set_num_threads(self._training_threads)
         for when, values, boundary in signals:
             self.session.hooks.scl_boundary_signal(time=when, signal=values, boundary=boundary)
         model = self._trainer.model
         info = TaskInfo(index=index, name=f"task-{index}", n_tasks=0,
                         steps=self._trainer.config.steps if model.trainable else 0)
-        started = _time.perf_counter()
+        examples, closed = self._held_out(index, examples, consolidate, held)
+        sets = self._record.validation(closed[0], closed[1]) if closed else None
+        started, results = _time.perf_counter(), {}
         try:
-            self._trainer.adapt(info, examples, starts_task=self._started_task != index, consolidate=consolidate)
+            results = self._trainer.adapt(info, examples, sets, starts_task=self._started_task != index,
+                                          consolidate=consolidate)
             self._started_task = index
             sound = all_finite(model.parameters())
         except Exception:  # never let one task stop the learner
@@ -460,12 +499,64 @@ class OnlineLearner:
                 self._serving = fresh
         if not consolidate:
             self.stats["interim_adaptations"] += 1
+            self._save(snapshot)
             return sound
         self.tasks_learned += 1
         if detector_state is not None:
             self._detector_state = detector_state
-        self.session.checkpoint(self.tasks_learned, {})
+        if closed:
+            results = results if sound and results else self._trainer.evaluate(sets)  # the served model's
+            frames, start, end, detected = held
+            self._record.record(closed[0], closed[1], results, {"start": round(start, 6), "end": round(end, 6),
+                                                                "examples": len(examples), "boundary": detected})
+        self._save(snapshot)
         return sound
+
+    def _held_out(self, index: int, examples: TensorDictBase, consolidate: bool, held: Any
+                  ) -> tuple[TensorDictBase, tuple[str, TensorDictBase] | None]:
+        """(the examples to learn, the closing task's label and validation set or None): with a
+        record, the examples before the cut; at a task's end its validation set, from its frames."""
+        if self._record is None or held is None:
+            return examples, None
+        if not consolidate:
+            return self._record.learned_part(examples, held), None
+        frames, start, end, _ = held
+        learned = self._record.learned_part(examples, cut_time(start, end, self._record.val_fraction))
+        return learned, self._record.close(index, frames, start, end)
+
+    def _snapshot(self, examples: TensorDictBase | None, start: float | None) -> dict[str, Any] | None:
+        """The task in progress (caller's thread), as the checkpoint after the adaptation being handed
+        over keeps it: its examples so far, start, signals, detector state and frames."""
+        if self._checkpoint is None:
+            return None
+        return {"start": start, "examples": examples if examples is not None and len(examples) else None,
+                "signals": [[t, dict(v), b] for t, v, b in self._signals],
+                "detector": copy.deepcopy(self.detector.state_dict()), "closed": self._tasks_closed,
+                "last_interim": self._last_interim,
+                "frames": list(self._record.frames) if self._record is not None else None}
+
+    def _save(self, snapshot: dict[str, Any] | None) -> None:
+        """Write the checkpoint (worker): every part, and the task in progress of ``snapshot``."""
+        if snapshot is None:
+            self.session.checkpoint(self.tasks_learned, {})
+            return
+        self._detector_state = snapshot["detector"]
+        frames = None if snapshot["frames"] is None else frames_state(snapshot["frames"])
+        self.session.checkpoint(self.tasks_learned, {"task": {**snapshot, "frames": frames}})
+
+    def _continue_task(self, state: Mapping[str, Any] | None) -> None:
+        """Go on with the task in progress that the continued checkpoint kept, if any."""
+        if not state:
+            return
+        self._tasks_closed = max(self._tasks_closed, int(state["closed"]))
+        self._aggregator = self._new_aggregator()
+        self._carried = state["examples"]
+        self._signals = [(float(t), dict(v), bool(b)) for t, v, b in state["signals"]]
+        if state["start"] is not None:
+            self._task_start, self._task_map = float(state["start"]), self._occupancy
+            self._last_interim = state["last_interim"] if state["last_interim"] is not None else self._task_start
+        if self._record is not None and state["frames"] is not None:
+            self._record.frames = frames_from_state(state["frames"])
 
     # --- checkpoints ------------------------------------------------------------------------------
 
