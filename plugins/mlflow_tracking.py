@@ -165,6 +165,15 @@ class MlflowTracking:
         self.scl_log_metrics({**values, "boundary/detected": float(boundary)}, round(time / 0.2))
 
     @hookimpl
+    def scl_serving_switch(self, time: float, model: str, errors) -> None:
+        """A switch of the served model: ``serving/model`` (its index in ``adapted, pretrained, cv``)
+        and each candidate's windowed error ``serving/<candidate>``, step = the window's index."""
+        from scl_framework.drivers.model_choice import CANDIDATES
+
+        values = {f"serving/{name}": float(value) for name, value in errors.items() if value is not None}
+        self.scl_log_metrics({**values, "serving/model": float(CANDIDATES.index(model))}, round(time / 0.2))
+
+    @hookimpl
     def scl_task_end(self) -> None:
         """Send the task's metrics."""
         self.flush()

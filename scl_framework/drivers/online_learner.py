@@ -58,6 +58,7 @@ import threading
 import time as _time
 from collections import Counter, deque
 from concurrent.futures import Future, ThreadPoolExecutor
+from queue import SimpleQueue
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
@@ -72,6 +73,7 @@ from scl_framework.core.maps import OccupancyMap
 from scl_framework.core.types import TaskInfo
 from scl_framework.core.config import RunConfig
 from scl_framework.drivers.checkpoint import Part
+from scl_framework.drivers.model_choice import ModelChoice
 from scl_framework.drivers.session import Session
 from scl_framework.drivers.serving import Hindsight, StreamingPredictor, frozen_copy, future_positions
 from scl_framework.core.map_change import map_change
@@ -97,6 +99,7 @@ class LiveSpec:
     max_task_length: float | None = None
     adapt_every: float | None = None
     mcap: str | Path | None = None
+    serve: str = "adapted"
 
 
 class OnlineLearner:
@@ -117,7 +120,10 @@ class OnlineLearner:
     as ``scl stream --adapt-every``), so that the serving model follows the environment it is in
     (None or 0: adapt only at boundaries). The checkpoint carries the detector's state as it was
     at the last task boundary. ``mcap``: write what is served as a Foxglove scene to this file
-    (the ``foxglove`` plugin's ``mcap`` option)."""
+    (the ``foxglove`` plugin's ``mcap`` option). ``serve``: ``"adapted"`` (default) serves the
+    adapted model; ``"best"`` serves whichever of the adapted model, the pre-trained one and
+    constant velocity has the lowest live error, with hysteresis (:mod:`~scl_framework.drivers.model_choice`;
+    every switch in :attr:`serving` and to ``scl_serving_switch``)."""
 
     def __init__(self, config: RunConfig | None = None, spec: LiveSpec | None = None, *,
                  predictor: torch.nn.Module | None = None, plugins: Sequence[Any] = (),
@@ -143,9 +149,14 @@ class OnlineLearner:
         """Stream times at which the detector ended a task (bounded: the learner runs forever)."""
         self.live_errors: deque[tuple[float, float]] = deque(maxlen=10000)
         """(time, mean ADE) of the predictions whose horizon ended at that frame (the detector's signal)."""
+        self.live_scores: deque[tuple[float, int, dict[str, float]]] = deque(maxlen=10000)
+        """(time, n, {candidate or "served": mean ADE}): the same n predictions scored at that frame,
+        by each model that made them (``served``: those served, with serve="best")."""
+        self.choice = ModelChoice(spec.serve)
+        self._switched: SimpleQueue = SimpleQueue()  # switches for the plugins, called from the worker
         self._signals: list[tuple[float, dict[str, float], bool]] = []
         self._hindsight = Hindsight(config.t_pred)
-        """The model's predicted futures and constant velocity's (``error-drift``'s baseline), scored."""
+        """Each candidate's predicted futures and the served ones (``cv``: ``error-drift``'s baseline), scored."""
         self._task_map: OccupancyMap | None = None
         self._inputs: np.ndarray | None = None
         """The input summaries of the examples the last frame completed: ``input-shift``'s rows."""
@@ -166,6 +177,8 @@ class OnlineLearner:
         """Tasks whose adaptation ended (successfully or rolled back): the stream position."""
         self._detector_state = self.detector.state_dict()
         """The detector's state at the last task boundary: what a checkpoint keeps of it."""
+        # the model the run started from (not the checkpoint's): a candidate with serve="best"
+        self._pretrained = StreamingPredictor(frozen_copy(model)) if spec.serve == "best" else None
         self._begin(config.predictor if predictor is None else type(predictor).__name__)
         self._serving = StreamingPredictor(frozen_copy(model))
         self._tasks_closed = self.tasks_learned
@@ -178,7 +191,7 @@ class OnlineLearner:
         self._last_time: float | None = None
         self._last_seen: dict[int, np.ndarray] = {}
         self._predictions: dict[int, np.ndarray] = {}
-        self._baseline_predictions: dict[int, np.ndarray] = {}
+        self._candidates: dict[str, dict[int, np.ndarray]] = {}
         self._lock = threading.Lock()  # guards the serving model's replacement
         self._pending: list[Future] = []
         self._queued: tuple[Future, int, Any] | None = None  # the latest task handed to the worker
@@ -210,7 +223,10 @@ class OnlineLearner:
             return
         self._last_time = frame.time
         cleaned = clean_frame(frame, Counter())
-        if self._task_start is not None and self._boundary(frame, cleaned):
+        seen = dict(zip(cleaned.ids.tolist(), cleaned.positions))
+        scores = self._hindsight.score(frame.time, seen) or {}
+        self._choose(frame.time, scores)
+        if self._task_start is not None and self._boundary(frame, scores):
             self.end_task(onset(self.detector))  # the detector's boundary (fixed: start + task_length)
         if self._task_start is None:  # this frame opens the next task, which began at the onset, if one was given
             self._task_start = frame.time if self._carried is None else min(self._began, frame.time)
@@ -224,16 +240,15 @@ class OnlineLearner:
         self._serve(cleaned)
         self.session.hooks.scl_stream_frames(task=TaskInfo(index=self.tasks_learned, name=f"task-{self.tasks_learned}",
                                                            n_tasks=0, steps=0), frames=(cleaned,), model=self.model)
-        self._hindsight.add(frame.time, dict(zip(cleaned.ids.tolist(), cleaned.positions)),
-                            {"model": self._predictions, **({"baseline": self._baseline_predictions}
-                                                            if self._baseline_predictions else {})})
+        served = {"served": self._predictions} if self._pretrained is not None else {}
+        self._hindsight.add(frame.time, seen, {**self._candidates, **served})
 
-    def _boundary(self, frame: Frame, cleaned: Frame) -> bool:
-        """Ask the detector about this frame: live error (scored in hindsight), map change, task age,
-        and the inputs of the examples completed since the last frame (an example is complete when
-        its future is seen, so its inputs arrive ``t_pred`` later than ``scl stream`` gives them)."""
-        scores = self._hindsight.score(frame.time, dict(zip(cleaned.ids.tolist(), cleaned.positions))) or {}
-        errors, baseline = scores.get("model", np.empty(0)), scores.get("baseline")
+    def _boundary(self, frame: Frame, scores: Mapping[str, np.ndarray]) -> bool:
+        """Ask the detector about this frame: live error (the adapted model's, scored in hindsight),
+        map change, task age, and the inputs of the examples completed since the last frame (an example
+        is complete when its future is seen, so its inputs arrive ``t_pred`` later than ``scl stream``
+        gives them)."""
+        errors, baseline = scores.get("adapted", np.empty(0)), scores.get("cv")
         error, n = (float(errors.mean()) if len(errors) else float("nan")), len(errors)
         if n:
             self.live_errors.append((frame.time, error))
@@ -251,8 +266,22 @@ class OnlineLearner:
         return boundary
 
     def predict(self) -> dict[int, np.ndarray]:
-        """Predicted future positions [H, 2] (at t + dt, ..., t + H dt) of each pedestrian of the last frame."""
+        """The served model's predicted future positions [H, 2] (at t + dt, ..., t + H dt) of each
+        pedestrian of the last frame."""
         return dict(self._predictions)
+
+    @property
+    def serving(self) -> list[dict[str, Any]]:
+        """Every change of the served model, ``{"time": s, "model": name}``; the first: the initial one."""
+        return self.choice.switches
+
+    def status(self) -> dict[str, Any]:
+        """What serves now and why, for a status topic: ``serving`` (the model's name), ``errors``
+        (each candidate's live error over the choice's window, None where none was scored), ``task``
+        (the index of the task in progress) and ``last_boundary`` (stream time of the detector's
+        last boundary, or None)."""
+        return {"serving": self.choice.served, "errors": self.choice.means, "task": self._tasks_closed,
+                "last_boundary": self.boundaries[-1] if self.boundaries else None}
 
     def task_examples(self) -> TensorDictBase:
         """The examples aggregated so far in the current task (what its adaptation will learn), [N]:
@@ -339,7 +368,8 @@ class OnlineLearner:
 
     @property
     def model(self) -> torch.nn.Module:
-        """The serving model (frozen; replaced after each successful adaptation)."""
+        """The adapted model that serves (frozen; replaced after each successful adaptation), or with
+        serve="best" competes for serving."""
         return self._serving.predictor
 
     def close(self, error: BaseException | None = None) -> dict[str, Any]:
@@ -349,11 +379,13 @@ class OnlineLearner:
             return {}
         self._closed = True
         self._worker.shutdown(wait=True)
+        self._log_switches()
         if error is not None:
             self.session.run.fail(error)
             return {}
+        served = {"serving": list(self.serving)} if self.choice.serve == "best" else {}
         return self.session.end({"tasks_learned": self.tasks_learned, "stats": dict(self.stats),
-                                 "adapt_s": list(self.adapt_s)})[0]
+                                 "adapt_s": list(self.adapt_s), **served})[0]
 
     def __enter__(self) -> "OnlineLearner":
         return self
@@ -378,18 +410,40 @@ class OnlineLearner:
         return Frame(float(time), ids, positions, velocities)
 
     def _serve(self, frame: Frame) -> None:
+        """Each candidate's predictions for ``frame`` (the adapted model's; the pre-trained one's with
+        serve="best"; constant velocity's, also ``error-drift``'s baseline for a model that learns),
+        and the served ones: those of the model :attr:`choice` serves."""
         with self._lock:
             serving = self._serving
-        predictions, baseline = {}, {}
+        candidates = {}
         if torch.get_num_threads() != self._serving_threads:
             torch.set_num_threads(self._serving_threads)
         if len(frame):
-            velocity = serving(frame).double().numpy()  # [n, H, 2]
-            predictions = dict(zip(frame.ids.tolist(), future_positions(frame.positions, velocity)))
-            if self._with_baseline:  # constant velocity: error-drift's baseline for a model that learns
-                steps = np.arange(1, velocity.shape[1] + 1)[None, :, None] * DT
-                baseline = dict(zip(frame.ids.tolist(), frame.positions[:, None, :] + frame.velocities[:, None, :] * steps))
-        self._predictions, self._baseline_predictions = predictions, baseline
+            ids = frame.ids.tolist()
+            for name, model in (("adapted", serving), ("pretrained", self._pretrained)):
+                if model is not None:
+                    candidates[name] = dict(zip(ids, future_positions(frame.positions, model(frame).double().numpy())))
+            if self._with_baseline or self._pretrained is not None:
+                steps = np.arange(1, self.config.t_pred + 1)[None, :, None] * DT
+                candidates["cv"] = dict(zip(ids, frame.positions[:, None, :] + frame.velocities[:, None, :] * steps))
+        self._candidates, self._predictions = candidates, candidates.get(self.choice.served, {})
+
+    def _choose(self, time: float, scores: Mapping[str, np.ndarray]) -> None:
+        """Record the frame's scores, and let :attr:`choice` pick the model that serves from now on;
+        a switch goes to the plugins from the worker thread (or at :meth:`close`)."""
+        if scores:
+            n = max(len(e) for e in scores.values())
+            if n:
+                self.live_scores.append((time, n, {name: float(e.mean()) for name, e in scores.items() if len(e)}))
+        switch = self.choice.update(time, {name: e for name, e in scores.items() if name != "served"})
+        if switch is not None:
+            self._switched.put((switch, dict(self.choice.means)))
+
+    def _log_switches(self) -> None:
+        """Hand the served model's switches so far to the plugins (``scl_serving_switch``)."""
+        while not self._switched.empty():
+            switch, errors = self._switched.get()
+            self.session.hooks.scl_serving_switch(time=switch["time"], model=switch["model"], errors=errors)
 
     # --- learning (worker thread) ---------------------------------------------------------------
 
@@ -401,8 +455,9 @@ class OnlineLearner:
         """Register the learner's own parts, start the tracked run and continue the checkpoint, if any."""
         session, config = self.session, self.config
         session.parts.register("detector", Part(lambda: self._detector_state, self.detector.load_state_dict), own=True)
-        session.parts.register("learner", Part(
-            lambda: {"stats": dict(self.stats), "adapt_s": list(self.adapt_s)}, self._load_learner), own=True)
+        session.parts.register("learner", Part(lambda: {"stats": dict(self.stats), "adapt_s": list(self.adapt_s),
+                                                        "serving": [dict(s) for s in self.serving]},
+                                               self._load_learner), own=True)
         session.begin("online", None, {"mode": "online", **config.flat(), "predictor": name},
                       f"online {session.method} s{config.seed} {name}", {"mode": "online", "tasks": ""},
                       checkpoint=self._checkpoint, resume=self._checkpoint is not None)
@@ -433,6 +488,7 @@ class OnlineLearner:
         detector signals to the plugins (``scl_boundary_signal``). A task's end writes the checkpoint
         (with ``detector_state``, the detector's at the boundary)."""
         torch.set_num_threads(self._training_threads)
+        self._log_switches()
         for when, values, boundary in signals:
             self.session.hooks.scl_boundary_signal(time=when, signal=values, boundary=boundary)
         model = self._trainer.model
@@ -472,3 +528,5 @@ class OnlineLearner:
     def _load_learner(self, state: Mapping[str, Any]) -> None:
         self.stats.update(state["stats"])
         self.adapt_s.extend(state["adapt_s"])
+        if state.get("serving") and self.choice.serve == "best":  # serve on as before the restart
+            self.choice.load_state_dict({"served": state["serving"][-1]["model"], "switches": state["serving"]})

@@ -32,6 +32,12 @@ detected boundary times (when the learner knew), ``boundary_onsets`` where each
 task then ended, and ``true_boundaries`` the times each environment
 after the first began (stream seconds); ``boundary_scores`` matches them
 (:mod:`scl_framework.learning.boundary_scores`).
+
+With ``serve="best"`` each window's examples are also scored with the model the run started
+from and with constant velocity, and :class:`~scl_framework.drivers.model_choice.ModelChoice`
+picks the model that would serve a robot; the run result adds ``serving``, every switch. The
+matrices and the detector's signal stay the adapted model's (the paper's protocol), the same to
+the last digit as with the default ``serve="adapted"``.
 """
 from __future__ import annotations
 
@@ -49,6 +55,7 @@ from scl_framework.core.errors import UserError
 from scl_framework.core.frame import DT
 from scl_framework.core.map_change import map_change
 from scl_framework.core.types import EvalResult, TaskInfo
+from scl_framework.drivers.model_choice import ModelChoice
 from scl_framework.drivers.outcome import CurveRecorder, RunOutcome, environments_record, matrix_result
 from scl_framework.drivers.run_data import example_source, play_back_to_back, validation_sets
 from scl_framework.drivers.session import Session, fingerprint
@@ -96,14 +103,15 @@ def run_task_free(config: RunConfig, segments: Sequence[TaskSpec], detector: Bou
                   extra_plugins: Sequence[Any] = (), cache: ExampleCache | None = None,
                   plugin_options: Mapping[str, Any] | None = None, tags: Mapping[str, str] | None = None,
                   tolerance_s: float = 30.0, checkpoint: str | Path | None = None, resume: bool = False,
-                  plugins: PluginSet | None = None) -> TaskFreeOutcome:
+                  plugins: PluginSet | None = None, serve: str = "adapted") -> TaskFreeOutcome:
     """Learn the environments ``segments`` (one :class:`TaskSpec` each) as one stream whose tasks
     ``detector`` ends (see module docstring). ``adapt_every``: seconds between adaptations without
     consolidation inside a task (None or 0: adapt only at boundaries). ``tolerance_s``: how late a
     detection may come and still count as finding a true boundary. With a ``checkpoint`` path the
     session (detector included) and the stream position are saved after every window that adapted;
     with ``resume`` the stream continues after the last saved window, to the uninterrupted result.
-    The outcome's ``signal`` holds what the detector saw."""
+    The outcome's ``signal`` holds what the detector saw. ``serve``: ``"adapted"`` or ``"best"``
+    (see module docstring)."""
     if adapt_every is not None and adapt_every < 0:
         raise UserError(f"--adapt-every must be >= 0 seconds, got {adapt_every}")
     adapt_every = adapt_every or 0.0
@@ -116,7 +124,7 @@ def run_task_free(config: RunConfig, segments: Sequence[TaskSpec], detector: Bou
     with session.running("task-free", fingerprint(flat, [labels, bounds, tolerance_s]), flat,
                          run_name or f"{session.default_run_name()} [{detector_name}]",
                          {**dict(tags or {}), "boundaries": detector_name}, None, checkpoint, resume):
-        player = _Player(session, config, segments, labels, detector, adapt_every, cache, recorder)
+        player = _Player(session, config, segments, detector, adapt_every, cache, recorder, ModelChoice(serve))
         player.play()
         true_boundaries = [round(s * DT, 6) for s in player.stream.starts[1:]]
         stream_s = round(player.stream.n_windows * DT, 6)
@@ -136,6 +144,7 @@ def run_task_free(config: RunConfig, segments: Sequence[TaskSpec], detector: Bou
                        "train_s": at["train_s"], "score_s": at["score_s"]},
             "data_stats": player.data_stats,
             "curve": recorder.curve,
+            **({"serving": player.choice.switches} if serve == "best" else {}),
         })
     return TaskFreeOutcome(result, player.rows, player.before, recorder.curve, session.predictor,
                            player.validation, report, Signal(**at["signal"]))
@@ -145,11 +154,12 @@ class _Player:
     """Plays the stream window by window (see module docstring); :attr:`at` is its whole position,
     plain data that a checkpoint holds."""
 
-    def __init__(self, session: Session, config: RunConfig, segments: Sequence[TaskSpec], labels: Sequence[str],
-                 detector: BoundaryDetector, adapt_every: float, cache: ExampleCache | None,
-                 recorder: CurveRecorder) -> None:
+    def __init__(self, session: Session, config: RunConfig, segments: Sequence[TaskSpec], detector: BoundaryDetector,
+                 adapt_every: float, cache: ExampleCache | None, recorder: CurveRecorder, choice: ModelChoice) -> None:
+        labels = task_labels(segments)
         self.session, self.config, self.labels, self.detector, self.recorder = (session, config, labels, detector,
                                                                                 recorder)
+        self.choice = choice
         trainer = session.trainer
         extractors = session.predictor.feature_extractors()
         examples, window = example_source(config, cache)
@@ -160,9 +170,14 @@ class _Player:
         self.inputs = input_summary(self.stream.examples)  # what input-shift compares; known t_pred before the label
         self.inputs_known = self.stream.known - config.t_pred
         # error-drift's baseline, for a predictor that learns (one that does not is judged on its error alone)
-        self.baseline_errors = (constant_velocity_errors(self.stream.examples).double().numpy()
-                                if session.predictor.trainable else None)
+        cv = (constant_velocity_errors(self.stream.examples).double().numpy()
+              if session.predictor.trainable or choice.serve == "best" else None)
+        self.baseline_errors, self.cv_errors = (cv if session.predictor.trainable else None), cv
         self.stream.examples = self.stream.examples.to(session.device)
+        # the model the run starts from (before a checkpoint is restored): a candidate with serve="best"
+        self.pretrained_errors = (evaluate(session.predictor, self.stream.examples, batch_size=config.train.eval_batch_size,
+                                           precision=session.precision).ade.double().numpy()
+                                  if choice.serve == "best" else None)
         before_results = trainer.evaluate(self.validation)
         self.before = [before_results[label] for label in labels]
         recorder.record(0, -1, before_results)
@@ -173,7 +188,7 @@ class _Player:
         self.at: dict[str, Any] = {
             "k": 0, "first": 0, "start": 0, "started": False, "last_adapt": 0, "task": 0, "segment": 0,
             "task_map": 0, "version": 0, "rows": [], "adapt_s": [], "learned": [], "boundaries": [], "onsets": [],
-            "train_s": 0.0, "score_s": 0.0, "eval_s": 0.0, "curve": recorder.curve,
+            "train_s": 0.0, "score_s": 0.0, "eval_s": 0.0, "curve": recorder.curve, "serving": None,
             "errors": np.full(n, np.nan), "scored": np.full(n, -1),
             "signal": {"time": [], "error": [], "map_change": [], "errors": [], "baseline_errors": [], "boundary": [],
                        "adaptations": [], "statistics": {}}}
@@ -183,6 +198,8 @@ class _Player:
             self.at["errors"], self.at["scored"] = saved["errors"].numpy(), saved["scored"].numpy()
             trainer.eval_s += self.at["eval_s"]
             recorder.curve = self.at["curve"]
+            if self.at["serving"] is not None:
+                choice.load_state_dict(self.at["serving"])
 
     @property
     def rows(self) -> list[list[EvalResult]]:
@@ -218,8 +235,19 @@ class _Player:
         self.session.hooks.scl_evaluation(task=self.info(), step=self.session.trainer.step, results=results)
         self.at["rows"].append([{"ade": results[label].ade, "fde": results[label].fde} for label in self.labels])
 
+    def choose(self, t: float, lo: int, hi: int) -> None:
+        """With serve="best": the candidates' errors on window ``t``'s examples ``[lo:hi]`` to the choice."""
+        if self.choice.serve != "best":
+            return
+        errors = self.at["errors"]
+        switch = self.choice.update(t, {"adapted": errors[lo:hi], "pretrained": self.pretrained_errors[lo:hi],
+                                        "cv": self.cv_errors[lo:hi]})
+        if switch is not None:
+            self.session.hooks.scl_serving_switch(time=t, model=switch["model"], errors=dict(self.choice.means))
+
     def save(self) -> None:
         self.at["eval_s"] = self.session.trainer.eval_s
+        self.at["serving"] = self.choice.state_dict() if self.choice.serve == "best" else None
         self.session.checkpoint(self.at["task"], {**self.at, "errors": torch.from_numpy(self.at["errors"].copy()),
                                                   "scored": torch.from_numpy(self.at["scored"].copy())})
 
@@ -253,6 +281,7 @@ class _Player:
                                       inputs=self.inputs[ilo:ihi], errors=errors[lo:hi],
                                       baseline_errors=None if self.baseline_errors is None else self.baseline_errors[lo:hi])
             boundary = bool(self.detector.observe(observation)) and hi > at["first"]
+            self.choose(t, lo, hi)
             statistics = self.detector.statistics() if hasattr(self.detector, "statistics") else {}
             for name, value in statistics.items():
                 signal["statistics"].setdefault(name, []).append(value)

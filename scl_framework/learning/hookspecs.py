@@ -82,14 +82,15 @@ rest are the next task's first::
 
     for each window:
         scl_boundary_signal                    (the detector's signal and decision)
+        scl_serving_switch                     (serve="best": the served model changed; first window too)
         every adapt_every s inside a task:     [scl_before_task], training loop, scl_interim_adaptation,
                                                scl_before_checkpoint
         at a boundary:                         [scl_before_task], training loop, scl_after_task, scl_task_end,
                                                scl_before_checkpoint
 
-The live learner hands a task's ``scl_boundary_signal`` calls to its worker
-thread, just before learning the task, so that plugins are called from one
-thread.
+The live learner hands a task's ``scl_boundary_signal`` calls, and the
+``scl_serving_switch`` calls so far, to its worker thread, just before learning,
+so that plugins are called from one thread.
 
 A reproduction groups its runs into a study: ``scl_study_start`` (-> study
 info, handed to every run of the study as ``parent``), then the runs, then
@@ -262,6 +263,15 @@ def scl_boundary_signal(time: float, signal: Mapping[str, float], boundary: bool
     second ``time`` (``error``: the live prediction error known then, NaN where none;
     ``map_change``; ``task_time``), ``boundary`` whether the current task ends here. Trackers log
     it as step metrics (step = the window's index, ``round(time / 0.2)``)."""
+
+
+@hookspec
+def scl_serving_switch(time: float, model: str, errors: Mapping[str, float | None]) -> None:
+    """With ``serve="best"`` (``scl stream --serve best``, ``OnlineLearner(serve="best")``), the
+    served model changed at stream second ``time``; the first call names the initial one. ``model``:
+    ``adapted``, ``pretrained`` or ``cv``; ``errors``: each candidate's live error over the choice's
+    window then (None: none scored; docs/serving.md). Trackers log it as step metrics (step = the
+    window's index, ``round(time / 0.2)``)."""
 
 
 @hookspec

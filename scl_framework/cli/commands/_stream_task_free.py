@@ -25,7 +25,7 @@ def run_task_free_stream(args) -> int:
     adapt_every = 30.0 if args.adapt_every is None else args.adapt_every
     checkpoint = checkpoint_path(args, config, args.boundaries, adapt_every, min_task, max_task)
     outcome = run_task_free(config, segments, detector, args.boundaries, adapt_every, checkpoint=checkpoint,
-                            resume=args.resume, plugins=command_plugins(args))
+                            resume=args.resume, plugins=command_plugins(args), serve=args.serve)
     result = with_ingest(outcome.result, ingest)
     write_json(args.json_out, result)
     if args.plot:
@@ -40,6 +40,8 @@ def run_task_free_stream(args) -> int:
              f"{result['boundary_onsets']}  true {result['true_boundaries']}",
              f"delays {delays}; missed {scores['missed']}, false alarms {scores['false_alarms']} "
              f"({scores['false_alarms_per_hour']:.1f}/h)   bwt {result['bwt']:+.3f} m   fwt {result['fwt']:+.3f} m"]
+    if "serving" in result:
+        lines.append("served " + ", then ".join(f"{s['model']} from {s['time']:.1f} s" for s in result["serving"]))
     extra = [line for line in (compute_line(result), *lines, f"figure {args.plot}" if args.plot else "",
                                f"checkpoint {checkpoint}") if line]
     print_run_summary(result, outcome.report, "\n".join(extra))

@@ -32,6 +32,11 @@ def register(subparsers) -> None:
     parser.add_argument("--adapt-every", type=float,
                         help="with a detector: adapt without consolidating every this many seconds inside a task "
                              "(default 30; 0: only at boundaries)")
+    parser.add_argument("--serve", choices=["adapted", "best"], default="adapted",
+                        help="with a detector: adapted (default, the paper's protocol: the adapted model serves and is "
+                             "scored) or best (also score the pre-trained model and constant velocity live and record "
+                             "which a robot would serve: the result's serving, docs/serving.md); the matrices stay "
+                             "the adapted model's")
     parser.add_argument("--plot", help="with a detector: draw its signal, detections (shaded back to the onsets where "
                         "the tasks ended) and true boundaries to this PNG")
     parser.add_argument("--val-fraction", type=float, default=0.2,
@@ -66,7 +71,8 @@ def run(args) -> int:
 
         return run_task_free_stream(args)
     given = [flag for flag, value in (("--min-task-length", args.min_task_length), ("--max-task-length",
-             args.max_task_length), ("--adapt-every", args.adapt_every), ("--plot", args.plot)) if value is not None]
+             args.max_task_length), ("--adapt-every", args.adapt_every), ("--plot", args.plot),
+             ("--serve best", args.serve if args.serve == "best" else None)) if value is not None]
     if given:
         raise UserError(f"{given[0]} needs a boundary detector (--boundaries fixed, error-drift, ...), not files")
     tasks, ingest = recorded_stream(args, args.task_length)
