@@ -1,7 +1,7 @@
 """The stream as a Foxglove scene: the map, each pedestrian's recent track, and the predictions of the
 pre-trained and the adapted model side by side, in an MCAP file and/or live over WebSocket.
 
-Options (``scl stream``, contributed through ``scl_add_options``; the Python API's
+Options (``scl stream`` and ``scl live``, contributed through ``scl_add_options``; the Python API's
 ``plugin_options`` / ``OnlineLearner(mcap=...)`` take the same keys):
 ``--mcap OUT.mcap`` writes the scene to a file (as ``OUT.mcap.partial`` while the
 run goes, renamed when it ends, removed if it fails: never a half file);
@@ -94,7 +94,7 @@ class FoxgloveScene:
 
     @hookimpl
     def scl_add_options(self, parser, command: str) -> None:
-        if command == "stream":
+        if command in ("stream", "live"):
             parser.add_argument("--mcap", help="write the stream as a Foxglove scene (map, tracks, pre-trained and "
                                 "adapted predictions, live error) to this .mcap file")
             parser.add_argument("--foxglove-port", type=int,

@@ -103,8 +103,10 @@ class LiveRecord:
         return f"task-{index}", validation
 
     def validation(self, label: str, validation: TensorDictBase) -> dict[str, TensorDictBase]:
-        """Every validation set so far, this task's (``label``) last: what its adaptation evaluates."""
-        return {**{k: v for k, v in self.sets.items() if k != label}, label: validation}
+        """Every validation set so far, this task's (``label``) last: what its adaptation evaluates
+        (empty ones left out: a task that ended within a window of its cut has none)."""
+        sets = {**{k: v for k, v in self.sets.items() if k != label}, label: validation}
+        return {k: v for k, v in sets.items() if len(v)}
 
     def record(self, label: str, validation: TensorDictBase, results: Mapping[str, EvalResult],
                task: Mapping[str, Any]) -> None:
@@ -112,23 +114,31 @@ class LiveRecord:
         (``results``), the starting model's on its own set, and its span (``task``)."""
         if label not in self.sets:
             self.labels.append(label)
-            before = evaluate_sets(self.pretrained, {label: validation},
-                                   batch_size=self.config.train.eval_batch_size, precision=self.precision)
-            self.before.append(before[label])
+            before = evaluate_sets(self.pretrained, {label: validation}, batch_size=self.config.train.eval_batch_size,
+                                   precision=self.precision) if len(validation) else {}
+            self.before.append(before.get(label, _NONE))
         self.sets[label] = validation
         self.rows.append([results.get(k, _NONE) for k in self.labels])
         self.tasks.append(dict(task))
 
     def result(self) -> dict[str, Any]:
         """The run-result keys the record makes (docs/run-result.md): the error matrix and its
-        summaries, the data sizes, and each learned task's span."""
+        summaries, the data sizes, each learned task's span, the detector's boundaries (when it
+        knew) and onsets (where the tasks then ended), and the errors after each task (``curve``)."""
+        detected = [t for t in self.tasks if t["boundary"] is not None]
+        spans = {"learned_tasks": [{k: t[k] for k in ("start", "end", "examples")} for t in self.tasks],
+                 "boundaries": [t["boundary"] for t in detected], "boundary_onsets": [t["end"] for t in detected],
+                 "environments": dict.fromkeys(self.labels)}
         if not self.rows:
-            return {"tasks": [], "learned_tasks": []}
+            return {"tasks": [], **spans}
         n = len(self.labels)
         rows = [row + [_NONE] * (n - len(row)) for row in self.rows]
         sizes = [validation_size(self.sets[label]) for label in self.labels]
         out = matrix_result(self.config, self.labels, rows, self.before, [t["examples"] for t in self.tasks], sizes)
-        return {**out, "learned_tasks": [{k: t[k] for k in ("start", "end", "examples")} for t in self.tasks]}
+        curve = {"step": [t.get("step") for t in self.tasks], "task": list(range(len(rows))),
+                 **{m: {label: [matrix[i][j] for i in range(len(rows))] for j, label in enumerate(self.labels)}
+                    for m, matrix in (("ade", out["ade"]), ("fde", out["fde"]))}}
+        return {**out, **spans, "curve": curve}
 
     # --- checkpoints ---------------------------------------------------------------------------
 

@@ -334,6 +334,10 @@ class OnlineLearner:
         if self._interim is not None:
             self._interim.cancel()  # the boundary's adaptation learns the same examples and more
         signals, self._signals = self._signals, []
+        if closing is not None and len(self._record.learned_part(
+                examples, cut_time(closing[1], closing[2], self._record.val_fraction))) == 0:
+            self.stats["short_tasks"] += 1  # shorter than an example and its held-out part: not learned
+            examples = examples[:0]
         if len(examples) == 0:
             self._aggregator = self._new_aggregator()
             return None
@@ -561,10 +565,12 @@ class OnlineLearner:
         if detector_state is not None:
             self._detector_state = detector_state
         if closed:
-            results = results if sound and results else self._trainer.evaluate(sets)  # the served model's
+            if not (sound and results) and sets:
+                results = self._trainer.evaluate(sets)  # the served model's
             frames, start, end, detected = held
             self._record.record(closed[0], closed[1], results, {"start": round(start, 6), "end": round(end, 6),
-                                                                "examples": len(examples), "boundary": detected})
+                                                                "examples": len(examples), "boundary": detected,
+                                                                "step": self._trainer.step})
         self._save(snapshot)
         return sound
 

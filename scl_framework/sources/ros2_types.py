@@ -1,15 +1,19 @@
 """ROS 2 on DDS without ROS: message types named as ROS 2 names them, topics, QoS and discovery settings.
 
-- **Types.** Every message type the bag reader knows (:func:`~scl_framework.sources.bag_types.build_typestore`:
-  ROS 2 Humble's standard types and the tracker types shipped in ``ros_msgs/``) becomes a
-  cyclonedds ``IdlStruct`` generated from its field definitions, named as rosidl names its DDS
-  type (``std_msgs::msg::dds_::Header_``), fields in order, final extensibility, plain CDR
-  (XCDR1): what ROS 2's Cyclone DDS and Fast DDS middlewares put on the wire. Nothing is
-  generated from data: the definitions are the shipped ones.
+- **Types.** Messages are the bag reader's (:func:`~scl_framework.sources.bag_types.build_typestore`:
+  ROS 2 Humble's standard types and the tracker types shipped in ``ros_msgs/``): rosbags objects,
+  written and read as plain CDR (XCDR1) by rosbags' generated code, what ROS 2's Cyclone DDS and
+  Fast DDS middlewares put on the wire; the ``TrackedPersons`` of a tracker are read with the bag
+  reader's numpy decoder. A topic's DDS type is a cyclonedds ``IdlStruct`` generated from the same
+  field definitions, named as rosidl names its DDS type (``std_msgs::msg::dds_::Header_``, fields in
+  order, final extensibility), so that ROS 2 nodes match it. The samples pass the binding's own C
+  calls as bytes (:class:`Writer`, :class:`Reader`): its Python (de)serializer took ~25 ms for one
+  frame's predictions. Nothing is generated from data: the definitions are the shipped ones.
 - **Topics.** A ROS topic ``/x`` is the DDS topic ``rt/x``.
 - **QoS** (:func:`qos`): ROS 2's defaults (reliable, volatile, keep last 10); ``latched``
   (transient local, keep last 1: map_server's map and ``/tf_static``); ``tf`` (keep last 100, as
-  tf2's broadcaster and listener).
+  tf2's broadcaster and listener); ``deep`` (ROS 2's defaults, keep last 100: a reader that must not
+  lose a burst, such as the tracker's 5 s at 20 Hz while the learner is briefly slower).
 - **Discovery** (:func:`domain_config`): ``ROS_DOMAIN_ID`` (or ``--domain-id``), and as ROS 2
   nodes do, ``ROS_LOCALHOST_ONLY=1`` or ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` (the loopback
   interface only, as rmw_cyclonedds configures it), ``ROS_STATIC_PEERS`` (unicast peers); a
@@ -96,45 +100,106 @@ def _field_type(node: tuple) -> Any:
     return types.sequence[_field_type(inner), size] if size else types.sequence[_field_type(inner)]
 
 
-def to_dds(message: Any, ros_type: str) -> Any:
-    """A rosbags message object (of a bag, or built as :mod:`~scl_framework.sources.bag_write` builds
-    them) -> the same message as a cyclonedds object, field by field."""
-    cls = message_type(ros_type)
-    values = {}
-    for name, (kind, spec) in _store().fielddefs[ros_type][1]:
-        values[name] = _convert(getattr(message, name), kind, spec)
-    return cls(**values)
+def store() -> Any:
+    """The type store of every message here (the bag reader's ROS 2 one)."""
+    return _store()
 
 
-def _convert(value: Any, kind: Any, spec: Any) -> Any:
+def new(ros_type: str, **values: Any) -> Any:
+    """A rosbags message of ``ros_type`` with ``values``, every other field at its zero (nested
+    messages too, shared: a message built here is written, never changed)."""
+    fields = {}
+    for name, node in _store().fielddefs[ros_type][1]:
+        fields[name] = values.pop(name) if name in values else _zero(node)
+    if values:
+        raise TypeError(f"{ros_type} has no field {', '.join(values)}")
+    return _store().types[ros_type](**fields)
+
+
+_ZEROS: dict[str, Any] = {}
+_NUMPY = {"byte": "uint8", "char": "uint8"}
+
+
+def _zero(node: tuple) -> Any:
+    import numpy as np
     from rosbags.typesys.base import Nodetype
 
+    kind, spec = node
     if kind == Nodetype.NAME:
-        return to_dds(value, spec)
+        if spec not in _ZEROS:
+            _ZEROS[spec] = new(spec)
+        return _ZEROS[spec]
     if kind == Nodetype.BASE:
-        return value
-    (inner_kind, inner_spec), _ = spec
-    if inner_kind == Nodetype.BASE:
-        return value.tolist() if hasattr(value, "tolist") else list(value)  # numpy: rosbags' numeric fields
-    return [_convert(v, inner_kind, inner_spec) for v in value]
+        return {"string": "", "bool": False, "float32": 0.0, "float64": 0.0}.get(spec[0], 0)
+    (inner_kind, inner_spec), size = spec
+    count = size if kind == Nodetype.ARRAY else 0
+    if inner_kind == Nodetype.BASE and inner_spec[0] != "string":
+        return np.zeros(count, _NUMPY.get(inner_spec[0], inner_spec[0]))
+    return [_zero((inner_kind, inner_spec)) for _ in range(count)]
 
 
 def stamp(ns: int) -> Any:
     """``builtin_interfaces/Time`` of ``ns`` nanoseconds."""
-    return message_type("builtin_interfaces/msg/Time")(sec=int(ns // 1_000_000_000), nanosec=int(ns % 1_000_000_000))
+    return _store().types["builtin_interfaces/msg/Time"](sec=int(ns // 1_000_000_000), nanosec=int(ns % 1_000_000_000))
 
 
 def stamp_ns(time: Any) -> int:
     return int(time.sec) * 1_000_000_000 + int(time.nanosec)
 
 
+class Writer:
+    """A DDS writer of one topic: ``write(message)`` (a rosbags object) or ``write(bytes)`` (CDR)."""
+
+    def __init__(self, writer: Any, ros_type: str) -> None:
+        self.writer, self.ros_type = writer, ros_type
+
+    def write(self, message: Any) -> None:
+        from cyclonedds._clayer import ddspy_write
+        from cyclonedds.core import DDSException
+
+        data = bytes(message) if isinstance(message, (bytes, bytearray, memoryview)) else bytes(
+            _store().serialize_cdr(message, self.ros_type))
+        result = ddspy_write(self.writer._ref, data.ljust((len(data) + 3) & ~3, b"\0"))
+        if result < 0:
+            raise DDSException(result, f"writing {self.ros_type}")
+
+    def matched(self) -> int:
+        """How many readers it is matched with."""
+        return len(self.writer.get_matched_subscriptions())
+
+    def wait_for_acks(self, seconds: float) -> None:
+        from cyclonedds.util import duration
+
+        self.writer.wait_for_acks(duration(seconds=seconds))
+
+
+class Reader:
+    """A DDS reader of one topic: ``take()`` -> ``[(CDR bytes, source timestamp ns)]`` of its valid
+    samples, decoded by the caller (:meth:`decode`: as a rosbags message)."""
+
+    def __init__(self, reader: Any, ros_type: str) -> None:
+        self.reader, self.ros_type = reader, ros_type
+
+    def take(self, most: int = 256) -> list[tuple[bytes, int]]:
+        from cyclonedds._clayer import ddspy_take
+        from cyclonedds.core import DDSException, InstanceState, SampleState, ViewState
+
+        taken = ddspy_take(self.reader._ref, SampleState.Any | ViewState.Any | InstanceState.Any, most)
+        if isinstance(taken, int):
+            raise DDSException(taken, f"taking {self.ros_type}")
+        return [(data, int(info.source_timestamp)) for data, info in taken if info.valid_data]
+
+    def decode(self, data: bytes) -> Any:
+        return _store().deserialize_cdr(data, self.ros_type)
+
+
 def qos(kind: str = "default") -> Any:
-    """The QoS of a reader or writer (module docstring): ``default``, ``latched`` or ``tf``."""
+    """The QoS of a reader or writer (module docstring): ``default``, ``latched``, ``tf`` or ``deep``."""
     from cyclonedds.core import Policy, Qos
     from cyclonedds.util import duration
 
     durable = kind == "latched"
-    depth = {"default": 10, "latched": 1, "tf": 100}[kind]
+    depth = {"default": 10, "latched": 1, "tf": 100, "deep": 100}[kind]
     return Qos(Policy.Reliability.Reliable(duration(milliseconds=100)),
                Policy.Durability.TransientLocal if durable else Policy.Durability.Volatile,
                Policy.History.KeepLast(depth), Policy.DataRepresentation(use_cdrv0_representation=True))
@@ -179,7 +244,8 @@ def domain_config(env: Mapping[str, str] | None = None) -> str:
 
 class Participant:
     """A DDS domain participant joined with ROS 2's discovery settings (:func:`domain_config`), and
-    its topics; ``writer(topic, type)`` / ``reader(topic, type)`` with :func:`qos`."""
+    its topics; ``writer(topic, type)`` / ``reader(topic, type)`` with :func:`qos`
+    (:class:`Writer`, :class:`Reader`)."""
 
     def __init__(self, domain: int | None = None, env: Mapping[str, str] | None = None) -> None:
         from cyclonedds.domain import Domain, DomainParticipant
@@ -197,12 +263,12 @@ class Participant:
             self._topics[ros_topic_name] = Topic(self.participant, dds_topic(ros_topic_name), message_type(ros_type))
         return self._topics[ros_topic_name]
 
-    def writer(self, ros_topic_name: str, ros_type: str, kind: str = "default") -> Any:
+    def writer(self, ros_topic_name: str, ros_type: str, kind: str = "default") -> Writer:
         from cyclonedds.pub import DataWriter
 
-        return DataWriter(self.participant, self.topic(ros_topic_name, ros_type), qos(kind))
+        return Writer(DataWriter(self.participant, self.topic(ros_topic_name, ros_type), qos(kind)), ros_type)
 
-    def reader(self, ros_topic_name: str, ros_type: str, kind: str = "default") -> Any:
+    def reader(self, ros_topic_name: str, ros_type: str, kind: str = "default") -> Reader:
         from cyclonedds.sub import DataReader
 
-        return DataReader(self.participant, self.topic(ros_topic_name, ros_type), qos(kind))
+        return Reader(DataReader(self.participant, self.topic(ros_topic_name, ros_type), qos(kind)), ros_type)

@@ -155,7 +155,37 @@ class TransformBuffer:
         v = np.asarray(velocities, np.float64)
         ahead = self._apply(ups, downs, stamps + h, points + v * h, strict=False)
         behind = self._apply(ups, downs, stamps - h, points - v * h, strict=False)
-        return out, (ahead - behind) / (2 * h)
+        # at the end of a transform's samples (a live buffer's newest), a one-sided difference: the
+        # central one would see the transform held there and halve the frame's own motion
+        after, before = self._inside(ups, downs, stamps + h), self._inside(ups, downs, stamps - h)
+        one_sided = after ^ before  # neither: held at both ends, as before
+        ahead = np.where((one_sided & ~after)[:, None], out, ahead)
+        behind = np.where((one_sided & ~before)[:, None], out, behind)
+        return out, (ahead - behind) / np.where(one_sided, h, 2 * h)[:, None]
+
+    def _inside(self, ups, downs, stamps: np.ndarray) -> np.ndarray:
+        inside = np.ones(len(stamps), bool)
+        for key in (*ups, *downs):
+            inside &= self._edges[key].at(stamps)[2]
+        return inside
+
+    def forget_before(self, stamp: float) -> None:
+        """Drop the samples of moving transforms older than ``stamp``, each keeping the last one
+        before it: a live buffer stays bounded (tf2 keeps 10 s)."""
+        for edge in self._edges.values():
+            if edge.static or len(edge.times) < 2:
+                continue
+            times, trans, rot = edge.arrays()
+            first = max(0, int(np.searchsorted(times, stamp, side="right")) - 1)
+            if first:
+                edge.times, edge._arrays = times[first:].tolist(), None
+                edge.translations = [tuple(t) for t in trans[first:].tolist()]
+                edge.rotations = [tuple(r) for r in rot[first:].tolist()]
+
+    def clear(self) -> None:
+        """Forget every transform (time went back: a bag that loops, as tf2 clears its buffer)."""
+        self._edges.clear()
+        self._parent.clear()
 
     def _apply(self, ups, downs, stamps: np.ndarray, points: np.ndarray, strict: bool,
                names: tuple[str, str] = ("", "")) -> np.ndarray:

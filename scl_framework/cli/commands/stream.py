@@ -4,8 +4,8 @@ from __future__ import annotations
 from scl_framework.cli.commands._common import print_run_summary, write_json
 from scl_framework.cli.commands._recorded import checkpoint_path, recorded_stream, stream_config, with_ingest
 from scl_framework.cli.commands.run import compute_line
-from scl_framework.cli.options import add_compute_args, add_eval_args, add_plugin_options, command_plugins
-from scl_framework.core.config import BUDGETS
+from scl_framework.cli.options import (add_compute_args, add_eval_args, add_json_arg, add_learner_args,
+                                       add_plugin_options, command_plugins)
 from scl_framework.core.errors import UserError
 
 
@@ -19,19 +19,6 @@ def register(subparsers) -> None:
     parser.add_argument("--maps", help="comma-separated ROS map YAML files: one per tracks file, or one for all")
     parser.add_argument("--columns", help="column mapping time=COL,id=COL,x=COL,y=COL[,vx=COL,vy=COL]")
     parser.add_argument("--time-unit", default="s", choices=["s", "ms"], help="unit of the time column")
-    parser.add_argument("--task-length", type=float, help="cut the files into tasks of this many seconds "
-                        "(with --boundaries fixed: cut the one stream)")
-    parser.add_argument("--boundaries", default="files",
-                        help="who ends a task: files (default: each file is a task), fixed (every --task-length s), "
-                             "error-drift, map-change, input-shift, any NAME|NAME (e.g. error-drift|input-shift), or another "
-                             "installed detector; with anything "
-                             "but files the files play back to back as one stream (docs/boundaries.md)")
-    parser.add_argument("--min-task-length", type=float, help="seconds a detected task lasts at least (default 20)")
-    parser.add_argument("--max-task-length", type=float, help="seconds after which a task ends whatever the "
-                        "detector says (default 600)")
-    parser.add_argument("--adapt-every", type=float,
-                        help="with a detector: adapt without consolidating every this many seconds inside a task "
-                             "(default 30; 0: only at boundaries)")
     parser.add_argument("--serve", choices=["adapted", "best"], default="adapted",
                         help="with a detector: adapted (default, the paper's protocol: the adapted model serves and is "
                              "scored) or best (also score the pre-trained model and constant velocity live and record "
@@ -39,24 +26,7 @@ def register(subparsers) -> None:
                              "the adapted model's")
     parser.add_argument("--plot", help="with a detector: draw its signal, detections (shaded back to the onsets where "
                         "the tasks ended) and true boundaries to this PNG")
-    parser.add_argument("--val-fraction", type=float, default=0.2,
-                        help="last fraction of each task's time span held out for validation (default 0.2)")
-    parser.add_argument("--val-stride", type=float, default=1.0,
-                        help="seconds between the starts of a track's validation windows, all kept (default 1)")
-    parser.add_argument("--predictor", help="predictor name (see `scl list`)")
-    parser.add_argument("--strategy", help="strategy name or +-joined combination")
-    parser.add_argument("--seed", type=int, help="seed of training (default 0)")
-    parser.add_argument("--budget", choices=sorted(BUDGETS), help="training budget: quick (default, 50 steps per task), paper (250), "
-                        "reproduce-quick (a scl reproduce --quick cell: 100 steps on 60 s)")
-    parser.add_argument("--config", help="TOML or JSON file with RunConfig fields")
-    parser.add_argument("--json", dest="json_out", help="write the run result JSON here")
-    parser.add_argument("--checkpoint-dir", default=".scl-checkpoints",
-                        help="where the task-boundary checkpoints go (default .scl-checkpoints)")
-    parser.add_argument("--resume", action="store_true",
-                        help="continue from the checkpoint of the same run, if there is one")
-    add_compute_args(parser)
-    add_eval_args(parser)
-    add_plugin_options(parser, "stream")
+    add_learner_flags(parser, "stream", "files (default: each file is a task), ")
     parser.set_defaults(func=run)
 
 
@@ -87,3 +57,35 @@ def run(args) -> int:
     extra = [line for line in (compute_line(result), f"checkpoint {checkpoint}") if line]
     print_run_summary(result, outcome.report, "\n".join(extra))
     return 0
+
+
+def add_learner_flags(parser, command: str, files: str = "") -> None:
+    """The learner's flags of ``scl stream`` and ``scl live`` (``command``): what learns, who ends a
+    task and when it adapts, the held-out part, checkpoints, the result, device, evaluation and the
+    plugins' flags. ``files``: the ``--boundaries`` choice only ``scl stream`` has, and its default."""
+    parser.add_argument("--task-length", type=float, help="seconds a task lasts with --boundaries fixed (default 200; "
+                        "scl stream: with files, cut each file into tasks of this many seconds)")
+    parser.add_argument("--boundaries", default="files" if files else "fixed",
+                        help=f"who ends a task: {files}fixed (every --task-length s{'' if files else ', the default'}), "
+                             "error-drift, map-change, input-shift, any NAME|NAME (e.g. error-drift|input-shift), or "
+                             "another installed detector" + ("; with anything but files the files play back to back as "
+                                                              "one stream" if files else "") + " (docs/boundaries.md)")
+    parser.add_argument("--min-task-length", type=float, help="seconds a detected task lasts at least (default 20)")
+    parser.add_argument("--max-task-length", type=float, help="seconds after which a task ends whatever the "
+                        "detector says (default 600)")
+    parser.add_argument("--adapt-every", type=float,
+                        help="with a detector: adapt without consolidating every this many seconds inside a task "
+                             "(default 30; 0: only at boundaries)")
+    parser.add_argument("--val-fraction", type=float, default=0.2,
+                        help="last fraction of each task's time span held out for validation (default 0.2)")
+    parser.add_argument("--val-stride", type=float, default=1.0,
+                        help="seconds between the starts of a track's validation windows, all kept (default 1)")
+    add_learner_args(parser)
+    add_json_arg(parser)
+    parser.add_argument("--checkpoint-dir", default=".scl-checkpoints",
+                        help="where the checkpoints go (default .scl-checkpoints)")
+    parser.add_argument("--resume", action="store_true",
+                        help="continue from the checkpoint of the same run, if there is one")
+    add_compute_args(parser)
+    add_eval_args(parser)
+    add_plugin_options(parser, command)
