@@ -17,7 +17,7 @@ RATIOS = ("trainer_vs_bare_loop", "ewc_step_vs_vanilla", "si_step_vs_vanilla", "
           # added in the third round
           "paper_cell_non_training_fraction",
           # added in the fourth round
-          "lwf_step_vs_vanilla")
+          "lwf_step_vs_vanilla", "live_latency_p50_ms", "live_latency_p99_ms", "live_cpu_share")
 CONTRACT = (*RATIOS, "sim_realtime_factor", "predict_latency_ms",
             "cli_start_s", "bf16_step_vs_fp32", "demo_cold_s")
 

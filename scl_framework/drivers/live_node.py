@@ -63,7 +63,7 @@ class LiveNode:
 
     def __init__(self, learner: OnlineLearner, participant: Participant, source: TrackerInput,
                  topics: LiveTopics = LiveTopics()) -> None:
-        self.learner, self.source, self.topics = learner, source, topics
+        self.learner, self.source, self.topics, self.participant = learner, source, topics, participant
         self._predictions = participant.writer(topics.predictions, TRAJECTORY)
         self._markers = participant.writer(topics.markers, MARKERS)
         self._status = participant.writer(topics.status, STATUS)

@@ -32,6 +32,7 @@ from scl_framework.experiments.bench_bag import bag_read_rows_per_s
 from scl_framework.experiments.bench_cell import PAPER_STEPS, paper_cell_parts
 from scl_framework.experiments.bench_input_shift import input_shift_window_ms
 from scl_framework.experiments.bench_latency import predict_latency_ms
+from scl_framework.experiments.bench_live import live_latency
 from scl_framework.experiments.bench_simulation import aggregate_realtime_factors, sim_realtime_factors
 from scl_framework.learning.factories import build_predictor, build_strategies, plugin_manager
 from scl_framework.learning.hookspecs import hookimpl
@@ -687,6 +688,11 @@ def _latency_phase(b: _Bench) -> None:
         b.absolute["predict_latency_ms_idle"] = predict_latency_ms(adapting=False)
 
 
+def _live_phase(b: _Bench) -> None:
+    for key, values in live_latency(quick=b.quick, predictor=b.predictor).items():
+        _put_ratio(b.result, key, values)
+
+
 def _bag_read_phase(b: _Bench) -> None:
     _put_ratio(b.result, "bag_read_rows_per_s", bag_read_rows_per_s(20_000 if b.quick else 100_000))
 
@@ -713,7 +719,7 @@ PHASES: tuple[tuple[str, Callable[[_Bench], None]], ...] = (
     ("trainer_bare_shipped", _trainer_phase), ("strategies", _strategies_phase), ("adapt_flops", _adapt_flops_phase),
     ("bf16", _bf16_phase), ("eval_fraction", _eval_fraction_phase), ("paper_cell", _paper_cell_phase),
     ("simulation", _simulation_phase), ("aggregation", _aggregation_phase), ("latency", _latency_phase),
-    ("bag_read", _bag_read_phase), ("input_shift", _input_shift_phase), ("cli_start", _cli_start_phase),
+    ("live", _live_phase), ("bag_read", _bag_read_phase), ("input_shift", _input_shift_phase), ("cli_start", _cli_start_phase),
     ("demo", _demo_phase))
 """The bench's measurements in order (``absolute.phase_s`` times each); ``demo`` only with ``demo``."""
 

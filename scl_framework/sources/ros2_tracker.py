@@ -91,6 +91,7 @@ class TrackerInput:
         self.topic, self.msgtype, self.tracker = topic, msgtype, TRACKER_TYPES[msgtype]
         self._fast = fast_decoder_fits(store(), msgtype, False)
         self.warn = warn or Warnings()
+        self.participant = participant  # kept: the readers live with its domain
         self._tracks = participant.reader(topic, msgtype, "deep")
         self._tf = participant.reader("/tf", TF_MESSAGE, "tf")
         self._static = participant.reader("/tf_static", TF_MESSAGE, "latched")
