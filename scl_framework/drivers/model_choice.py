@@ -6,9 +6,14 @@ A learner scores each candidate's predictions in hindsight on the same pedestria
 With ``serve="best"`` the candidate with the lowest mean error over the last ``window_s``
 seconds serves, with hysteresis: a challenger replaces the incumbent only once its windowed
 error has stayed more than ``margin`` (relative) below the incumbent's for ``hold_s`` seconds,
-so that noise between near-equal candidates does not make the served model flap. With
-``serve="adapted"`` (the paper's protocol: the adapted model is what is scored) the adapted
-model always serves and the errors are only kept for :meth:`errors`. docs/serving.md.
+so that noise between near-equal candidates does not make the served model flap. A prediction is
+scored 3 s after it is made, so in a new place the model serving at the move serves the first
+3 s of predictions blind; where the learner can tell that the place changed (its occupancy map
+changed by more than :data:`NEW_PLACE` since the last frame), :meth:`ModelChoice.new_place` drops
+the old place's evidence and the pre-trained model serves until the new place's evidence picks
+another: the adapted model learned the place left behind. With ``serve="adapted"`` (the paper's
+protocol: the adapted model is what is scored) the adapted model always serves and the errors are
+only kept (:attr:`ModelChoice.means`). docs/serving.md.
 """
 from __future__ import annotations
 
@@ -20,12 +25,15 @@ import numpy as np
 CANDIDATES = ("adapted", "pretrained", "cv")
 """The models a learner can serve, in the order of the ``serving/model`` metric's codes."""
 SERVE_MODES = ("adapted", "best")
-WINDOW_S = 10.0
+WINDOW_S = 6.0
 """Seconds of scored predictions each candidate's error is averaged over."""
 MARGIN = 0.1
 """How much lower (relative) a challenger's windowed error must be than the incumbent's."""
 HOLD_S = 2.0
 """Seconds a challenger must stay that much better before it serves."""
+NEW_PLACE = 0.5
+"""A map change (Jaccard distance of occupied cells, :func:`~scl_framework.core.map_change.map_change`)
+from one frame to the next above which the learner is in a new place."""
 
 
 class ModelChoice:
@@ -42,7 +50,7 @@ class ModelChoice:
         self.means: dict[str, float | None] = dict.fromkeys(CANDIDATES)
         self.switches: list[dict[str, float | str]] = []
         self._window: deque[tuple[float, dict[str, tuple[float, int]]]] = deque()
-        self._challenger: tuple[str, float] | None = None  # (name, since when it has been better)
+        self._since: float | None = None  # since when some challenger has been better by the margin
 
     def update(self, time: float, errors: Mapping[str, np.ndarray]) -> dict[str, float | str] | None:
         """Add one window's per-prediction errors by candidate (the same predictions scored for
@@ -60,11 +68,19 @@ class ModelChoice:
         best = min(means, key=means.get, default=None)
         incumbent = means.get(self.served)
         if best is None or incumbent is None or means[best] >= (1 - self.margin) * incumbent:
-            self._challenger = None
+            self._since = None
             return None
-        if self._challenger is None or self._challenger[0] != best:
-            self._challenger = (best, time)
-        return self._switch(time, best) if time - self._challenger[1] >= self.hold_s - 1e-9 else None
+        self._since = time if self._since is None else self._since  # two near-equal challengers share the hold
+        return self._switch(time, best) if time - self._since >= self.hold_s - 1e-9 else None
+
+    def new_place(self, time: float) -> dict[str, float | str] | None:
+        """The learner entered another place: forget the evidence of the last one and, with
+        ``serve="best"``, serve the pre-trained model (the new entry of :attr:`switches`, if it changed)."""
+        self._window.clear()
+        self.means, self._since = self._means(), None
+        if self.serve != "best" or self.served == "pretrained" or not self.switches:
+            return None
+        return self._switch(time, "pretrained")
 
     def _means(self) -> dict[str, float | None]:
         sums = {name: [0.0, 0] for name in CANDIDATES}
@@ -77,17 +93,17 @@ class ModelChoice:
     def state_dict(self) -> dict[str, Any]:
         return {"served": self.served, "switches": [dict(s) for s in self.switches],
                 "window": [[t, {k: list(v) for k, v in scores.items()}] for t, scores in self._window],
-                "challenger": None if self._challenger is None else list(self._challenger)}
+                "since": self._since}
 
     def load_state_dict(self, state: Mapping[str, Any]) -> None:
-        """Continue a saved choice (``window`` and ``challenger`` optional: a live learner restarts
-        with the served model and its switches, and fresh evidence)."""
+        """Continue a saved choice (``window`` and ``since`` optional: a live learner restarts with the
+        served model and its switches, and fresh evidence)."""
         self.served, self.switches = state["served"], [dict(s) for s in state["switches"]]
         self._window = deque((t, {k: tuple(v) for k, v in scores.items()}) for t, scores in state.get("window", []))
-        self._challenger = tuple(state["challenger"]) if state.get("challenger") else None
+        self._since = state.get("since")
         self.means = self._means()
 
     def _switch(self, time: float, name: str) -> dict[str, float | str]:
-        self.served, self._challenger = name, None
+        self.served, self._since = name, None
         self.switches.append({"time": round(float(time), 6), "model": name})
         return self.switches[-1]

@@ -73,7 +73,7 @@ from scl_framework.core.maps import OccupancyMap
 from scl_framework.core.types import TaskInfo
 from scl_framework.core.config import RunConfig
 from scl_framework.drivers.checkpoint import Part
-from scl_framework.drivers.model_choice import ModelChoice
+from scl_framework.drivers.model_choice import NEW_PLACE, ModelChoice
 from scl_framework.drivers.session import Session
 from scl_framework.drivers.serving import Hindsight, StreamingPredictor, frozen_copy, future_positions
 from scl_framework.core.map_change import map_change
@@ -158,6 +158,7 @@ class OnlineLearner:
         self._hindsight = Hindsight(config.t_pred)
         """Each candidate's predicted futures and the served ones (``cv``: ``error-drift``'s baseline), scored."""
         self._task_map: OccupancyMap | None = None
+        self._place_map: OccupancyMap | None = None  # the last frame's map: a new place where it changes
         self._inputs: np.ndarray | None = None
         """The input summaries of the examples the last frame completed: ``input-shift``'s rows."""
         self.stats: Counter = Counter()
@@ -223,6 +224,10 @@ class OnlineLearner:
             return
         self._last_time = frame.time
         cleaned = clean_frame(frame, Counter())
+        if frame.occupancy is not self._place_map:  # a new map object: a new place if it differs enough
+            if map_change(self._place_map, frame.occupancy) > NEW_PLACE:
+                self._switched_to(self.choice.new_place(frame.time))
+            self._place_map = frame.occupancy
         seen = dict(zip(cleaned.ids.tolist(), cleaned.positions))
         scores = self._hindsight.score(frame.time, seen) or {}
         self._choose(frame.time, scores)
@@ -435,7 +440,9 @@ class OnlineLearner:
             n = max(len(e) for e in scores.values())
             if n:
                 self.live_scores.append((time, n, {name: float(e.mean()) for name, e in scores.items() if len(e)}))
-        switch = self.choice.update(time, {name: e for name, e in scores.items() if name != "served"})
+        self._switched_to(self.choice.update(time, {name: e for name, e in scores.items() if name != "served"}))
+
+    def _switched_to(self, switch: Mapping[str, Any] | None) -> None:
         if switch is not None:
             self._switched.put((switch, dict(self.choice.means)))
 

@@ -114,15 +114,19 @@ class Hindsight:
         if abs(now - made_at - horizon * DT) > 0.5 * DT:
             return None
         seen = [entry[1] for entry in list(self._recent)[len(self._recent) - horizon + 1:]] + [positions]
-        scores = {}
+        scores, paths, scored = {}, {}, {}  # each path built once; a set given twice (the served one) scored once
         for name, futures in predicted.items():
-            errors = []
-            for agent, future in futures.items():
-                path = [step.get(agent) for step in seen]
-                if all(p is not None for p in path):
-                    path = np.stack(path)
-                    errors.append(float(np.linalg.norm(np.asarray(future[:len(path)]) - path, axis=-1).mean()))
-            scores[name] = np.asarray(errors, dtype=float)
+            if id(futures) not in scored:
+                errors = []
+                for agent, future in futures.items():
+                    if agent not in paths:
+                        path = [step.get(agent) for step in seen]
+                        paths[agent] = np.stack(path) if all(p is not None for p in path) else None
+                    if paths[agent] is not None:
+                        error = np.linalg.norm(np.asarray(future[:horizon]) - paths[agent], axis=-1)
+                        errors.append(float(error.mean()))
+                scored[id(futures)] = np.asarray(errors, dtype=float)
+            scores[name] = scored[id(futures)]
         return scores
 
     def add(self, time: float, positions: Mapping[int, np.ndarray], predictions: Mapping[str, Mapping]) -> None:

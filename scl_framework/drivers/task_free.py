@@ -35,7 +35,9 @@ after the first began (stream seconds); ``boundary_scores`` matches them
 
 With ``serve="best"`` each window's examples are also scored with the model the run started
 from and with constant velocity, and :class:`~scl_framework.drivers.model_choice.ModelChoice`
-picks the model that would serve a robot; the run result adds ``serving``, every switch. The
+picks the model that would serve a robot (entering an environment whose map differs counts as a
+new place: the pre-trained model serves until the evidence says otherwise); the run result adds
+``serving``, every switch. The
 matrices and the detector's signal stay the adapted model's (the paper's protocol), the same to
 the last digit as with the default ``serve="adapted"``.
 """
@@ -55,7 +57,7 @@ from scl_framework.core.errors import UserError
 from scl_framework.core.frame import DT
 from scl_framework.core.map_change import map_change
 from scl_framework.core.types import EvalResult, TaskInfo
-from scl_framework.drivers.model_choice import ModelChoice
+from scl_framework.drivers.model_choice import NEW_PLACE, ModelChoice
 from scl_framework.drivers.outcome import CurveRecorder, RunOutcome, environments_record, matrix_result
 from scl_framework.drivers.run_data import example_source, play_back_to_back, validation_sets
 from scl_framework.drivers.session import Session, fingerprint
@@ -175,8 +177,8 @@ class _Player:
         self.baseline_errors, self.cv_errors = (cv if session.predictor.trainable else None), cv
         self.stream.examples = self.stream.examples.to(session.device)
         # the model the run starts from (before a checkpoint is restored): a candidate with serve="best"
-        self.pretrained_errors = (evaluate(session.predictor, self.stream.examples, batch_size=config.train.eval_batch_size,
-                                           precision=session.precision).ade.double().numpy()
+        self.pretrained_errors = (evaluate(session.predictor, self.stream.examples, precision=session.precision,
+                                           batch_size=config.train.eval_batch_size).ade.double().numpy()
                                   if choice.serve == "best" else None)
         before_results = trainer.evaluate(self.validation)
         self.before = [before_results[label] for label in labels]
@@ -235,15 +237,18 @@ class _Player:
         self.session.hooks.scl_evaluation(task=self.info(), step=self.session.trainer.step, results=results)
         self.at["rows"].append([{"ade": results[label].ade, "fde": results[label].fde} for label in self.labels])
 
-    def choose(self, t: float, lo: int, hi: int) -> None:
-        """With serve="best": the candidates' errors on window ``t``'s examples ``[lo:hi]`` to the choice."""
+    def choose(self, t: float, lo: int, hi: int, entering: bool) -> None:
+        """With serve="best": the candidates' errors on window ``t``'s examples ``[lo:hi]`` to the choice,
+        after telling it of a new place (``entering`` an environment with another map)."""
         if self.choice.serve != "best":
             return
-        errors = self.at["errors"]
-        switch = self.choice.update(t, {"adapted": errors[lo:hi], "pretrained": self.pretrained_errors[lo:hi],
-                                        "cv": self.cv_errors[lo:hi]})
-        if switch is not None:
-            self.session.hooks.scl_serving_switch(time=t, model=switch["model"], errors=dict(self.choice.means))
+        maps, segment, errors = self.stream.maps, self.at["segment"], self.at["errors"]
+        moved = entering and map_change(maps[segment - 1], maps[segment]) > NEW_PLACE
+        for switch in (self.choice.new_place(t) if moved else None,
+                       self.choice.update(t, {"adapted": errors[lo:hi], "pretrained": self.pretrained_errors[lo:hi],
+                                              "cv": self.cv_errors[lo:hi]})):
+            if switch is not None:
+                self.session.hooks.scl_serving_switch(time=t, model=switch["model"], errors=dict(self.choice.means))
 
     def save(self) -> None:
         self.at["eval_s"] = self.session.trainer.eval_s
@@ -281,7 +286,7 @@ class _Player:
                                       inputs=self.inputs[ilo:ihi], errors=errors[lo:hi],
                                       baseline_errors=None if self.baseline_errors is None else self.baseline_errors[lo:hi])
             boundary = bool(self.detector.observe(observation)) and hi > at["first"]
-            self.choose(t, lo, hi)
+            self.choose(t, lo, hi, entering)
             statistics = self.detector.statistics() if hasattr(self.detector, "statistics") else {}
             for name, value in statistics.items():
                 signal["statistics"].setdefault(name, []).append(value)

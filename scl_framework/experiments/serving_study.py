@@ -4,8 +4,10 @@ For each move ``FIRST->THEN`` (default ``square->hall`` and ``square->obstacle``
 ``scl simulate --env E --seed S --duration D`` writes, played back to back
 (:func:`~scl_framework.sources.recorded.back_to_back`) into a live learner
 (:class:`~scl_framework.drivers.online_learner.OnlineLearner`, ``serve="best"``, one torch thread).
-It learns FIRST as one task, ended at the move (``end_task()``, waited for: the model a robot
-would have after learning the first place), then walks into THEN with that model. Every frame's
+It learns FIRST's first ``--learn`` seconds (60) as one task (``end_task()``, waited for), walks on
+there with that model until ``--before`` (90 s), where the adapted model is the best candidate,
+then moves into THEN and walks on with the same model (no boundary; its next task would begin
+there). Every frame's
 live errors (each model's predictions scored 3 s later on the same pedestrians) are recorded.
 
 The JSON (``OUT/serving_study.json``) gives per move: the errors frame by frame, the switches,
@@ -22,6 +24,7 @@ from __future__ import annotations
 import argparse
 import bisect
 import dataclasses
+import itertools
 import math
 import statistics
 import sys
@@ -34,29 +37,31 @@ import numpy as np
 from scl_framework.core.config import RunConfig
 from scl_framework.core.frame import DT
 from scl_framework.core.json_io import write_json
-from scl_framework.drivers.model_choice import CANDIDATES, HOLD_S, WINDOW_S, ModelChoice
+from scl_framework.core.map_change import map_change
+from scl_framework.drivers.model_choice import CANDIDATES, HOLD_S, NEW_PLACE, WINDOW_S, ModelChoice
 from scl_framework.drivers.online_learner import OnlineLearner
 from scl_framework.sources.environment import build_environment
 from scl_framework.sources.recorded import back_to_back
 
 NAMES = (*CANDIDATES, "served")
-WINDOWS_S, HOLDS_S = (2.0, 4.0, 6.0, 10.0), (0.0, 1.0, 2.0)
+WINDOWS_S, HOLDS_S = (2.0, 3.0, 4.0, 6.0, 10.0), (0.5, 1.0, 2.0)
 
 
-def play_move(config: RunConfig, first: str, then: str, before_s: float, after_s: float) -> dict[str, Any]:
-    """One move, live (see module docstring): the frames' errors, the switches, when the move began."""
-    envs = [build_environment(name, seed=config.seed, agents=config.agents) for name in (first, then)]
-    frames = list(back_to_back([envs[0].frames(before_s), envs[1].frames(after_s)]))
-    move = next(f.time for f in frames if f.time >= before_s - 1e-9)
+def play_move(config: RunConfig, move: str, learn_s: float, before_s: float, span_s: float) -> dict[str, Any]:
+    """One move ``FIRST->THEN``, live (see module docstring): the frames' errors, the switches, when it began."""
+    envs = [build_environment(name, seed=config.seed, agents=config.agents) for name in move.split("->")]
+    frames = list(back_to_back([envs[0].frames(before_s), envs[1].frames(span_s)]))
+    moved = next(f.time for f in frames if f.time >= before_s - 1e-9)
     with OnlineLearner(dataclasses.replace(config, task_length=math.inf), serve="best") as learner:
         for frame in frames:
-            if frame.time == move:
+            if abs(frame.time - learn_s) < DT / 2:
                 learner.end_task()
                 learner.wait()
             learner.observe(frame)
         scores = list(learner.live_scores)
         serving = list(learner.serving)
-    return {"move": f"{first}->{then}", "move_s": move, "serving": serving,
+    return {"move": move, "learned_s": learn_s, "move_s": moved, "serving": serving,
+            "new_place": map_change(envs[0].occupancy, envs[1].occupancy) > NEW_PLACE,
             "time": [t for t, _, _ in scores], "n": [n for _, n, _ in scores],
             **{name: [round(e.get(name, math.nan), 5) for _, _, e in scores] for name in NAMES}}
 
@@ -76,17 +81,36 @@ def frame_ms(config: RunConfig, env: str, serve: str, seconds: float = 60.0) -> 
     return {"wall": round(statistics.median(wall[25:]) * 1e3, 3), "cpu": round(statistics.median(cpu[25:]) * 1e3, 3)}
 
 
-def replay(run: dict[str, Any], window_s: float, hold_s: float, horizon: int) -> tuple[list[float], list[dict]]:
+def replay(run: dict[str, Any], window_s: float, hold_s: float, horizon: int, new_place: bool = True
+           ) -> tuple[list[float], list[dict]]:
     """The served model's errors frame by frame, and its switches, under another choice: the choice
-    sees each frame's candidate errors; what it serves at a frame is scored ``horizon`` frames later."""
+    sees each frame's candidate errors (and, with ``new_place``, the move where the map changes);
+    what it serves at a frame is scored ``horizon`` frames later."""
     choice, frames, chosen, served = ModelChoice("best", window_s=window_s, hold_s=hold_s), [], [], []
     for t, n, *errors in zip(run["time"], run["n"], *(run[name] for name in CANDIDATES)):
+        if new_place and run["new_place"] and frames and frames[-1] < round(run["move_s"] / DT) <= round(t / DT):
+            choice.new_place(run["move_s"])
+            frames.append(round(run["move_s"] / DT))
+            chosen.append(choice.served)
         made = bisect.bisect_right(frames, round(t / DT) - horizon) - 1  # the choice then: the last one made by then
         served.append(errors[CANDIDATES.index(chosen[made] if made >= 0 else "adapted")])
         choice.update(t, {name: np.full(n, e) for name, e in zip(CANDIDATES, errors)})
         frames.append(round(t / DT))
         chosen.append(choice.served)
     return served, choice.switches
+
+
+def first_evidence_bound(run: dict[str, Any], after_s: float, horizon: int) -> float:
+    """The excess of the best any choice on 3 s hindsight alone can do: the model serving before the move serves
+    every prediction made before the first one scored after it, the best candidate over the ``after_s``
+    seconds serves the rest."""
+    t, move = np.asarray(run["time"]), run["move_s"]
+    first = t[t >= move].min()
+    best = summary(run, after_s)["best"]
+    incumbent = [s["model"] for s in run["serving"] if s["time"] < move][-1]
+    served = [run[incumbent if move <= when and when - horizon * DT < first - DT / 2 else best][i]
+              for i, when in enumerate(t)]
+    return summary(run, after_s, served)["excess"]
 
 
 def summary(run: dict[str, Any], after_s: float, served: Sequence[float] | None = None) -> dict[str, Any]:
@@ -99,22 +123,22 @@ def summary(run: dict[str, Any], after_s: float, served: Sequence[float] | None 
     return {"means": means, "best": best, "excess": means["served"] / means[best] - 1}
 
 
-def study(config: RunConfig, moves: Sequence[str], before_s: float, after_s: float, span_s: float) -> dict[str, Any]:
-    """Every move played, summarised and swept (see module docstring)."""
+def study(config: RunConfig, moves: Sequence[str], times_s: Sequence[float], after_s: float) -> dict[str, Any]:
+    """Every move played (``times_s``: learn, before, span), summarised and swept (see module docstring)."""
     runs = []
     for move in moves:
-        first, then = move.split("->")
-        run = play_move(config, first, then, before_s, span_s)
+        run = play_move(config, move, *times_s)
         run["after"] = summary(run, after_s)
         replayed, switches = replay(run, WINDOW_S, HOLD_S, config.t_pred)
-        run["replay_matches_live"] = bool(np.allclose(replayed, run["served"], atol=1e-4)) and switches[1:] == run["serving"][1:]
+        run["after"]["first_evidence_bound"] = round(first_evidence_bound(run, after_s, config.t_pred), 4)
+        run["replay_matches_live"] = (bool(np.allclose(replayed, run["served"], atol=1e-4))
+                                      and switches[1:] == run["serving"][1:])
         run["sweep"] = []
-        for window_s in WINDOWS_S:
-            for hold_s in HOLDS_S:
-                served, switches = replay(run, window_s, hold_s, config.t_pred)
-                run["sweep"].append({"window_s": window_s, "hold_s": hold_s,
-                                     "excess": round(summary(run, after_s, served)["excess"], 4),
-                                     "switches_before_move": sum(s["time"] < run["move_s"] for s in switches[1:])})
+        for window_s, hold_s, new_place in itertools.product(WINDOWS_S, HOLDS_S, (True, False)):
+            served, switches = replay(run, window_s, hold_s, config.t_pred, new_place)
+            run["sweep"].append({"window_s": window_s, "hold_s": hold_s, "new_place": new_place,
+                                 "excess": round(summary(run, after_s, served)["excess"], 4),
+                                 "switches_before_move": sum(s["time"] < run["move_s"] for s in switches[1:])})
         runs.append(run)
     return {"window_s": WINDOW_S, "hold_s": HOLD_S, "after_s": after_s, "runs": runs}
 
@@ -139,6 +163,7 @@ def plot(result: dict[str, Any], path: Path) -> Path:
             values[np.flatnonzero(np.diff(t) > 1.5 * DT) + 1] = np.nan  # no line across frames without scores
             ax.plot(t, values, color=color, lw=width, label=f"{name} ({run['after']['means'][name]:.3f} m)")
         ax.axvline(run["move_s"], color="grey", ls="--")
+        ax.axvline(run["learned_s"], color="tab:orange", ls=":")
         ax.axvspan(run["move_s"], run["move_s"] + result["after_s"], color="grey", alpha=0.1)
         for switch in run["serving"][1:]:
             ax.annotate(switch["model"], (switch["time"], ax.get_ylim()[1] * 0.95), fontsize=8, ha="center")
@@ -154,7 +179,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                                      description=__doc__.split("\n")[0])
     parser.add_argument("--out", required=True, help="folder for serving_study.json and serving.png")
     parser.add_argument("--moves", default="square->hall,square->obstacle", help="FIRST->THEN,... environments")
-    parser.add_argument("--before", type=float, default=90.0, help="seconds in the first place (learned)")
+    parser.add_argument("--learn", type=float, default=60.0, help="seconds of the first place learned")
+    parser.add_argument("--before", type=float, default=90.0, help="seconds in the first place")
     parser.add_argument("--span", type=float, default=60.0, help="seconds played in the second place")
     parser.add_argument("--after", type=float, default=30.0, help="seconds after the move that are scored")
     parser.add_argument("--steps", type=int, default=100, help="optimiser steps learning the first place")
@@ -163,7 +189,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     config = RunConfig.resolve(None, strategy=args.strategy, seed=args.seed, plugins=[],
                                train={"steps": args.steps, "eval_every": 0})
-    result = study(config, args.moves.split(","), before_s=args.before, after_s=args.after, span_s=args.span)
+    result = study(config, args.moves.split(","), (args.learn, args.before, args.span), args.after)
     result["frame_ms"] = {serve: frame_ms(config, args.moves.split("->")[0], serve) for serve in ("adapted", "best")}
     out = Path(args.out)
     for run in result["runs"]:
