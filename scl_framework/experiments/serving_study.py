@@ -1,6 +1,6 @@
 """The served model after a move: its live error against the adapted, pre-trained and CV models'.
 
-For each move ``FIRST->THEN`` (default ``square->hall`` and ``square->obstacle``): the streams
+For each move ``FIRST->THEN`` (default ``square->hall``, ``square->obstacle``, ``hall->square``): the streams
 ``scl simulate --env E --seed S --duration D`` writes, played back to back
 (:func:`~scl_framework.sources.recorded.back_to_back`) into a live learner
 (:class:`~scl_framework.drivers.online_learner.OnlineLearner`, ``serve="best"``, one torch thread).
@@ -178,7 +178,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m scl_framework.experiments.serving_study",
                                      description=__doc__.split("\n")[0])
     parser.add_argument("--out", required=True, help="folder for serving_study.json and serving.png")
-    parser.add_argument("--moves", default="square->hall,square->obstacle", help="FIRST->THEN,... environments")
+    parser.add_argument("--moves", default="square->hall,square->obstacle,hall->square",
+                        help="FIRST->THEN,... environments")
     parser.add_argument("--learn", type=float, default=60.0, help="seconds of the first place learned")
     parser.add_argument("--before", type=float, default=90.0, help="seconds in the first place")
     parser.add_argument("--span", type=float, default=60.0, help="seconds played in the second place")
