@@ -77,6 +77,7 @@ from scl_framework.drivers.model_choice import NEW_PLACE, ModelChoice
 from scl_framework.drivers.session import Session
 from scl_framework.drivers.serving import Hindsight, StreamingPredictor, frozen_copy, future_positions
 from scl_framework.core.map_change import map_change
+from scl_framework.features.extractor import extract
 from scl_framework.features.input_summary import input_summary
 from scl_framework.learning.boundary import BoundaryDetector, Observation
 from scl_framework.learning.boundary_factory import build_detector, onset
@@ -424,10 +425,11 @@ class OnlineLearner:
         if torch.get_num_threads() != self._serving_threads:
             torch.set_num_threads(self._serving_threads)
         if len(frame):
-            ids = frame.ids.tolist()
+            ids, obs = frame.ids.tolist(), extract(frame, serving.predictor.feature_extractors())  # shared by both
             for name, model in (("adapted", serving), ("pretrained", self._pretrained)):
                 if model is not None:
-                    candidates[name] = dict(zip(ids, future_positions(frame.positions, model(frame).double().numpy())))
+                    velocity = model(frame, obs).double().numpy()
+                    candidates[name] = dict(zip(ids, future_positions(frame.positions, velocity)))
             if self._with_baseline or self._pretrained is not None:
                 steps = np.arange(1, self.config.t_pred + 1)[None, :, None] * DT
                 candidates["cv"] = dict(zip(ids, frame.positions[:, None, :] + frame.velocities[:, None, :] * steps))

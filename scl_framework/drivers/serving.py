@@ -44,8 +44,9 @@ class StreamingPredictor:
         self._ids, self._state = np.zeros(0, np.int64), None
 
     @torch.no_grad()
-    def __call__(self, frame: Frame) -> torch.Tensor:
-        obs = extract(frame, self.predictor.feature_extractors())
+    def __call__(self, frame: Frame, obs: TensorDictBase | None = None) -> torch.Tensor:
+        """``obs``: the frame's features, if already extracted with the same feature extractors."""
+        obs = extract(frame, self.predictor.feature_extractors()) if obs is None else obs
         state = self._states_for(frame.ids, obs)
         was_training = self.predictor.training
         if was_training:  # a recursive train()/eval() is not free (docs/performance.md): only when needed

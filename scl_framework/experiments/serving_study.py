@@ -101,9 +101,10 @@ def replay(run: dict[str, Any], window_s: float, hold_s: float, horizon: int, ne
 
 
 def first_evidence_bound(run: dict[str, Any], after_s: float, horizon: int) -> float:
-    """The excess of the best any choice on 3 s hindsight alone can do: the model serving before the move serves
-    every prediction made before the first one scored after it, the best candidate over the ``after_s``
-    seconds serves the rest."""
+    """What the blind start alone costs: the model serving before the move serves every prediction made
+    before the first one scored after it (no choice on 3 s hindsight can see the new place sooner), the
+    best candidate over the ``after_s`` seconds serves the rest. Not a strict bound: switching between
+    candidates can beat the best single one."""
     t, move = np.asarray(run["time"]), run["move_s"]
     first = t[t >= move].min()
     best = summary(run, after_s)["best"]
@@ -165,13 +166,13 @@ def plot(result: dict[str, Any], path: Path) -> Path:
         ax.axvline(run["move_s"], color="grey", ls="--")
         ax.axvline(run["learned_s"], color="tab:orange", ls=":")
         ax.axvspan(run["move_s"], run["move_s"] + result["after_s"], color="grey", alpha=0.1)
-        for switch in run["serving"][1:]:
-            ax.annotate(switch["model"], (switch["time"], ax.get_ylim()[1] * 0.95), fontsize=8, ha="center")
+        for i, switch in enumerate(run["serving"][1:]):  # staggered: switches seconds apart stay legible
+            ax.annotate(switch["model"], (switch["time"], ax.get_ylim()[1] * (0.95 - 0.07 * (i % 3))), fontsize=8)
         ax.set(title=f"{run['move']}: served {run['after']['excess']:+.1%} against the best candidate over "
                      f"the {result['after_s']:.0f} s after the move", xlabel="stream time (s)", ylabel="live ADE (m)")
         ax.legend(fontsize=8, loc="upper left", title="mean after the move", title_fontsize=8)
     figure.tight_layout()
-    return save_figure(figure, path, dpi=110)
+    return save_figure(figure, path, dpi=90)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
