@@ -50,6 +50,7 @@ thereby read at 5 Hz), and the aggregator's counts are in :attr:`stats`.
 """
 from __future__ import annotations
 
+import copy
 import dataclasses
 import logging
 import os
@@ -58,6 +59,7 @@ import threading
 import time as _time
 from collections import Counter, deque
 from concurrent.futures import Future, ThreadPoolExecutor
+from queue import SimpleQueue
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
@@ -72,13 +74,17 @@ from scl_framework.core.maps import OccupancyMap
 from scl_framework.core.types import TaskInfo
 from scl_framework.core.config import RunConfig
 from scl_framework.drivers.checkpoint import Part
+from scl_framework.drivers.live_record import LiveRecord, cut_time, frames_from_state, frames_state
+from scl_framework.drivers.model_choice import NEW_PLACE, ModelChoice
 from scl_framework.drivers.session import Session
 from scl_framework.drivers.serving import Hindsight, StreamingPredictor, frozen_copy, future_positions
 from scl_framework.core.map_change import map_change
+from scl_framework.features.extractor import extract
 from scl_framework.features.input_summary import input_summary
 from scl_framework.learning.boundary import BoundaryDetector, Observation
 from scl_framework.learning.boundary_factory import build_detector, onset
 from scl_framework.learning.trainer import all_finite
+from scl_framework.sources.recorded import val_stride_steps
 
 log = logging.getLogger(__name__)
 
@@ -97,6 +103,9 @@ class LiveSpec:
     max_task_length: float | None = None
     adapt_every: float | None = None
     mcap: str | Path | None = None
+    val_fraction: float = 0.0
+    val_stride: float = 1.0
+    serve: str = "adapted"
 
 
 class OnlineLearner:
@@ -117,7 +126,15 @@ class OnlineLearner:
     as ``scl stream --adapt-every``), so that the serving model follows the environment it is in
     (None or 0: adapt only at boundaries). The checkpoint carries the detector's state as it was
     at the last task boundary. ``mcap``: write what is served as a Foxglove scene to this file
-    (the ``foxglove`` plugin's ``mcap`` option)."""
+    (the ``foxglove`` plugin's ``mcap`` option). ``serve``: ``"adapted"`` (default) serves the
+    adapted model; ``"best"`` serves whichever of the adapted model, the pre-trained one and
+    constant velocity has the lowest live error, with hysteresis (:mod:`~scl_framework.drivers.model_choice`;
+    every switch in :attr:`serving` and to ``scl_serving_switch``). ``val_fraction``: hold out the
+    last fraction of each task's span for validation and record the run result's error matrix
+    (:mod:`~scl_framework.drivers.live_record`; ``val_stride`` seconds between a track's validation
+    windows); 0: learn everything, no matrix. A checkpoint is written after every adaptation (also
+    those inside a task) and carries the task in progress: its examples, frames, start, detector
+    state and signals, so that a restarted learner goes on with it."""
 
     def __init__(self, config: RunConfig | None = None, spec: LiveSpec | None = None, *,
                  predictor: torch.nn.Module | None = None, plugins: Sequence[Any] = (),
@@ -143,10 +160,16 @@ class OnlineLearner:
         """Stream times at which the detector ended a task (bounded: the learner runs forever)."""
         self.live_errors: deque[tuple[float, float]] = deque(maxlen=10000)
         """(time, mean ADE) of the predictions whose horizon ended at that frame (the detector's signal)."""
+        self.live_scores: deque[tuple[float, int, dict[str, float]]] = deque(maxlen=10000)
+        """(time, n, {candidate or "served": mean ADE}): the same n predictions scored at that frame,
+        by each model that made them (``served``: those served, with serve="best")."""
+        self.choice = ModelChoice(spec.serve)
+        self._switched: SimpleQueue = SimpleQueue()  # switches for the plugins, called from the worker
         self._signals: list[tuple[float, dict[str, float], bool]] = []
         self._hindsight = Hindsight(config.t_pred)
-        """The model's predicted futures and constant velocity's (``error-drift``'s baseline), scored."""
+        """Each candidate's predicted futures and the served ones (``cv``: ``error-drift``'s baseline), scored."""
         self._task_map: OccupancyMap | None = None
+        self._place_map: OccupancyMap | None = None  # the last frame's map: a new place where it changes
         self._inputs: np.ndarray | None = None
         """The input summaries of the examples the last frame completed: ``input-shift``'s rows."""
         self.stats: Counter = Counter()
@@ -165,7 +188,12 @@ class OnlineLearner:
         self.tasks_learned = 0
         """Tasks whose adaptation ended (successfully or rolled back): the stream position."""
         self._detector_state = self.detector.state_dict()
-        """The detector's state at the last task boundary: what a checkpoint keeps of it."""
+        """The detector's state with the task in progress of the last checkpoint: what it keeps of it."""
+        # the model the run started from (not the checkpoint's): a candidate with serve="best"
+        self._pretrained = StreamingPredictor(frozen_copy(model)) if spec.serve == "best" else None
+        self._record = None if not spec.val_fraction else LiveRecord(
+            config, spec.val_fraction, val_stride_steps(spec.val_stride), model.feature_extractors(),
+            self._pretrained.predictor if self._pretrained is not None else frozen_copy(model), self.session.precision)
         self._begin(config.predictor if predictor is None else type(predictor).__name__)
         self._serving = StreamingPredictor(frozen_copy(model))
         self._tasks_closed = self.tasks_learned
@@ -178,7 +206,7 @@ class OnlineLearner:
         self._last_time: float | None = None
         self._last_seen: dict[int, np.ndarray] = {}
         self._predictions: dict[int, np.ndarray] = {}
-        self._baseline_predictions: dict[int, np.ndarray] = {}
+        self._candidates: dict[str, dict[int, np.ndarray]] = {}
         self._lock = threading.Lock()  # guards the serving model's replacement
         self._pending: list[Future] = []
         self._queued: tuple[Future, int, Any] | None = None  # the latest task handed to the worker
@@ -186,6 +214,7 @@ class OnlineLearner:
                                           initializer=self._lower_worker_priority)
         self._closed = False
         self._interim: Future | None = None  # the latest adaptation without consolidation handed to the worker
+        self._continue_task(self._position.get("task") if self._position else None)
 
     @property
     def run_info(self) -> dict[str, Any]:
@@ -210,12 +239,21 @@ class OnlineLearner:
             return
         self._last_time = frame.time
         cleaned = clean_frame(frame, Counter())
-        if self._task_start is not None and self._boundary(frame, cleaned):
+        if frame.occupancy is not self._place_map:  # a new map object: a new place if it differs enough
+            if map_change(self._place_map, frame.occupancy) > NEW_PLACE:
+                self._switched_to(self.choice.new_place(frame.time))
+            self._place_map = frame.occupancy
+        seen = dict(zip(cleaned.ids.tolist(), cleaned.positions))
+        scores = self._hindsight.score(frame.time, seen) or {}
+        self._choose(frame.time, scores)
+        if self._task_start is not None and self._boundary(frame, scores):
             self.end_task(onset(self.detector))  # the detector's boundary (fixed: start + task_length)
         if self._task_start is None:  # this frame opens the next task, which began at the onset, if one was given
             self._task_start = frame.time if self._carried is None else min(self._began, frame.time)
             self._last_interim = frame.time
             self._task_map = frame.occupancy
+        if self._record is not None:
+            self._record.add(frame)
         completed = self._aggregator.observe(frame)
         if completed:
             self._inputs = input_summary(self._aggregator.latest(completed))
@@ -224,16 +262,15 @@ class OnlineLearner:
         self._serve(cleaned)
         self.session.hooks.scl_stream_frames(task=TaskInfo(index=self.tasks_learned, name=f"task-{self.tasks_learned}",
                                                            n_tasks=0, steps=0), frames=(cleaned,), model=self.model)
-        self._hindsight.add(frame.time, dict(zip(cleaned.ids.tolist(), cleaned.positions)),
-                            {"model": self._predictions, **({"baseline": self._baseline_predictions}
-                                                            if self._baseline_predictions else {})})
+        served = {"served": self._predictions} if self._pretrained is not None else {}
+        self._hindsight.add(frame.time, seen, {**self._candidates, **served})
 
-    def _boundary(self, frame: Frame, cleaned: Frame) -> bool:
-        """Ask the detector about this frame: live error (scored in hindsight), map change, task age,
-        and the inputs of the examples completed since the last frame (an example is complete when
-        its future is seen, so its inputs arrive ``t_pred`` later than ``scl stream`` gives them)."""
-        scores = self._hindsight.score(frame.time, dict(zip(cleaned.ids.tolist(), cleaned.positions))) or {}
-        errors, baseline = scores.get("model", np.empty(0)), scores.get("baseline")
+    def _boundary(self, frame: Frame, scores: Mapping[str, np.ndarray]) -> bool:
+        """Ask the detector about this frame: live error (the adapted model's, scored in hindsight),
+        map change, task age, and the inputs of the examples completed since the last frame (an example
+        is complete when its future is seen, so its inputs arrive ``t_pred`` later than ``scl stream``
+        gives them)."""
+        errors, baseline = scores.get("adapted", np.empty(0)), scores.get("cv")
         error, n = (float(errors.mean()) if len(errors) else float("nan")), len(errors)
         if n:
             self.live_errors.append((frame.time, error))
@@ -251,8 +288,22 @@ class OnlineLearner:
         return boundary
 
     def predict(self) -> dict[int, np.ndarray]:
-        """Predicted future positions [H, 2] (at t + dt, ..., t + H dt) of each pedestrian of the last frame."""
+        """The served model's predicted future positions [H, 2] (at t + dt, ..., t + H dt) of each
+        pedestrian of the last frame."""
         return dict(self._predictions)
+
+    @property
+    def serving(self) -> list[dict[str, Any]]:
+        """Every change of the served model, ``{"time": s, "model": name}``; the first: the initial one."""
+        return self.choice.switches
+
+    def status(self) -> dict[str, Any]:
+        """What serves now and why, for a status topic: ``serving`` (the model's name), ``errors``
+        (each candidate's live error over the choice's window, None where none was scored), ``task``
+        (the index of the task in progress) and ``last_boundary`` (stream time of the detector's
+        last boundary, or None)."""
+        return {"serving": self.choice.served, "errors": self.choice.means, "task": self._tasks_closed,
+                "last_boundary": self.boundaries[-1] if self.boundaries else None}
 
     def task_examples(self) -> TensorDictBase:
         """The examples aggregated so far in the current task (what its adaptation will learn), [N]:
@@ -275,7 +326,12 @@ class OnlineLearner:
         (adaptation slower than the stream), both are learned as one task: the queue never holds
         more than one task.
         """
+        start = self._task_start
         examples, self._carried = self._split(self.task_examples(), at)
+        frames = self._record.take_frames(at) if self._record is not None else []
+        closing = None if self._record is None or start is None else (
+            frames, start, self._record.end_of(frames, at, start),
+            self.boundaries[-1] if self.boundaries and self.boundaries[-1] == self._last_time else None)
         self._began = at
         self.stats.update(self._aggregator.stats)
         self._task_start = None
@@ -284,20 +340,27 @@ class OnlineLearner:
         if self._interim is not None:
             self._interim.cancel()  # the boundary's adaptation learns the same examples and more
         signals, self._signals = self._signals, []
+        if closing is not None and len(self._record.learned_part(
+                examples, cut_time(closing[1], closing[2], self._record.val_fraction))) == 0:
+            self.stats["short_tasks"] += 1  # shorter than an example and its held-out part: not learned
+            examples = examples[:0]
         if len(examples) == 0:
             self._aggregator = self._new_aggregator()
             return None
         waiting = self._queued
         if waiting is not None and waiting[0].cancel():
             index, examples = waiting[1], torch.cat([waiting[2], examples])
+            if closing is not None and waiting[3] is not None:  # one task: both spans and their frames
+                closing = (waiting[3][0] + closing[0], waiting[3][1], *closing[2:])
             self.stats["merged_tasks"] += 1
         else:
             index, self._tasks_closed = self._tasks_closed, self._tasks_closed + 1
         self._pending = [f for f in self._pending if not f.done()]
         self._aggregator = self._new_aggregator()
-        future = self._worker.submit(self._adapt, index, examples, signals, detector_state)
+        snapshot = self._snapshot(self._carried, self._began)
+        future = self._worker.submit(self._adapt, index, examples, signals, detector_state, True, closing, snapshot)
         self._pending.append(future)
-        self._queued = (future, index, examples)
+        self._queued = (future, index, examples, closing)
         return future
 
     def _split(self, examples: TensorDictBase, at: float | None) -> tuple[TensorDictBase, TensorDictBase | None]:
@@ -319,7 +382,10 @@ class OnlineLearner:
         if self._interim is not None:
             self._interim.cancel()
         self._pending = [f for f in self._pending if not f.done()]
-        self._interim = self._worker.submit(self._adapt, self._tasks_closed, examples, (), None, False)
+        snapshot = self._snapshot(examples, self._task_start)
+        cut = None if self._record is None else cut_time(self._task_start, self._last_time + DT,
+                                                         self._record.val_fraction)
+        self._interim = self._worker.submit(self._adapt, self._tasks_closed, examples, (), None, False, cut, snapshot)
         self._pending.append(self._interim)
         return True
 
@@ -339,21 +405,27 @@ class OnlineLearner:
 
     @property
     def model(self) -> torch.nn.Module:
-        """The serving model (frozen; replaced after each successful adaptation)."""
+        """The adapted model that serves (frozen; replaced after each successful adaptation), or with
+        serve="best" competes for serving."""
         return self._serving.predictor
 
-    def close(self, error: BaseException | None = None) -> dict[str, Any]:
+    def close(self, error: BaseException | None = None, extra: Mapping[str, Any] | None = None) -> dict[str, Any]:
         """Finish the running adaptation, then end the tracking run, once: ``scl_run_end`` with the
-        learner's summary (returned), or ``scl_run_failed`` if ``error`` stopped the caller."""
+        learner's summary (returned) and, with ``val_fraction``, its record's run-result keys
+        (:meth:`~scl_framework.drivers.live_record.LiveRecord.result`) and ``extra`` (a caller's
+        keys), or ``scl_run_failed`` if ``error`` stopped the caller."""
         if self._closed:
             return {}
         self._closed = True
         self._worker.shutdown(wait=True)
+        self._log_switches()
         if error is not None:
             self.session.run.fail(error)
             return {}
+        served = {"serving": list(self.serving)} if self.choice.serve == "best" else {}
+        record = self._record.result() if self._record is not None else {}
         return self.session.end({"tasks_learned": self.tasks_learned, "stats": dict(self.stats),
-                                 "adapt_s": list(self.adapt_s)})[0]
+                                 "adapt_s": list(self.adapt_s), **served, **record, **dict(extra or {})})[0]
 
     def __enter__(self) -> "OnlineLearner":
         return self
@@ -378,18 +450,43 @@ class OnlineLearner:
         return Frame(float(time), ids, positions, velocities)
 
     def _serve(self, frame: Frame) -> None:
+        """Each candidate's predictions for ``frame`` (the adapted model's; the pre-trained one's with
+        serve="best"; constant velocity's, also ``error-drift``'s baseline for a model that learns),
+        and the served ones: those of the model :attr:`choice` serves."""
         with self._lock:
             serving = self._serving
-        predictions, baseline = {}, {}
+        candidates = {}
         if torch.get_num_threads() != self._serving_threads:
             torch.set_num_threads(self._serving_threads)
         if len(frame):
-            velocity = serving(frame).double().numpy()  # [n, H, 2]
-            predictions = dict(zip(frame.ids.tolist(), future_positions(frame.positions, velocity)))
-            if self._with_baseline:  # constant velocity: error-drift's baseline for a model that learns
-                steps = np.arange(1, velocity.shape[1] + 1)[None, :, None] * DT
-                baseline = dict(zip(frame.ids.tolist(), frame.positions[:, None, :] + frame.velocities[:, None, :] * steps))
-        self._predictions, self._baseline_predictions = predictions, baseline
+            ids, obs = frame.ids.tolist(), extract(frame, serving.predictor.feature_extractors())  # shared by both
+            for name, model in (("adapted", serving), ("pretrained", self._pretrained)):
+                if model is not None:
+                    velocity = model(frame, obs).double().numpy()
+                    candidates[name] = dict(zip(ids, future_positions(frame.positions, velocity)))
+            if self._with_baseline or self._pretrained is not None:
+                steps = np.arange(1, self.config.t_pred + 1)[None, :, None] * DT
+                candidates["cv"] = dict(zip(ids, frame.positions[:, None, :] + frame.velocities[:, None, :] * steps))
+        self._candidates, self._predictions = candidates, candidates.get(self.choice.served, {})
+
+    def _choose(self, time: float, scores: Mapping[str, np.ndarray]) -> None:
+        """Record the frame's scores, and let :attr:`choice` pick the model that serves from now on;
+        a switch goes to the plugins from the worker thread (or at :meth:`close`)."""
+        if scores:
+            n = max(len(e) for e in scores.values())
+            if n:
+                self.live_scores.append((time, n, {name: float(e.mean()) for name, e in scores.items() if len(e)}))
+        self._switched_to(self.choice.update(time, {name: e for name, e in scores.items() if name != "served"}))
+
+    def _switched_to(self, switch: Mapping[str, Any] | None) -> None:
+        if switch is not None:
+            self._switched.put((switch, dict(self.choice.means)))
+
+    def _log_switches(self) -> None:
+        """Hand the served model's switches so far to the plugins (``scl_serving_switch``)."""
+        while not self._switched.empty():
+            switch, errors = self._switched.get()
+            self.session.hooks.scl_serving_switch(time=switch["time"], model=switch["model"], errors=errors)
 
     # --- learning (worker thread) ---------------------------------------------------------------
 
@@ -401,13 +498,17 @@ class OnlineLearner:
         """Register the learner's own parts, start the tracked run and continue the checkpoint, if any."""
         session, config = self.session, self.config
         session.parts.register("detector", Part(lambda: self._detector_state, self.detector.load_state_dict), own=True)
-        session.parts.register("learner", Part(
-            lambda: {"stats": dict(self.stats), "adapt_s": list(self.adapt_s)}, self._load_learner), own=True)
+        session.parts.register("learner", Part(lambda: {"stats": dict(self.stats), "adapt_s": list(self.adapt_s),
+                                                        "serving": [dict(s) for s in self.serving]},
+                                               self._load_learner), own=True)
         session.begin("online", None, {"mode": "online", **config.flat(), "predictor": name},
                       f"online {session.method} s{config.seed} {name}", {"mode": "online", "tasks": ""},
                       checkpoint=self._checkpoint, resume=self._checkpoint is not None)
+        if self._record is not None:
+            session.parts.register("record", Part(self._record.state_dict, self._record.load_state_dict), own=True)
         with session.run.failing():
             position = session.restore()
+        self._position = position
         if position is not None:
             self.tasks_learned = position["tasks_learned"]
             self._detector_state = self.detector.state_dict()
@@ -427,20 +528,27 @@ class OnlineLearner:
                 log.warning("could not lower the adaptation thread's priority: %s", exc)
 
     def _adapt(self, index: int, examples, signals: Sequence[tuple[float, dict[str, float], bool]] = (),
-               detector_state: dict[str, Any] | None = None, consolidate: bool = True) -> bool:
+               detector_state: dict[str, Any] | None = None, consolidate: bool = True, held: Any = None,
+               snapshot: dict[str, Any] | None = None) -> bool:
         """Learn one task on the learning model (``consolidate=False``: its examples so far, the task
         goes on); publish it if it is sound. Runs in the worker, which first hands the task's
-        detector signals to the plugins (``scl_boundary_signal``). A task's end writes the checkpoint
-        (with ``detector_state``, the detector's at the boundary)."""
+        detector signals to the plugins (``scl_boundary_signal``). ``held``: what the record holds
+        out (at a task's end its frames, start, end and detection time; inside a task the cut).
+        Every adaptation then writes the checkpoint, with ``snapshot``: the task in progress when
+        this one was handed over (``detector_state``: the detector's at the boundary)."""
         torch.set_num_threads(self._training_threads)
+        self._log_switches()
         for when, values, boundary in signals:
             self.session.hooks.scl_boundary_signal(time=when, signal=values, boundary=boundary)
         model = self._trainer.model
         info = TaskInfo(index=index, name=f"task-{index}", n_tasks=0,
                         steps=self._trainer.config.steps if model.trainable else 0)
-        started = _time.perf_counter()
+        examples, closed = self._held_out(index, examples, consolidate, held)
+        sets = self._record.validation(closed[0], closed[1]) if closed else None
+        started, results = _time.perf_counter(), {}
         try:
-            self._trainer.adapt(info, examples, starts_task=self._started_task != index, consolidate=consolidate)
+            results = self._trainer.adapt(info, examples, sets, starts_task=self._started_task != index,
+                                          consolidate=consolidate)
             self._started_task = index
             sound = all_finite(model.parameters())
         except Exception:  # never let one task stop the learner
@@ -460,15 +568,71 @@ class OnlineLearner:
                 self._serving = fresh
         if not consolidate:
             self.stats["interim_adaptations"] += 1
+            self._save(snapshot)
             return sound
         self.tasks_learned += 1
         if detector_state is not None:
             self._detector_state = detector_state
-        self.session.checkpoint(self.tasks_learned, {})
+        if closed:
+            if not (sound and results) and sets:
+                results = self._trainer.evaluate(sets)  # the served model's
+            frames, start, end, detected = held
+            self._record.record(closed[0], closed[1], results, {"start": round(start, 6), "end": round(end, 6),
+                                                                "examples": len(examples), "boundary": detected,
+                                                                "step": self._trainer.step})
+        self._save(snapshot)
         return sound
+
+    def _held_out(self, index: int, examples: TensorDictBase, consolidate: bool, held: Any
+                  ) -> tuple[TensorDictBase, tuple[str, TensorDictBase] | None]:
+        """(the examples to learn, the closing task's label and validation set or None): with a
+        record, the examples before the cut; at a task's end its validation set, from its frames."""
+        if self._record is None or held is None:
+            return examples, None
+        if not consolidate:
+            return self._record.learned_part(examples, held), None
+        frames, start, end, _ = held
+        learned = self._record.learned_part(examples, cut_time(start, end, self._record.val_fraction))
+        return learned, self._record.close(index, frames, start, end)
+
+    def _snapshot(self, examples: TensorDictBase | None, start: float | None) -> dict[str, Any] | None:
+        """The task in progress (caller's thread), as the checkpoint after the adaptation being handed
+        over keeps it: its examples so far, start, signals, detector state and frames."""
+        if self._checkpoint is None:
+            return None
+        return {"start": start, "examples": examples if examples is not None and len(examples) else None,
+                "signals": [[t, dict(v), b] for t, v, b in self._signals],
+                "detector": copy.deepcopy(self.detector.state_dict()), "closed": self._tasks_closed,
+                "last_interim": self._last_interim,
+                "frames": list(self._record.frames) if self._record is not None else None}
+
+    def _save(self, snapshot: dict[str, Any] | None) -> None:
+        """Write the checkpoint (worker): every part, and the task in progress of ``snapshot``."""
+        if snapshot is None:
+            self.session.checkpoint(self.tasks_learned, {})
+            return
+        self._detector_state = snapshot["detector"]
+        frames = None if snapshot["frames"] is None else frames_state(snapshot["frames"])
+        self.session.checkpoint(self.tasks_learned, {"task": {**snapshot, "frames": frames}})
+
+    def _continue_task(self, state: Mapping[str, Any] | None) -> None:
+        """Go on with the task in progress that the continued checkpoint kept, if any."""
+        if not state:
+            return
+        self._tasks_closed = max(self._tasks_closed, int(state["closed"]))
+        self._aggregator = self._new_aggregator()
+        self._carried = state["examples"]
+        self._signals = [(float(t), dict(v), bool(b)) for t, v, b in state["signals"]]
+        if state["start"] is not None:
+            self._task_start, self._task_map = float(state["start"]), self._occupancy
+            self._last_interim = state["last_interim"] if state["last_interim"] is not None else self._task_start
+        if self._record is not None and state["frames"] is not None:
+            self._record.frames = frames_from_state(state["frames"])
 
     # --- checkpoints ------------------------------------------------------------------------------
 
     def _load_learner(self, state: Mapping[str, Any]) -> None:
         self.stats.update(state["stats"])
         self.adapt_s.extend(state["adapt_s"])
+        if state.get("serving") and self.choice.serve == "best":  # serve on as before the restart
+            self.choice.load_state_dict({"served": state["serving"][-1]["model"], "switches": state["serving"]})

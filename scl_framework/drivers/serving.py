@@ -44,8 +44,9 @@ class StreamingPredictor:
         self._ids, self._state = np.zeros(0, np.int64), None
 
     @torch.no_grad()
-    def __call__(self, frame: Frame) -> torch.Tensor:
-        obs = extract(frame, self.predictor.feature_extractors())
+    def __call__(self, frame: Frame, obs: TensorDictBase | None = None) -> torch.Tensor:
+        """``obs``: the frame's features, if already extracted with the same feature extractors."""
+        obs = extract(frame, self.predictor.feature_extractors()) if obs is None else obs
         state = self._states_for(frame.ids, obs)
         was_training = self.predictor.training
         if was_training:  # a recursive train()/eval() is not free (docs/performance.md): only when needed
@@ -114,15 +115,19 @@ class Hindsight:
         if abs(now - made_at - horizon * DT) > 0.5 * DT:
             return None
         seen = [entry[1] for entry in list(self._recent)[len(self._recent) - horizon + 1:]] + [positions]
-        scores = {}
+        scores, paths, scored = {}, {}, {}  # each path built once; a set given twice (the served one) scored once
         for name, futures in predicted.items():
-            errors = []
-            for agent, future in futures.items():
-                path = [step.get(agent) for step in seen]
-                if all(p is not None for p in path):
-                    path = np.stack(path)
-                    errors.append(float(np.linalg.norm(np.asarray(future[:len(path)]) - path, axis=-1).mean()))
-            scores[name] = np.asarray(errors, dtype=float)
+            if id(futures) not in scored:
+                errors = []
+                for agent, future in futures.items():
+                    if agent not in paths:
+                        path = [step.get(agent) for step in seen]
+                        paths[agent] = np.stack(path) if all(p is not None for p in path) else None
+                    if paths[agent] is not None:
+                        error = np.linalg.norm(np.asarray(future[:horizon]) - paths[agent], axis=-1)
+                        errors.append(float(error.mean()))
+                scored[id(futures)] = np.asarray(errors, dtype=float)
+            scores[name] = scored[id(futures)]
         return scores
 
     def add(self, time: float, positions: Mapping[int, np.ndarray], predictions: Mapping[str, Mapping]) -> None:

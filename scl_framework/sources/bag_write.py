@@ -6,7 +6,8 @@ handing a simulated stream to ROS tools: a tracker topic of one of the types
 with ``map -> odom`` on ``/tf`` and a fixed ``odom -> tracker`` on
 ``/tf_static``), and the occupancy map on ``/map``. Positions and velocities
 are written as a tracker fixed in that frame would see them (a moving frame's
-own motion taken out of the velocities).
+own motion taken out of the velocities). :func:`stream_messages` gives the same
+messages without writing them (``scl play --ros2`` publishes them on DDS).
 """
 from __future__ import annotations
 
@@ -125,37 +126,23 @@ class BagLayout:
     tf_period: float = 0.1
 
 
-def write_bag(path: str | Path, frames: Iterable[Frame], fmt: str = "mcap", occupancy: OccupancyMap | None = None,
-              layout: BagLayout = BagLayout()) -> Path:
-    """Write ``frames`` (and ``occupancy`` on /map) to a new bag at ``path`` (``fmt``: ros1 -> a
-    ``.bag`` file; db3 or mcap -> a ROS 2 bag folder), laid out as ``layout`` says. Returns the path."""
-    msgtype, topic, frame, odom = layout.msgtype, layout.topic, layout.frame, layout.odom
-    tracker_in_odom, time_offset, tf_period = layout.tracker_in_odom, layout.time_offset, layout.tf_period
-    if fmt not in FORMATS:
-        raise ValueError(f"unknown bag format {fmt!r}; known: {', '.join(FORMATS)}")
-    path = Path(path)
-    frames = list(frames)
-    msgs = _Messages(fmt == "ros1")
-    store = msgs.store
-    serialize = store.serialize_ros1 if fmt == "ros1" else store.serialize_cdr
-    if fmt == "ros1":
-        from rosbags.rosbag1 import Writer
-
-        writer = Writer(path)
-    else:
-        from rosbags.rosbag2 import StoragePlugin, Writer
-
-        writer = Writer(path, version=9, storage_plugin=StoragePlugin.MCAP if fmt == "mcap" else StoragePlugin.SQLITE3)
-    messages: list[tuple[int, str, Any, str]] = []  # (ns, topic, message, type)
+def stream_messages(frames: Sequence[Frame], layout: BagLayout, occupancy: OccupancyMap | None = None,
+                    ros1: bool = False) -> tuple[Any, list[tuple[int, str, Any, str]]]:
+    """(type store, ``(stamp ns, topic, message, type)`` in time order): the tracker topic, ``/tf``,
+    ``/tf_static`` and ``/map`` (``occupancy``) messages of ``frames`` laid out as :func:`write_bag` writes them
+    (rosbags message objects; ``scl play --ros2`` publishes the same on DDS)."""
+    msgs = _Messages(ros1)
+    messages: list[tuple[int, str, Any, str]] = []
+    odom, tracker_in_odom, frame = layout.odom, layout.tracker_in_odom, layout.frame
 
     def ns(t: float) -> int:  # offset apart: Unix seconds in a float resolve only ~0.2 us
-        return int(round(t * 1e9)) + int(round(time_offset * 1e9))
+        return int(round(t * 1e9)) + int(round(layout.time_offset * 1e9))
 
     source = frame
-    if odom is not None:
+    if odom is not None and frames:
         source = "tracker" if tracker_in_odom is not None else "odom"
         t0, t1 = frames[0].time - 1.0, frames[-1].time + 1.0
-        for t in np.arange(t0, t1 + tf_period / 2, tf_period):
+        for t in np.arange(t0, t1 + layout.tf_period / 2, layout.tf_period):
             messages.append((ns(t), "/tf", msgs.transforms(ns(t), [(frame, "odom", odom(float(t)))]),
                              bag_types.TF_MESSAGE))
         if tracker_in_odom is not None:
@@ -174,9 +161,29 @@ def write_bag(path: str | Path, frames: Iterable[Frame], fmt: str = "mcap", occu
 
             vel = (local(f.time + h, pos + vel * h) - local(f.time - h, pos - vel * h)) / (2 * h)
             pos = local(f.time, pos)
-        messages.append((ns(f.time), topic, msgs.tracker(msgtype, ns(f.time), source, f.ids.tolist(), pos, vel),
-                         msgtype))
+        messages.append((ns(f.time), layout.topic, msgs.tracker(layout.msgtype, ns(f.time), source, f.ids.tolist(),
+                                                                 pos, vel), layout.msgtype))
     messages.sort(key=lambda m: m[0])
+    return msgs.store, messages
+
+
+def write_bag(path: str | Path, frames: Iterable[Frame], fmt: str = "mcap", occupancy: OccupancyMap | None = None,
+              layout: BagLayout = BagLayout()) -> Path:
+    """Write ``frames`` (and ``occupancy`` on /map) to a new bag at ``path`` (``fmt``: ros1 -> a
+    ``.bag`` file; db3 or mcap -> a ROS 2 bag folder), laid out as ``layout`` says. Returns the path."""
+    if fmt not in FORMATS:
+        raise ValueError(f"unknown bag format {fmt!r}; known: {', '.join(FORMATS)}")
+    path = Path(path)
+    store, messages = stream_messages(list(frames), layout, occupancy, fmt == "ros1")
+    serialize = store.serialize_ros1 if fmt == "ros1" else store.serialize_cdr
+    if fmt == "ros1":
+        from rosbags.rosbag1 import Writer
+
+        writer = Writer(path)
+    else:
+        from rosbags.rosbag2 import StoragePlugin, Writer
+
+        writer = Writer(path, version=9, storage_plugin=StoragePlugin.MCAP if fmt == "mcap" else StoragePlugin.SQLITE3)
     with writer:
         connections: dict[str, Any] = {}
         for stamp, name, message, kind in messages:
