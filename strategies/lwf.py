@@ -11,9 +11,14 @@ averaged over the T steps and H horizon steps:
 :func:`~scl_framework.learning.model_tools.velocity_mse`); the paper's
 distillation is a temperature-scaled cross-entropy of class outputs, whose
 regression counterpart this is. The current batch's predictions are those of
-the task loss's own forward pass (``scl_batch_loss``), so a step costs one extra
-forward pass, the teacher's, without a graph. No examples are stored: the
-teacher is the memory.
+the task loss's own forward pass (``scl_batch_loss``). As in the paper's
+algorithm, the teacher's responses on the task's examples are recorded once, at
+the task's first step, in large batches
+(:class:`~scl_framework.learning.model_tools.RecordedPredictions`: several
+times cheaper per example than a teacher forward pass of every step's batch,
+docs/performance.md); an example not recorded (a rehearsed one, one that a
+task-free stream added since) is predicted by the teacher when met. No examples
+are stored: the teacher is the memory.
 
 Default ``lam=1``: the paper's loss balance weight lambda_o = 1. The state is the
 teacher's weights; after a restore the teacher is rebuilt from the live model's
@@ -28,7 +33,7 @@ import torch
 from tensordict import TensorDictBase
 
 from scl_framework.learning.hookspecs import hookimpl
-from scl_framework.learning.model_tools import frozen_copy, predict, velocity_mse
+from scl_framework.learning.model_tools import RecordedPredictions, frozen_copy, velocity_mse
 
 
 class LwF:
@@ -38,10 +43,16 @@ class LwF:
         self.lam = float(lam)
         self.teacher: torch.nn.Module | None = None
         self._saved: dict[str, torch.Tensor] | None = None
+        self._examples: TensorDictBase | None = None
+        self._targets: RecordedPredictions | None = None
+
+    @hookimpl
+    def scl_before_task(self, task_data: TensorDictBase) -> None:
+        self._examples, self._targets = task_data, None
 
     @hookimpl
     def scl_after_task(self, model: torch.nn.Module) -> None:
-        self.teacher, self._saved = frozen_copy(model), None
+        self.teacher, self._saved, self._examples, self._targets = frozen_copy(model), None, None, None
 
     @hookimpl
     def scl_batch_loss(self, model: torch.nn.Module, batch: TensorDictBase,
@@ -50,13 +61,13 @@ class LwF:
             self.teacher, self._saved = frozen_copy(model, self._saved), None
         if self.teacher is None:
             return None
-        with torch.no_grad():
-            target = predict(self.teacher, batch)
-        return self.lam * velocity_mse(predictions, target).mean()
+        if self._targets is None:  # in the task's first step, so that it counts as training time
+            self._targets = RecordedPredictions(self.teacher, self._examples)
+        return self.lam * velocity_mse(predictions, self._targets(batch)).mean()
 
     def state_dict(self) -> dict[str, Any]:
         weights = self.teacher.state_dict() if self.teacher is not None else self._saved
         return {"teacher": dict(weights) if weights is not None else {}}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        self.teacher, self._saved = None, (dict(state["teacher"]) or None)
+        self.teacher, self._saved, self._targets = None, (dict(state["teacher"]) or None), None

@@ -16,10 +16,11 @@ from scl_framework.core.errors import UserError
 from scl_framework.core.types import TaskInfo
 from scl_framework.learning.buffers import contents, coreset_buffer
 from scl_framework.learning.factories import build_strategies, plugin_manager
-from scl_framework.learning.model_tools import frozen_copy, predict
+from scl_framework.learning.model_tools import RecordedPredictions, frozen_copy, predict, velocity_mse
 from scl_framework.learning.replay_memory import ReplayMemory
 from scl_framework.learning.trainer import TrainConfig, Trainer
 from scl_framework.strategies.gem import project
+from scl_framework.strategies.lwf import LwF
 from scl_framework.testing import TinyPredictor, check_strategy, tiny_task
 
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "lwf_strategy"
@@ -110,6 +111,53 @@ def test_lwf_runs_the_model_once_per_step_and_the_teacher_is_a_frozen_copy():
     assert calls == [8] * 4  # the student's forward of each batch only; the teacher is another module
     assert lwf.teacher is not model and not any(p.requires_grad for p in lwf.teacher.parameters())
     assert not lwf.teacher.training
+
+
+def test_recorded_predictions_are_the_models_and_rows_not_recorded_are_predicted():
+    torch.manual_seed(0)
+    teacher = frozen_copy(TinyPredictor())
+    task, other = tiny_task(1), tiny_task(2, n=8)
+    task.set(schema.OBS_POS, torch.randn(len(task), 3, 2))
+    other.set(schema.OBS_POS, torch.randn(len(other), 3, 2))
+    recorded = RecordedPredictions(teacher, task, batch_size=5)
+    changed = task[:4].clone()
+    changed.set(schema.OBS_POS, changed.get(schema.OBS_POS) + 1.0)  # the same velocities, another input
+    mixed = torch.cat([task[torch.tensor([7, 3])], other[:3], changed[1:], task[:1]], 0)
+    calls = []
+    teacher.register_forward_hook(lambda module, args, output: calls.append(args[0].batch_size[0]))
+    with torch.no_grad():
+        expected = predict(teacher, mixed)
+    assert torch.allclose(recorded(mixed), expected, atol=1e-6, rtol=0)
+    assert calls == [9, 6]  # the reference's; then only the 3 + 3 rows not recorded as given
+    assert torch.allclose(recorded(task[10:20]), predict(teacher, task[10:20]), atol=1e-6)
+    assert calls == [9, 6, 10]  # the reference's again: the recorded rows cost no forward pass
+    assert torch.allclose(RecordedPredictions(teacher)(other), predict(teacher, other), atol=1e-6)  # nothing recorded
+
+
+class _LwFEveryStep(LwF):
+    """LwF as it was written first: one teacher forward pass per step (the reference of the next test)."""
+
+    def scl_batch_loss(self, model, batch, predictions):
+        if self.teacher is None:
+            return None
+        with torch.no_grad():
+            target = predict(self.teacher, batch)
+        return self.lam * velocity_mse(predictions, target).mean()
+
+
+@pytest.mark.parametrize("rehearsal", [[], ["coreset"]])
+def test_lwf_with_recorded_teacher_predictions_learns_as_with_a_teacher_pass_per_step(rehearsal):
+    weights = []
+    for lwf in (LwF(lam=10.0), _LwFEveryStep(lam=10.0)):
+        torch.manual_seed(0)
+        model = TinyPredictor()
+        trainer = Trainer(model, plugin_manager([lwf, *build_strategies("+".join(rehearsal) or "vanilla")]).hook,
+                          TrainConfig(steps=12, batch_size=8, eval_every=0), generator=torch.Generator().manual_seed(0))
+        for index in range(3):
+            trainer.adapt(TaskInfo(index, f"t{index}", 3, 12), tiny_task(index))
+        weights.append([p.detach().clone() for p in model.parameters()])
+    assert all(torch.allclose(a, b, atol=1e-6, rtol=0) for a, b in zip(*weights))
+    assert not torch.equal(weights[0][0], TinyPredictor().net[0].weight)
 
 
 def test_der_stores_the_predictions_of_the_step_and_replays_one_batch():

@@ -2,14 +2,13 @@
 
 At each task boundary the model is frozen into a teacher; while the next task is
 learned, the predictions on each batch are pulled towards the teacher's:
-L = L_pred + lam * ||f(X) - f_teacher(X)||² (on L_pred's scale).
+L = L_pred + lam * ||f(X) - f_teacher(X)||² (on L_pred's scale). As in the paper,
+the teacher's responses on the task's examples are recorded once, at its first step.
 """
 from __future__ import annotations
 
-import torch
-
 from scl_framework.learning.hookspecs import hookimpl
-from scl_framework.learning.model_tools import frozen_copy, predict, velocity_mse
+from scl_framework.learning.model_tools import RecordedPredictions, frozen_copy, velocity_mse
 
 
 class LwF:
@@ -19,10 +18,15 @@ class LwF:
         self.lam = float(lam)
         self.teacher = None
         self.saved = None  # the teacher's weights, after a restore, until the model is seen
+        self.examples = self.targets = None  # the task's examples; the teacher's predictions on them
+
+    @hookimpl
+    def scl_before_task(self, task_data):
+        self.examples, self.targets = task_data, None
 
     @hookimpl
     def scl_after_task(self, model):
-        self.teacher, self.saved = frozen_copy(model), None
+        self.teacher, self.saved, self.examples, self.targets = frozen_copy(model), None, None, None
 
     @hookimpl
     def scl_batch_loss(self, model, batch, predictions):
@@ -30,13 +34,13 @@ class LwF:
             self.teacher, self.saved = frozen_copy(model, self.saved), None
         if self.teacher is None:
             return None
-        with torch.no_grad():
-            target = predict(self.teacher, batch)
-        return self.lam * velocity_mse(predictions, target).mean()
+        if self.targets is None:  # recorded at the task's first step (a batch not recorded is predicted)
+            self.targets = RecordedPredictions(self.teacher, self.examples)
+        return self.lam * velocity_mse(predictions, self.targets(batch)).mean()
 
     def state_dict(self):
         weights = self.teacher.state_dict() if self.teacher is not None else self.saved
         return {"teacher": dict(weights or {})}
 
     def load_state_dict(self, state):
-        self.teacher, self.saved = None, dict(state["teacher"]) or None
+        self.teacher, self.saved, self.targets = None, dict(state["teacher"]) or None, None
