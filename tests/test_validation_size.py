@@ -6,6 +6,7 @@ import json
 
 import pytest
 
+from scl_framework.cli.commands._common import validation_lines
 from scl_framework.pipeline.examples import validation_set, validation_size
 from scl_framework.sources.recorded import parse_columns, recorded_tasks
 
@@ -25,6 +26,21 @@ def test_held_out_windows_start_every_second_of_each_track(tracker, tmp_path):
     sparse, _ = validation_set(old[0].val_frames(), [], 0, t_tbptt=15, t_pred=15, size=100, seed=0,
                                stride=old[0].val_stride)
     assert len(sparse) <= 3 * 3 < n  # non-overlapping windows: what a 90 s recording gave before
+
+
+def test_the_warning_names_recorded_sets_and_simulated_ones_short_of_100_windows_not_the_default_crowd():
+    result = {"tasks": ["square", "hall", "lab", "short"], "n_val": [100, 100, 100, 60],
+              "n_val_tracks": [14, 20, 3, 9], "small_validation": [True, True, True, True],
+              "environments": {"square": {"env": "square", "agents": None}, "hall": {"env": "hall"},
+                               "lab": {"tracks": ["/rec/lab.csv"], "map": None}, "short": {"env": "square"}}}
+    sizes, warning = validation_lines(result)
+    assert sizes == ("validation: square 100 windows / 14 tracks, hall 100 windows / 20 tracks, "
+                     "lab 100 windows / 3 tracks, short 60 windows / 9 tracks")
+    assert warning.startswith("warning: small validation set for lab, short (")
+    default = {**result, "tasks": ["square", "hall"], "n_val": [100, 100], "small_validation": [True, True]}
+    assert validation_lines(default) == [validation_lines(default)[0]]  # a default `scl run`: no warning
+    unknown = {**result, "environments": None}  # a source that does not say: warned as before
+    assert "square, hall, lab, short" in validation_lines(unknown)[1]
 
 
 @pytest.mark.slow

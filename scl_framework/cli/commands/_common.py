@@ -101,17 +101,30 @@ def print_run_summary(result: dict[str, Any], report: list[str], extra: str = ""
 
 def validation_lines(result: dict[str, Any]) -> list[str]:
     """The validation windows and tracks per task, and a one-line warning where a set is small
-    (``small_validation``: fewer than 30 tracks or 100 windows, so its mean error is noise)."""
+    (``small_validation``: fewer than 30 tracks or 100 windows, so its mean error is noise) for a
+    reason the user can change: a recorded set, or a simulated one of fewer than 100 windows. A
+    simulated set of 100 windows is not warned about for its tracks: a simulated environment has the
+    crowd it has (the paper's six pedestrians give 14-20 tracks in 100 windows, its own L_v), so
+    every default run would print the warning."""
+    from scl_framework.pipeline.examples import SMALL_WINDOWS
+
     if "n_val_tracks" not in result:
         return []
     sizes = [f"{label} {n} windows / {tracks} tracks"
              for label, n, tracks in zip(result["tasks"], result["n_val"], result["n_val_tracks"])]
     lines = [f"validation: {', '.join(sizes)}"]
-    small = [label for label, flag in zip(result["tasks"], result.get("small_validation", [])) if flag]
+    sources = result.get("environments") or {}
+    small = [label for label, flag, n in zip(result["tasks"], result.get("small_validation", []), result["n_val"])
+             if flag and (n < SMALL_WINDOWS or not _simulated(sources.get(label)))]
     if small:
         lines.append(f"warning: small validation set for {', '.join(small)} (fewer than 30 tracks or 100 windows):"
                      " its mean errors are noisy (more pedestrians or a longer held-out stream would help)")
     return lines
+
+
+def _simulated(source: Any) -> bool:
+    """Whether a run result's ``environments`` entry is a simulated environment (``{"env": NAME, ...}``)."""
+    return isinstance(source, dict) and "env" in source
 
 
 def parse_scales(text: str) -> tuple[float, ...]:
