@@ -104,7 +104,7 @@ def validation_lines(result: dict[str, Any]) -> list[str]:
     (``small_validation``: fewer than 30 tracks or 100 windows, so its mean error is noise) for a
     reason the user can change: a recorded set, or a simulated one of fewer than 100 windows. A
     simulated set of 100 windows is not warned about for its tracks: a simulated environment has the
-    crowd it has (the paper's six pedestrians give 14-20 tracks in 100 windows, its own L_v), so
+    crowd it has (the paper's square: six pedestrians, 6 tracks in its 100 windows, the paper's L_v), so
     every default run would print the warning."""
     from scl_framework.pipeline.examples import SMALL_WINDOWS
 
