@@ -12,12 +12,16 @@ averaged over the T steps and H horizon steps:
 distillation is a temperature-scaled cross-entropy of class outputs, whose
 regression counterpart this is. The current batch's predictions are those of
 the task loss's own forward pass (``scl_batch_loss``). As in the paper's
-algorithm, the teacher's responses on the task's examples are recorded once, at
-the task's first step, in large batches
-(:class:`~scl_framework.learning.model_tools.RecordedPredictions`: several
-times cheaper per example than a teacher forward pass of every step's batch,
-docs/performance.md); an example not recorded (a rehearsed one, one that a
-task-free stream added since) is predicted by the teacher when met. No examples
+algorithm, where the task trains on every one of its examples (steps x batch
+>= examples), the teacher's responses on them are recorded once, at the task's
+first step, in large batches
+(:class:`~scl_framework.learning.model_tools.RecordedPredictions`: a forward
+pass without autograd on 1,024 examples runs closer to the machine's peak than
+one on every step's batch, docs/performance.md); an example not recorded (a
+rehearsed one, one that a task-free stream added since) is predicted by the
+teacher when met. A task that trains on fewer examples than it has (``scl run
+--budget quick``: 1,000 of 2,680-5,826) predicts each batch, one teacher
+forward pass per step: recording all would cost more. No examples
 are stored: the teacher is the memory.
 
 Default ``lam=1``: the paper's loss balance weight lambda_o = 1. The state is the
@@ -32,6 +36,7 @@ from typing import Any
 import torch
 from tensordict import TensorDictBase
 
+from scl_framework.core.types import TaskInfo
 from scl_framework.learning.hookspecs import hookimpl
 from scl_framework.learning.model_tools import RecordedPredictions, frozen_copy, velocity_mse
 
@@ -55,14 +60,14 @@ class LwF:
         self.teacher, self._saved, self._examples, self._targets = frozen_copy(model), None, None, None
 
     @hookimpl
-    def scl_batch_loss(self, model: torch.nn.Module, batch: TensorDictBase,
+    def scl_batch_loss(self, task: TaskInfo, model: torch.nn.Module, batch: TensorDictBase,
                        predictions: torch.Tensor) -> torch.Tensor | None:
         if self.teacher is None and self._saved is not None:
             self.teacher, self._saved = frozen_copy(model, self._saved), None
         if self.teacher is None:
             return None
         if self._targets is None:  # in the task's first step, so that it counts as training time
-            self._targets = RecordedPredictions(self.teacher, self._examples)
+            self._targets = RecordedPredictions(self.teacher, self._examples, visits=task.steps * len(batch))
         return self.lam * velocity_mse(predictions, self._targets(batch)).mean()
 
     def state_dict(self) -> dict[str, Any]:

@@ -132,12 +132,16 @@ def test_recorded_predictions_are_the_models_and_rows_not_recorded_are_predicted
     assert torch.allclose(recorded(task[10:20]), predict(teacher, task[10:20]), atol=1e-6)
     assert calls == [9, 6, 10]  # the reference's again: the recorded rows cost no forward pass
     assert torch.allclose(RecordedPredictions(teacher)(other), predict(teacher, other), atol=1e-6)  # nothing recorded
+    unvisited = RecordedPredictions(teacher, task, visits=len(task) - 1)  # a task that trains on fewer: no record
+    assert unvisited.predictions is None and calls[-1] == 8
+    assert torch.allclose(unvisited(task[:4]), predict(teacher, task[:4]), atol=1e-6)
+    assert calls[-2:] == [4, 4]
 
 
 class _LwFEveryStep(LwF):
     """LwF as it was written first: one teacher forward pass per step (the reference of the next test)."""
 
-    def scl_batch_loss(self, model, batch, predictions):
+    def scl_batch_loss(self, task, model, batch, predictions):
         if self.teacher is None:
             return None
         with torch.no_grad():

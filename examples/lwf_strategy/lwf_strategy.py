@@ -3,7 +3,8 @@
 At each task boundary the model is frozen into a teacher; while the next task is
 learned, the predictions on each batch are pulled towards the teacher's:
 L = L_pred + lam * ||f(X) - f_teacher(X)||² (on L_pred's scale). As in the paper,
-the teacher's responses on the task's examples are recorded once, at its first step.
+the teacher's responses on the task's examples are recorded once, at its first step,
+where the task trains on all of them (else each batch is predicted when met).
 """
 from __future__ import annotations
 
@@ -29,13 +30,13 @@ class LwF:
         self.teacher, self.saved, self.examples, self.targets = frozen_copy(model), None, None, None
 
     @hookimpl
-    def scl_batch_loss(self, model, batch, predictions):
+    def scl_batch_loss(self, task, model, batch, predictions):
         if self.teacher is None and self.saved:
             self.teacher, self.saved = frozen_copy(model, self.saved), None
         if self.teacher is None:
             return None
-        if self.targets is None:  # recorded at the task's first step (a batch not recorded is predicted)
-            self.targets = RecordedPredictions(self.teacher, self.examples)
+        if self.targets is None:  # at the task's first step; a row not recorded is predicted when met
+            self.targets = RecordedPredictions(self.teacher, self.examples, visits=task.steps * len(batch))
         return self.lam * velocity_mse(predictions, self.targets(batch)).mean()
 
     def state_dict(self):

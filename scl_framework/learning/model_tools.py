@@ -56,19 +56,24 @@ class RecordedPredictions:
     """A frozen ``model``'s predictions on ``examples``, computed once in batches of ``batch_size`` and
     looked up for each training batch: LwF's "responses of the old network on the new task's data",
     which Li and Hoiem record before learning the task, instead of one forward pass of the old model
-    per step (large batches cost several times less per example than a step's batch).
+    per step (in large batches, without autograd, a forward pass runs closer to the machine's peak
+    than on a step's batch: docs/performance.md).
+
+    A forward pass costs the same FLOPs per example in any batch, so recording pays only where every
+    example is trained on: with ``visits`` (the task's steps x batch size) below ``len(examples)``
+    nothing is recorded, and every batch is predicted when met, as without a record.
 
     A batch's rows are found by their velocities and checked against every ``obs`` input recorded;
     a row that was not recorded or differs (a rehearsed example, one that a task-free stream added
     since) is predicted by ``model`` when met. ``model`` must not change after construction."""
 
     def __init__(self, model: torch.nn.Module, examples: TensorDictBase | None = None,
-                 batch_size: int = 1024) -> None:
+                 batch_size: int = 1024, visits: int | None = None) -> None:
         self.model = model
         self.rows: dict[bytes, int] = {}
         self.predictions: torch.Tensor | None = None
         self.inputs: dict[Any, torch.Tensor] = {}
-        if examples is not None and len(examples):
+        if examples is not None and len(examples) and (visits is None or visits >= len(examples)):
             with torch.no_grad():
                 self.predictions = torch.cat([predict(model, examples[start:start + batch_size])
                                               for start in range(0, len(examples), batch_size)])
