@@ -703,6 +703,12 @@ def _cli_start_phase(b: _Bench) -> None:
     b.absolute["cli_start_best_s"] = min(starts)
 
 
+def _avalanche_phase(b: _Bench) -> None:
+    from scl_framework.experiments.bench_avalanche import avalanche_phase  # an optional extra: its own module
+
+    avalanche_phase(b)
+
+
 def _demo_phase(b: _Bench) -> None:
     b.result["demo_cold_s"], error = demo_cold_s()
     if error:
@@ -714,7 +720,7 @@ PHASES: tuple[tuple[str, Callable[[_Bench], None]], ...] = (
     ("bf16", _bf16_phase), ("eval_fraction", _eval_fraction_phase), ("paper_cell", _paper_cell_phase),
     ("simulation", _simulation_phase), ("aggregation", _aggregation_phase), ("latency", _latency_phase),
     ("bag_read", _bag_read_phase), ("input_shift", _input_shift_phase), ("cli_start", _cli_start_phase),
-    ("demo", _demo_phase))
+    ("avalanche", _avalanche_phase), ("demo", _demo_phase))
 """The bench's measurements in order (``absolute.phase_s`` times each); ``demo`` only with ``demo``."""
 
 

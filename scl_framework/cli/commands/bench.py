@@ -20,6 +20,8 @@ def run(args) -> int:
     result = run_bench(quick=args.quick)
     write_json(args.json_out, result)
     print(json.dumps(result, indent=2))
+    if result["absolute"].get("avalanche_note"):
+        print(f"note: no Avalanche side by side: {result['absolute']['avalanche_note']}", file=sys.stderr)
     if result.get("unstable"):
         print(f"note: not stable: {', '.join(result['unstable'])} varied by more than ±5 % across their repeats "
               f"(load average {result['machine'].get('load_average')}); read them as rough", file=sys.stderr)
