@@ -2,6 +2,7 @@
 types and that each measurement ran, never a speed)."""
 from __future__ import annotations
 
+import importlib.util
 import math
 import sys
 
@@ -54,6 +55,16 @@ def test_bench_reports_every_contract_key_with_a_measured_value(monkeypatch):
     else:
         assert result["bf16_step_vs_fp32"] is None
     assert result["demo_cold_s"] == 12.5
+    # the Avalanche side by side: optional (its extra is not in the default install or CI)
+    from scl_framework.experiments.bench_avalanche import SHARED
+
+    measured = [k for k in result if k.startswith("avalanche_")]
+    if importlib.util.find_spec("avalanche") is None:
+        assert measured == [] and "not installed" in result["absolute"]["avalanche_note"]
+    else:
+        for name in SHARED:
+            assert _positive(result[f"avalanche_{name}_step_vs_ours"]), name
+            _check_spread(result, f"avalanche_{name}_step_vs_ours")
     # absolute figures and the machine
     absolute = result["absolute"]
     assert result["machine"]["cores"] >= 1 and absolute["fisher_s"] > 0
