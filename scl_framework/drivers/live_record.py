@@ -9,8 +9,8 @@ recorded task's), and windows across the cut are left out. An adaptation inside 
 (``adapt_every``) learns only the examples before ``(1 - val_fraction)`` of the task so far, which
 the held-out part at the task's end never contains.
 
-After each task is learned the model is evaluated on the validation sets of every task so far:
-row i of ``ade``/``fde``; the errors on tasks not seen yet are null (a live learner cannot evaluate
+After each task is learned the model is evaluated on the validation sets of every task so far (the
+last :data:`KEEP_SETS`): row i of ``ade``/``fde``; the errors on tasks not seen yet are null (a live learner cannot evaluate
 on data it has not heard), so ``fwt`` is null and ``forgotten_*``, ``seq_end_*`` and ``bwt`` mean
 what they mean for ``scl stream``. ``before_*``: the model the run started from on each set.
 
@@ -37,6 +37,9 @@ from scl_framework.pipeline.examples import validation_set, validation_size
 
 _EPS = 1e-6
 _NONE = EvalResult(torch.empty(0), torch.empty(0))
+KEEP_SETS = 50
+"""Tasks whose validation sets are kept and evaluated after each task (older ones' errors are null
+from then on): the record of a node that runs for weeks stays bounded."""
 
 
 def cut_time(start: float, end: float, val_fraction: float) -> float:
@@ -103,10 +106,11 @@ class LiveRecord:
         return f"task-{index}", validation
 
     def validation(self, label: str, validation: TensorDictBase) -> dict[str, TensorDictBase]:
-        """Every validation set so far, this task's (``label``) last: what its adaptation evaluates
-        (empty ones left out: a task that ended within a window of its cut has none)."""
+        """The validation sets of the last :data:`KEEP_SETS` tasks, this task's (``label``) last: what
+        its adaptation evaluates (empty ones left out: a task that ended within a window of its cut
+        has none)."""
         sets = {**{k: v for k, v in self.sets.items() if k != label}, label: validation}
-        return {k: v for k, v in sets.items() if len(v)}
+        return {k: v for k, v in list(sets.items())[-KEEP_SETS:] if len(v)}
 
     def record(self, label: str, validation: TensorDictBase, results: Mapping[str, EvalResult],
                task: Mapping[str, Any]) -> None:
@@ -118,6 +122,8 @@ class LiveRecord:
                                    precision=self.precision) if len(validation) else {}
             self.before.append(before.get(label, _NONE))
         self.sets[label] = validation
+        for old in self.labels[:-KEEP_SETS]:  # a node runs for weeks: the oldest sets go
+            self.sets[old] = validation[:0]
         self.rows.append([results.get(k, _NONE) for k in self.labels])
         self.tasks.append(dict(task))
 

@@ -690,7 +690,7 @@ def _latency_phase(b: _Bench) -> None:
 
 def _live_phase(b: _Bench) -> None:
     for key, values in live_latency(quick=b.quick, predictor=b.predictor).items():
-        _put_ratio(b.result, key, values)
+        _put_ratio(b.result if key.startswith("live_") else b.absolute, key, values)
 
 
 def _bag_read_phase(b: _Bench) -> None:

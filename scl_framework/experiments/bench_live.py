@@ -17,6 +17,10 @@ measures ``round_s`` seconds of stream inside it:
 - ``live_cpu_share``: the process's CPU time less the adaptation thread's, over wall time: the share
   of one core the node takes to receive, predict and publish at that load (Cyclone DDS's own threads
   included), whatever the adaptation takes beside it.
+
+On a machine whose cores other jobs hold, the node gets less than the CPU it needs and the latency
+grows with its queue; ``cpu_ms_per_message`` (the node's CPU per tracker message) and
+``messages_per_s`` (how many it got through) say what it would need and whether it kept up.
 """
 from __future__ import annotations
 
@@ -43,15 +47,15 @@ TYPE = "spencer_tracking_msgs/msg/TrackedPersons"
 def live_latency(quick: bool = False, predictor: str = "lstm_grid", rounds: int | None = None,
                  round_s: float | None = None) -> dict[str, list[float]]:
     """``{"live_latency_p50_ms": [...], "live_latency_p99_ms": [...], "live_cpu_share": [...]}``, one
-    value per round (module docstring; quick: 2 rounds of 10 s, else 3 of 20 s)."""
+    value per round (module docstring; quick: 2 rounds of 10 s, else 3 of 20 s), and beside them
+    ``cpu_ms_per_message`` and ``messages_per_s`` (how many the node got through: 20 if it kept up)."""
     rounds, round_s = rounds or (2 if quick else 3), round_s or (10.0 if quick else 20.0)
     env = {**os.environ, "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST", "ROS_DOMAIN_ID": str(random.randint(1, 232))}
     env.pop("CYCLONEDDS_URI", None)
     seconds = WARMUP_S + rounds * round_s + 5.0
     node, learner = _node(predictor, env, seconds)
     child = subprocess.Popen([sys.executable, "-m", "scl_framework.experiments.bench_live", env["ROS_DOMAIN_ID"],
-                              str(seconds)], env=env,
-                             stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL)
+                              str(seconds)], env=env, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL)
     try:
         return _measure(node, learner, rounds, round_s, child)
     finally:
@@ -92,14 +96,18 @@ def _measure(node, learner, rounds: int, round_s: float, child: subprocess.Popen
         node.step(0.01)
     worker = next(iter(learner._worker._threads))
     clock = time.pthread_getcpuclockid(worker.ident)
-    out: dict[str, list[float]] = {"live_latency_p50_ms": [], "live_latency_p99_ms": [], "live_cpu_share": []}
+    out: dict[str, list[float]] = {"live_latency_p50_ms": [], "live_latency_p99_ms": [], "live_cpu_share": [],
+                                   "cpu_ms_per_message": [], "messages_per_s": []}
     for _ in range(rounds):
         node.latency_ms.clear()
         wall, cpu, trained = time.monotonic(), time.process_time(), time.clock_gettime(clock)
+        heard = node.counts["frames"]
         while time.monotonic() - wall < round_s:
             node.step(0.05)
-        elapsed = time.monotonic() - wall
+        elapsed, heard = time.monotonic() - wall, node.counts["frames"] - heard
         share = (time.process_time() - cpu - (time.clock_gettime(clock) - trained)) / elapsed
+        out["cpu_ms_per_message"].append(share * elapsed / max(heard, 1) * 1e3)
+        out["messages_per_s"].append(heard / elapsed)
         if not learner.adapting:
             raise RuntimeError("the adaptation ended before the measurement did")
         latency = np.asarray(node.latency_ms)
