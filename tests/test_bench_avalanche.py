@@ -30,7 +30,7 @@ def test_without_avalanche_the_keys_are_absent_and_a_note_says_why(monkeypatch):
     real = importlib.util.find_spec
     monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "avalanche" else real(name, *a))
     b = SimpleNamespace(result={}, absolute={})
-    bench_avalanche.avalanche_phase(b)
+    bench_avalanche.avalanche_phase(b, None)
     assert b.result == {} and "avalanche-lib is not installed" in b.absolute["avalanche_note"]
 
 
@@ -55,7 +55,7 @@ def test_with_avalanche_every_shared_strategy_is_measured():
     b = bench._Bench(True, 2, 1, (1, 1, 1.0), "lstm", model, None, data, TrainConfig(steps=2, eval_every=0),
                      {"absolute": {}})
     b.initial = {k: v.detach().clone() for k, v in model.state_dict().items()}
-    bench_avalanche.avalanche_phase(b)
+    bench_avalanche.avalanche_phase(b, bench)
     for name in bench_avalanche.SHARED:
         value = b.result[f"avalanche_{name}_step_vs_ours"]
         assert math.isfinite(value) and value > 0, name

@@ -706,7 +706,7 @@ def _cli_start_phase(b: _Bench) -> None:
 def _avalanche_phase(b: _Bench) -> None:
     from scl_framework.experiments.bench_avalanche import avalanche_phase  # an optional extra: its own module
 
-    avalanche_phase(b)
+    avalanche_phase(b, sys.modules[__name__])
 
 
 def _demo_phase(b: _Bench) -> None:

@@ -18,7 +18,6 @@ from __future__ import annotations
 import copy
 import importlib.util
 import statistics
-import time
 from typing import Callable
 
 import torch
@@ -153,20 +152,20 @@ class _AvalancheSide:
     """One round of Avalanche's side: a fresh strategy learns the first experience from ``weights``, then
     the timed one; :meth:`step_s` is the timed loop's seconds per iteration."""
 
-    def __init__(self, name: str, model: nn.Module, weights: dict, first, timed, config) -> None:
+    def __init__(self, name: str, model: nn.Module, weights: dict, first, timed, config,
+                 clock: Callable[[], Callable[[], float]]) -> None:
         from avalanche.benchmarks.scenarios.dataset_scenario import benchmark_from_datasets
         from avalanche.benchmarks.utils import AvalancheDataset
 
         shapes, *_ = pack(first)
         self.name, self.model, self.weights, self.config = name, _Packed(model, shapes), weights, config
+        self.clock = clock
         datasets = [AvalancheDataset([torch.utils.data.TensorDataset(*pack(d)[1:])]) for d in (first, timed)]
         self.stream = benchmark_from_datasets(train=datasets).streams["train"]
 
     def step_s(self) -> float:
-        from scl_framework.experiments import bench
-
         self.model.model.load_state_dict(self.weights)
-        timer = _timer_plugin(self.config.grad_clip, bench.STEP_CLOCK)
+        timer = _timer_plugin(self.config.grad_clip, self.clock())
         strategy = _strategy(self.name, self.model, self.config, [timer])
         first, timed = list(self.stream)
         strategy.train(first)
@@ -174,11 +173,12 @@ class _AvalancheSide:
         return timer.loop_s / timer.iterations
 
 
-def avalanche_phase(b) -> None:
+def avalanche_phase(b, bench) -> None:
     """``avalanche_<strategy>_step_vs_ours`` for every strategy of :data:`SHARED` that we register, each
-    measured as the bench's other step ratios (alternated rounds, until stable), or ``absolute.avalanche_note``."""
+    measured as the bench's other step ratios (alternated rounds, until stable), or ``absolute.avalanche_note``.
+    ``b``: the bench's ``_Bench``; ``bench``: the module :mod:`scl_framework.experiments.bench` (its sides
+    and its clock; passed, not imported, since the bench imports this module)."""
     from scl_framework.core import registry
-    from scl_framework.experiments import bench
 
     why = import_avalanche()
     if why is not None:
@@ -192,7 +192,7 @@ def avalanche_phase(b) -> None:
     ours_ms, theirs_ms = {}, {}
     for name in [n for n in SHARED if n in registry.names("strategies")]:
         key = f"avalanche_{name}_step_vs_ours"
-        theirs = _AvalancheSide(name, b.model, b.initial, first, timed, config)
+        theirs = _AvalancheSide(name, b.model, b.initial, first, timed, config, lambda: bench.STEP_CLOCK)
         ours = bench._Side(b.model, name, config, first, b.initial, FIRST_EXAMPLES // config.batch_size)
         measures: list[Callable[[], float]] = [theirs.step_s, lambda: ours.step_s(timed, steps)]
         theirs_s, ours_s = b.until_stable(key, measures, lambda t: [bench._pairwise(t[0], t[1])])
@@ -204,37 +204,3 @@ def avalanche_phase(b) -> None:
                                "first_examples": FIRST_EXAMPLES}
 
 
-
-def main(argv: list[str] | None = None) -> int:
-    """The avalanche_* keys alone, as ``scl bench --quick`` measures them (its model and examples)."""
-    import argparse
-    import json
-
-    from scl_framework.core import numerics
-    from scl_framework.core.config import TrainConfig
-    from scl_framework.experiments import bench
-
-    parser = argparse.ArgumentParser(prog="python -m scl_framework.experiments.bench_avalanche",
-                                     description=main.__doc__)
-    parser.add_argument("--rounds", type=int, nargs=2, default=(3, 10), metavar=("MIN", "MAX"))
-    parser.add_argument("--cpu-time", action="store_true",
-                        help="one torch thread, timed in this thread's CPU time (bench_cpu's clock: a loaded machine)")
-    args = parser.parse_args(argv)
-    if args.cpu_time:
-        torch.set_num_threads(1)
-        bench.STEP_CLOCK = time.thread_time
-    with numerics.subnormals_flushed():
-        name, model, _, data = bench._setup(True)
-        result = {"predictor": name, "machine": bench.machine(), "absolute": {}, "cpu_time": args.cpu_time}
-        b = bench._Bench(True, 20, 2, (*args.rounds, 3600.0), name, model, None, data,
-                         TrainConfig(steps=20, eval_every=0), result)
-        b.initial = {k: v.detach().clone() for k, v in model.state_dict().items()}
-        bench.bare_loop(model, data, 3, b.config)  # first use of every kernel, untimed
-        avalanche_phase(b)
-    result["unstable"] = b.unstable
-    print(json.dumps(result, indent=2))
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())
