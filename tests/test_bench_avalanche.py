@@ -30,7 +30,7 @@ def test_without_avalanche_the_keys_are_absent_and_a_note_says_why(monkeypatch):
     real = importlib.util.find_spec
     monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "avalanche" else real(name, *a))
     b = SimpleNamespace(result={}, absolute={})
-    bench_avalanche.avalanche_phase(b)
+    bench_avalanche.avalanche_phase(b, None)
     assert b.result == {} and "avalanche-lib is not installed" in b.absolute["avalanche_note"]
 
 

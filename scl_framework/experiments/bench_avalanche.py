@@ -18,7 +18,6 @@ from __future__ import annotations
 import copy
 import importlib.util
 import statistics
-import time
 from typing import Callable
 
 import torch
@@ -154,19 +153,19 @@ class _AvalancheSide:
     the timed one; :meth:`step_s` is the timed loop's seconds per iteration."""
 
     def __init__(self, name: str, model: nn.Module, weights: dict, first, timed, config,
-                 clock: Callable[[], float]) -> None:
-        self.clock = clock
+                 clock: Callable[[], Callable[[], float]]) -> None:
         from avalanche.benchmarks.scenarios.dataset_scenario import benchmark_from_datasets
         from avalanche.benchmarks.utils import AvalancheDataset
 
         shapes, *_ = pack(first)
         self.name, self.model, self.weights, self.config = name, _Packed(model, shapes), weights, config
+        self.clock = clock
         datasets = [AvalancheDataset([torch.utils.data.TensorDataset(*pack(d)[1:])]) for d in (first, timed)]
         self.stream = benchmark_from_datasets(train=datasets).streams["train"]
 
     def step_s(self) -> float:
         self.model.model.load_state_dict(self.weights)
-        timer = _timer_plugin(self.config.grad_clip, self.clock)
+        timer = _timer_plugin(self.config.grad_clip, self.clock())
         strategy = _strategy(self.name, self.model, self.config, [timer])
         first, timed = list(self.stream)
         strategy.train(first)
@@ -174,10 +173,11 @@ class _AvalancheSide:
         return timer.loop_s / timer.iterations
 
 
-def avalanche_phase(b, bench=None) -> None:
+def avalanche_phase(b, bench) -> None:
     """``avalanche_<strategy>_step_vs_ours`` for every strategy of :data:`SHARED` that we register, each
     measured as the bench's other step ratios (alternated rounds, until stable), or ``absolute.avalanche_note``.
-    ``bench``: the bench module whose sides, subsets and ratios it uses (handed in: it imports this one)."""
+    ``b``: the bench's ``_Bench``; ``bench``: the module :mod:`scl_framework.experiments.bench` (its sides
+    and its clock; passed, not imported, since the bench imports this module)."""
     from scl_framework.core import registry
 
     why = import_avalanche()
@@ -192,7 +192,7 @@ def avalanche_phase(b, bench=None) -> None:
     ours_ms, theirs_ms = {}, {}
     for name in [n for n in SHARED if n in registry.names("strategies")]:
         key = f"avalanche_{name}_step_vs_ours"
-        theirs = _AvalancheSide(name, b.model, b.initial, first, timed, config, bench.STEP_CLOCK)
+        theirs = _AvalancheSide(name, b.model, b.initial, first, timed, config, lambda: bench.STEP_CLOCK)
         ours = bench._Side(b.model, name, config, first, b.initial, FIRST_EXAMPLES // config.batch_size)
         measures: list[Callable[[], float]] = [theirs.step_s, lambda: ours.step_s(timed, steps)]
         theirs_s, ours_s = b.until_stable(key, measures, lambda t: [bench._pairwise(t[0], t[1])])
@@ -202,3 +202,5 @@ def avalanche_phase(b, bench=None) -> None:
     b.absolute["avalanche"] = {"version": avalanche.__version__, "step_ms": theirs_ms, "ours_step_ms": ours_ms,
                                "strategies": {n: SHARED[n] for n in theirs_ms}, "steps": steps,
                                "first_examples": FIRST_EXAMPLES}
+
+
