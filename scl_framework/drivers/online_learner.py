@@ -286,7 +286,7 @@ class OnlineLearner:
         (each candidate's live error over the choice's window, None where none was scored), ``task``
         (the index of the task in progress) and ``last_boundary`` (stream time of the detector's
         last boundary, or None)."""
-        return {"serving": self.choice.served, "errors": self.choice.means, "task": self._tasks_closed,
+        return {"serving": self.choice.served, "errors": dict(self.choice.means), "task": self._tasks_closed,
                 "last_boundary": self.boundaries[-1] if self.boundaries else None}
 
     def task_examples(self) -> TensorDictBase:
