@@ -91,7 +91,7 @@ def test_a_played_stream_is_learned_live_as_scl_stream_learns_the_file(stream, t
     heard = {"predictions": [], "markers": []}
     try:
         _wait_for(_said(tmp_path / "live.log", "looking for the tracker topic"), 240, "scl live to start")
-        play = _scl(["play", str(stream / "tracks.csv"), "--map", str(stream / "map.yaml"), "--ros2", "--rate", "2"],
+        play = _scl(["play", str(stream / "tracks.csv"), "--map", str(stream / "map.yaml"), "--ros2", "--rate", "3"],
                     tmp_path, env, "play.log")
         while play.poll() is None or any(heard[k] == [] for k in heard):
             for name, reader in readers.items():
@@ -143,7 +143,7 @@ def test_a_node_killed_mid_stream_goes_on_from_its_checkpoint_and_logs_every_tas
     uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
     flags = ["live", *LEARNER, "--serve", "adapted", "--task-length", "10", "--adapt-every", "3", "--checkpoint-dir", "ck",
              "--tracking-uri", uri]
-    play = _scl(["play", str(stream / "tracks.csv"), "--map", str(stream / "map.yaml"), "--ros2", "--rate", "2",
+    play = _scl(["play", str(stream / "tracks.csv"), "--map", str(stream / "map.yaml"), "--ros2", "--rate", "3",
                  "--loop"], tmp_path, env, "play.log")
     live = _scl(flags, tmp_path, env, "live.log")
     resumed = live
