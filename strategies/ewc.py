@@ -5,8 +5,11 @@ the empirical Fisher information at the learned weights theta_k*:
 
     F_k = 1/|D_k| * sum over examples X of D_k of (d L_pred(X) / d theta)^2
 
--- the mean of *per-example* squared gradients (the paper's equation; the
-authors' code squared the gradient of the task's mean loss instead). The pair
+-- the mean of *per-example* squared gradients (the paper's equation). The
+authors' code squared the gradient of the task's mean loss instead,
+F_k = (d/d theta of 1/|D_k| * sum over X of L_pred(X))^2: ``fisher="task-gradient"``
+computes that (a far smaller importance wherever the per-example gradients
+disagree in sign, so a weaker penalty at the same lambda). The pair
 (F_k, theta_k*) is kept, and learning later tasks adds the penalty
 
     L_reg(theta) = sum over kept pairs l of (lambda / 2) * F_l * (theta - theta_l*)^2
@@ -57,9 +60,13 @@ class EWC:
 
     def __init__(self, lam: float = 1e6, mode: Literal["per_task", "online"] = "per_task",
                  decay: float = 1.0, per_example: Method = "auto", fisher_examples: int | None = None,
-                 seed: int = 0, last_task: bool = True) -> None:
+                 seed: int = 0, last_task: bool = True,
+                 fisher: Literal["empirical", "task-gradient"] = "empirical") -> None:
         if mode not in ("per_task", "online"):
             raise UserError(f"EWC mode must be 'per_task' or 'online', got {mode!r}")
+        if fisher not in ("empirical", "task-gradient"):
+            raise UserError(f"EWC fisher must be 'empirical' or 'task-gradient', got {fisher!r}")
+        self.fisher = fisher
         self.lam, self.mode, self.decay, self.per_example = float(lam), mode, float(decay), per_example
         self.fisher_examples = fisher_examples
         self.last_task = bool(last_task)
@@ -82,7 +89,11 @@ class EWC:
         if self.fisher_examples is not None and len(task_data) > self.fisher_examples:
             chosen = torch.randperm(len(task_data), generator=self.generator)[:self.fisher_examples]
             task_data = task_data[chosen.to(task_data.device)]
-        fisher = mean_gradient_statistic(model, task_data, loss_fn, torch.square, self.per_example)
+        if self.fisher == "empirical":
+            fisher = mean_gradient_statistic(model, task_data, loss_fn, torch.square, self.per_example)
+        else:  # the authors' code: the square of the task's mean gradient
+            mean = mean_gradient_statistic(model, task_data, loss_fn, lambda g: g, self.per_example)
+            fisher = {name: torch.square(g) for name, g in mean.items()}
         anchor = {name: p.detach().clone() for name, p in trainable_parameters(model).items()}
         if self.mode == "online" and self.entries:
             previous = self.entries[0]["importance"]

@@ -155,3 +155,21 @@ def test_fisher_on_a_random_subset_of_the_task():
     expected = mean_gradient_statistic(model, data[chosen], squared_error)
     torch.testing.assert_close(subset.entries[0]["importance"]["fc.weight"], expected["fc.weight"])
     assert not torch.allclose(expected["fc.weight"], mean_gradient_statistic(model, data, squared_error)["fc.weight"])
+
+
+def test_task_gradient_fisher_is_the_square_of_the_task_mean_gradient():
+    """The authors' code's importance: (d mean loss / d theta)^2, not the mean of per-example squares."""
+    w = torch.tensor([1.0, -1.0], dtype=torch.float64)
+    data = linear_gaussian(50, w, 0.0, 1.0)
+    model = linear_model(w + 0.3, 0.2)
+    ewc = EWC(fisher="task-gradient")
+    ewc.scl_after_task(model=model, task_data=data, loss_fn=squared_error)
+    model.zero_grad()
+    squared_error(model, data).mean().backward()
+    importance = ewc.entries[0]["importance"]
+    torch.testing.assert_close(importance["fc.weight"], model.fc.weight.grad.square())
+    torch.testing.assert_close(importance["fc.bias"], model.fc.bias.grad.square())
+    empirical = mean_gradient_statistic(model, data, squared_error)["fc.weight"]
+    assert (importance["fc.weight"] < empirical).all()  # (mean g)^2 <= mean g^2, strictly here
+    with pytest.raises(Exception, match="fisher must be"):
+        EWC(fisher="diagonal")
