@@ -127,3 +127,25 @@ def test_scl_stream_serve_best_writes_every_switch_and_logs_it(write_stream, tmp
     logged = MlflowClient(uri).get_metric_history(best["mlflow_run_id"], "serving/model")
     assert [CANDIDATES[int(m.value)] for m in sorted(logged, key=lambda m: m.step)] == \
            [s["model"] for s in best["serving"]]
+
+
+def test_served_predictions_are_handed_out_before_the_other_candidates_predict():
+    """``observe(..., served=)`` gets what ``predict()`` returns, while only the served model has
+    predicted for the frame (what ``scl live`` publishes before the rest of the frame's work)."""
+    config = RunConfig(predictor="cv", task_length=1000.0, train=TrainConfig(steps=0, eval_every=0), plugins=[])
+    with OnlineLearner(config, predictor=ScaledVelocity(), serve="best") as learner:
+        seen = []
+
+        def served(futures):
+            seen.append((futures, set(learner._candidates)))
+
+        stream = list(build_environment("synthetic", seed=0, agents=3).frames(3.0))
+        for frame in stream:
+            learner.observe(frame, served=served)
+        assert len(seen) == len(stream)
+        futures, made = seen[-1]
+        assert made == {"adapted"} and set(learner._candidates) == set(CANDIDATES)
+        assert futures.keys() == learner.predict().keys()
+        assert all(np.array_equal(futures[i], learner.predict()[i]) for i in futures)
+        learner.observe(Frame(frame.time + 0.1 * DT, frame.ids, frame.positions, frame.velocities), served=served)
+        assert len(seen) == len(stream)  # a skipped frame serves nothing

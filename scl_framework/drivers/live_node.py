@@ -21,11 +21,15 @@ message's stamp and in its frame:
   ``tasks_learned``; once a second of stream time, and at once when the served model or the task changes.
 
 Latency (:attr:`LiveNode.latency_ms`): from a tracker message's DDS source timestamp (its writer's
-clock: this machine's, for a tracker on it) to the end of writing its predictions.
+clock: this machine's, for a tracker on it) to the end of writing its predictions. They are written
+as soon as the served model has predicted (``OnlineLearner.observe``'s ``served``), before the learner
+aggregates the frame and the other candidates predict, and the node sets the process's GIL switch
+interval to ``SWITCH_INTERVAL_S``.
 """
 from __future__ import annotations
 
 import json
+import sys
 import threading
 import time
 from collections import Counter, deque
@@ -44,6 +48,9 @@ TRAJECTORY = "trajectory_msgs/msg/MultiDOFJointTrajectory"
 MARKERS = "visualization_msgs/msg/MarkerArray"
 STATUS = "std_msgs/msg/String"
 STATUS_EVERY_S = 1.0
+SWITCH_INTERVAL_S = 5e-4
+"""The process's GIL switch interval while the node runs (Python's default: 5 ms): the adaptation
+thread's Python code hands the GIL to the node within 0.5 ms of it asking (docs/performance.md)."""
 ORANGE = (1.0, 0.5, 0.05, 1.0)
 """The adapted model's colour in the Foxglove scene, here too."""
 
@@ -62,7 +69,9 @@ class LiveNode:
     ``stop`` is set; ``finish()`` learns the task in progress and returns the run result."""
 
     def __init__(self, learner: OnlineLearner, participant: Participant, source: TrackerInput,
-                 topics: LiveTopics = LiveTopics()) -> None:
+                 topics: LiveTopics = LiveTopics(), switch_interval_s: float | None = SWITCH_INTERVAL_S) -> None:
+        if switch_interval_s is not None:
+            sys.setswitchinterval(switch_interval_s)
         self.learner, self.source, self.topics, self.participant = learner, source, topics, participant
         self._predictions = participant.writer(topics.predictions, TRAJECTORY)
         self._markers = participant.writer(topics.markers, MARKERS)
@@ -94,26 +103,30 @@ class LiveNode:
         return len(frames)
 
     def _observe(self, frame: TrackedFrame) -> None:
-        learner, stats = self.learner, self.learner.stats
         self.counts["frames"] += 1
-        dropped = stats["skipped_frames"] + stats["malformed_frames"]
-        learner.observe(frame.time, frame.ids, frame.positions, frame.velocities)
-        if stats["skipped_frames"] + stats["malformed_frames"] != dropped:
+        published: list[tuple[list[int], np.ndarray]] = []
+        self.learner.observe(frame.time, frame.ids, frame.positions, frame.velocities,
+                             served=lambda futures: published.append(self._publish(frame, futures)))
+        if not published:
             return  # not a frame the learner predicts for
-        self._first = frame.time if self._first is None else self._first
-        self._last = frame.time
-        futures = learner.predict()
-        labels = dict(zip(frame.ids.tolist(), frame.labels))
-        ids = [i for i in frame.ids.tolist() if i in futures]
-        paths = np.stack([futures[i] for i in ids]) if ids else np.zeros((0, learner.config.t_pred, 2))
-        self._predictions.write(trajectory_cdr(frame.stamp_ns, frame.frame, [labels[i] for i in ids], paths))
-        self.latency_ms.append((time.time_ns() - frame.sent_ns) * 1e-6)
-        self.counts["predictions_published"] += 1
+        ids, paths = published[0]
         now = dict(zip(frame.ids.tolist(), frame.positions))
         header = new("std_msgs/msg/Header", stamp=stamp(frame.stamp_ns), frame_id=frame.frame)
         self._markers.write(self._marker_array(header, [now[i] for i in ids], paths))
         self.counts["markers_published"] += 1
         self._publish_status(frame.time)
+
+    def _publish(self, frame: TrackedFrame, futures: dict[int, np.ndarray]) -> tuple[list[int], np.ndarray]:
+        """Write the served predictions (called by the learner before it does anything else with the frame)."""
+        self._first = frame.time if self._first is None else self._first
+        self._last = frame.time
+        labels = dict(zip(frame.ids.tolist(), frame.labels))
+        ids = [i for i in frame.ids.tolist() if i in futures]
+        paths = np.stack([futures[i] for i in ids]) if ids else np.zeros((0, self.learner.config.t_pred, 2))
+        self._predictions.write(trajectory_cdr(frame.stamp_ns, frame.frame, [labels[i] for i in ids], paths))
+        self.latency_ms.append((time.time_ns() - frame.sent_ns) * 1e-6)
+        self.counts["predictions_published"] += 1
+        return ids, paths
 
     def _marker_array(self, header: Any, now: list[np.ndarray], paths: np.ndarray) -> Any:
         """One LINE_LIST marker of every path (from where each person is), replaced frame by frame."""

@@ -61,7 +61,7 @@ from collections import Counter, deque
 from concurrent.futures import Future, ThreadPoolExecutor
 from queue import SimpleQueue
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 import torch
@@ -75,7 +75,7 @@ from scl_framework.core.types import TaskInfo
 from scl_framework.core.config import RunConfig
 from scl_framework.drivers.checkpoint import Part
 from scl_framework.drivers.live_record import LiveRecord, cut_time, frames_from_state, frames_state
-from scl_framework.drivers.model_choice import NEW_PLACE, ModelChoice
+from scl_framework.drivers.model_choice import CANDIDATES, NEW_PLACE, ModelChoice
 from scl_framework.drivers.session import Session
 from scl_framework.drivers.serving import Hindsight, StreamingPredictor, frozen_copy, future_positions
 from scl_framework.core.map_change import map_change
@@ -195,7 +195,7 @@ class OnlineLearner:
             config, spec.val_fraction, val_stride_steps(spec.val_stride), model.feature_extractors(),
             self._pretrained.predictor if self._pretrained is not None else frozen_copy(model), self.session.precision)
         self._begin(config.predictor if predictor is None else type(predictor).__name__)
-        self._serving = StreamingPredictor(frozen_copy(model))
+        self._serving = self._serving_now = StreamingPredictor(frozen_copy(model))
         self._tasks_closed = self.tasks_learned
         self._aggregator = self._new_aggregator()
         self._task_start: float | None = None
@@ -224,8 +224,13 @@ class OnlineLearner:
     # --- the live API -------------------------------------------------------------------------
 
     @numerics.subnormals_flushed()
-    def observe(self, time: float | Frame, ids: Any = None, positions: Any = None, velocities: Any = None) -> None:
-        """One tracker frame: a :class:`Frame`, or its parts (velocities derived when None)."""
+    def observe(self, time: float | Frame, ids: Any = None, positions: Any = None, velocities: Any = None,
+                served: Callable[[dict[int, np.ndarray]], Any] | None = None) -> None:
+        """One tracker frame: a :class:`Frame`, or its parts (velocities derived when None).
+
+        ``served``: called with :meth:`predict`'s predictions as soon as the served model has made
+        them, before the frame's examples are aggregated and the other candidates predict (what a
+        planner waits for: ``scl live`` publishes from it); not called for a skipped frame."""
         try:
             frame = time if isinstance(time, Frame) else self._frame(time, ids, positions, velocities)
         except (TypeError, ValueError) as exc:
@@ -254,12 +259,15 @@ class OnlineLearner:
             self._task_map = frame.occupancy
         if self._record is not None:
             self._record.add(frame)
+        obs = self._serve(cleaned)
+        if served is not None:
+            served(self.predict())
         completed = self._aggregator.observe(frame)
         if completed:
             self._inputs = input_summary(self._aggregator.latest(completed))
         if self._adapt_every and frame.time - self._last_interim >= self._adapt_every - 1e-9 and self._adapt_so_far():
             self._last_interim = frame.time
-        self._serve(cleaned)
+        self._other_candidates(cleaned, obs)
         self.session.hooks.scl_stream_frames(task=TaskInfo(index=self.tasks_learned, name=f"task-{self.tasks_learned}",
                                                            n_tasks=0, steps=0), frames=(cleaned,), model=self.model)
         served = {"served": self._predictions} if self._pretrained is not None else {}
@@ -449,25 +457,42 @@ class OnlineLearner:
                 self._last_seen = dict(zip(ids.tolist(), positions))
         return Frame(float(time), ids, positions, velocities)
 
-    def _serve(self, frame: Frame) -> None:
-        """Each candidate's predictions for ``frame`` (the adapted model's; the pre-trained one's with
-        serve="best"; constant velocity's, also ``error-drift``'s baseline for a model that learns),
-        and the served ones: those of the model :attr:`choice` serves."""
+    def _serve(self, frame: Frame) -> Any:
+        """The served model's predictions for ``frame`` (those of the model :attr:`choice` serves: the
+        adapted one, the pre-trained one with serve="best", or constant velocity), before any other
+        candidate's; returns the frame's model inputs, for :meth:`_other_candidates`."""
         with self._lock:
-            serving = self._serving
-        candidates = {}
+            self._serving_now = self._serving
         if torch.get_num_threads() != self._serving_threads:
             torch.set_num_threads(self._serving_threads)
+        self._candidates, obs = {}, None
         if len(frame):
-            ids, obs = frame.ids.tolist(), extract(frame, serving.predictor.feature_extractors())  # shared by both
-            for name, model in (("adapted", serving), ("pretrained", self._pretrained)):
-                if model is not None:
-                    velocity = model(frame, obs).double().numpy()
-                    candidates[name] = dict(zip(ids, future_positions(frame.positions, velocity)))
+            obs = extract(frame, self._serving_now.predictor.feature_extractors())  # shared by both models
+            self._predict_with(self.choice.served, frame, obs)
+        self._predictions = self._candidates.get(self.choice.served, {})
+        return obs
+
+    def _other_candidates(self, frame: Frame, obs: Any) -> None:
+        """The candidates that do not serve, scored in hindsight as the served one is: the adapted
+        model; the pre-trained one with serve="best"; constant velocity, also ``error-drift``'s
+        baseline for a model that learns."""
+        if len(frame):
+            for name in CANDIDATES:
+                if name not in self._candidates:
+                    self._predict_with(name, frame, obs)
+            self._candidates = {name: self._candidates[name] for name in CANDIDATES if name in self._candidates}
+
+    def _predict_with(self, name: str, frame: Frame, obs: Any) -> None:
+        if name == "cv":
             if self._with_baseline or self._pretrained is not None:
                 steps = np.arange(1, self.config.t_pred + 1)[None, :, None] * DT
-                candidates["cv"] = dict(zip(ids, frame.positions[:, None, :] + frame.velocities[:, None, :] * steps))
-        self._candidates, self._predictions = candidates, candidates.get(self.choice.served, {})
+                self._candidates["cv"] = dict(zip(frame.ids.tolist(),
+                                                  frame.positions[:, None, :] + frame.velocities[:, None, :] * steps))
+            return
+        model = self._serving_now if name == "adapted" else self._pretrained
+        if model is not None:
+            velocity = model(frame, obs).double().numpy()
+            self._candidates[name] = dict(zip(frame.ids.tolist(), future_positions(frame.positions, velocity)))
 
     def _choose(self, time: float, scores: Mapping[str, np.ndarray]) -> None:
         """Record the frame's scores, and let :attr:`choice` pick the model that serves from now on;

@@ -18,10 +18,8 @@ from __future__ import annotations
 
 from typing import Any
 
-import torch
-
 from scl_framework.learning.hookspecs import hookimpl
-from scl_framework.learning.model_tools import frozen_copy, predict, velocity_mse
+from scl_framework.learning.model_tools import RecordedPredictions, frozen_copy, velocity_mse
 
 
 class {cls}:
@@ -31,29 +29,35 @@ class {cls}:
         self.lam = float(lam)
         self.teacher = None
         self.saved = None
+        self.examples = self.targets = None
+
+    @hookimpl
+    def scl_before_task(self, task_data):
+        """A task begins: its examples (here: for the teacher to predict once, at the first step)."""
+        self.examples, self.targets = task_data, None
 
     @hookimpl
     def scl_after_task(self, model):
         """The task boundary: consolidate (here: keep a frozen copy of the model)."""
-        self.teacher, self.saved = frozen_copy(model), None
+        self.teacher, self.saved, self.examples, self.targets = frozen_copy(model), None, None, None
 
     @hookimpl
-    def scl_batch_loss(self, model, batch, predictions):
+    def scl_batch_loss(self, task, model, batch, predictions):
         """A term of every step's loss, with the batch and its predictions [B, T, H, 2]."""
         if self.teacher is None and self.saved:
             self.teacher, self.saved = frozen_copy(model, self.saved), None
         if self.teacher is None:
             return None
-        with torch.no_grad():
-            target = predict(self.teacher, batch)
-        return self.lam * velocity_mse(predictions, target).mean()
+        if self.targets is None:  # the teacher's predictions on the task's examples, recorded once
+            self.targets = RecordedPredictions(self.teacher, self.examples, visits=task.steps * len(batch))
+        return self.lam * velocity_mse(predictions, self.targets(batch)).mean()
 
     def state_dict(self) -> dict[str, Any]:
         weights = self.teacher.state_dict() if self.teacher is not None else self.saved
         return {{"teacher": dict(weights or {{}})}}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        self.teacher, self.saved = None, dict(state["teacher"]) or None
+        self.teacher, self.saved, self.targets = None, dict(state["teacher"]) or None, None
 '''
 
 PYPROJECT = '''[build-system]
