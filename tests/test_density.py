@@ -52,3 +52,13 @@ def test_the_command_reads_cell_stores_and_names_a_bad_argument(tmp_path, capsys
     assert "| square → hall | SCL | 6 | 2 |" in (tmp_path / "d.md").read_text()
     assert main(["dense10"]) == 2 and "expected LABEL=OUT" in capsys.readouterr().err
     assert main([f"6={tmp_path / 'missing'}"]) == 2 and "no reproduction" in capsys.readouterr().err
+
+
+def test_a_method_whose_options_hold_dots_keeps_one_cell_per_seed(tmp_path):
+    store = CellStore(tmp_path / "cells", {"profile": "test"})
+    method = "scl[ewc.fisher=task-gradient,coreset.size=0.5]"
+    for seed, forgetting in ((0, 0.1), (1, 0.3)):
+        store.save(_cell(seed, forgetting, None, method))
+    finished = CellStore.open(tmp_path / "cells").finished()
+    assert [(c.cell.method, c.cell.seed) for c in finished] == [(method, 0), (method, 1)]
+    assert finished[0].after_ade[1][0].mean() != finished[1].after_ade[1][0].mean()

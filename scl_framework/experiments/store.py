@@ -63,33 +63,34 @@ class CellStore:
     def write_state(self) -> None:
         write_atomic(self.state_path, json.dumps(self.state, indent=1))
 
-    def _stem(self, cell: Cell) -> Path:
+    def _paths(self, cell: Cell) -> tuple[Path, Path]:
+        """The cell's .json and .npz (the suffix appended: a method's options may hold dots, ``lam=0.5``)."""
         readable = re.sub(r"[^\w.-]+", "_", cell.name)
-        return self.directory / f"{readable}-{hashlib.sha256(cell.name.encode()).hexdigest()[:8]}"
+        stem = f"{readable}-{hashlib.sha256(cell.name.encode()).hexdigest()[:8]}"
+        return self.directory / f"{stem}.json", self.directory / f"{stem}.npz"
 
     def save(self, cell_result: CellResult) -> None:
-        stem = self._stem(cell_result.cell)
+        json_path, npz_path = self._paths(cell_result.cell)
         arrays = {f"{metric}_{i}_{j}": values
                   for metric, matrix in (("ade", cell_result.after_ade), ("fde", cell_result.after_fde))
                   for i, row in enumerate(matrix) for j, values in enumerate(row)}
         arrays |= {f"trajectory_{key}": values for key, values in cell_result.trajectories.items()}
         arrays |= {f"tracks_{j}": values for j, values in enumerate(cell_result.val_tracks)}
         arrays |= {f"before_ade_{j}": values for j, values in enumerate(cell_result.before_ade)}
-        write_atomic(stem.with_suffix(".npz"), lambda stream: np.savez(stream, **arrays))
+        write_atomic(npz_path, lambda stream: np.savez(stream, **arrays))
         cell = cell_result.cell
         record = {"cell": {"order": list(cell.order), "method": cell.method, "seed": cell.seed,
                            "agents": cell.agents, **({} if cell.predictor is None else {"predictor": cell.predictor})},
                   "tasks": len(cell_result.after_ade), "wall_s": cell_result.wall_s,
                   **({"shared_tasks": cell_result.shared_tasks} if cell_result.shared_tasks else {}),
                   "result": cell_result.result}
-        write_atomic(stem.with_suffix(".json"), json.dumps(record))
+        write_atomic(json_path, json.dumps(record))
         if self._started is not None:
             self._update_session(cells_run=1)
 
     def load(self, cell: Cell) -> CellResult | None:
         """The finished cell, or None when it has not finished (or its files are incomplete)."""
-        stem = self._stem(cell)
-        json_path, npz_path = stem.with_suffix(".json"), stem.with_suffix(".npz")
+        json_path, npz_path = self._paths(cell)
         if not (json_path.is_file() and npz_path.is_file()):
             return None
         try:
