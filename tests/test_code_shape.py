@@ -9,8 +9,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 MAX_LINES, MAX_PARAMETERS = 80, 8
-WIDE = {"drivers/task_free.py:run_task_free",  # its owner groups it into a typed spec next
-        # options of a class built by name (predictor_options, --detector-options): keyword options by design
+WIDE = {# options of a class built by name (predictor_options, --detector-options): keyword options by design
         "predictors/attention.py:__init__", "detectors/error_drift.py:__init__"}
 
 

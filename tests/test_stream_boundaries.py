@@ -88,14 +88,14 @@ class Onset(Recording):
 
 def test_a_boundary_found_late_ends_the_old_task_at_the_onset_the_detector_gives(write_stream, tmp_path):
     from scl_framework.core.config import RunConfig
-    from scl_framework.drivers.task_free import run_task_free
+    from scl_framework.drivers.task_free import TaskFreeSpec, run_task_free
     from scl_framework.sources.recorded import recorded_tasks
 
     write_stream(tmp_path / "a.csv", "straight", 40.0)
     write_stream(tmp_path / "b.csv", "circles", 40.0)
     segments, _ = recorded_tasks([tmp_path / "a.csv", tmp_path / "b.csv"], None)
     config = RunConfig.resolve(predictor="cv", strategy="vanilla", tasks=["a", "b"], plugins=[])
-    results = {began: run_task_free(config, segments, Onset(44.0, began), "onset", adapt_every=0).result
+    results = {began: run_task_free(config, segments, Onset(44.0, began), TaskFreeSpec("onset", adapt_every=0)).result
                for began in (None, 32.0)}
     late, onset = results[None], results[32.0]
     assert late["true_boundaries"] == onset["true_boundaries"] == [32.0]

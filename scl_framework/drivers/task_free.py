@@ -46,8 +46,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
-from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Any, Sequence
 
 import numpy as np
 import torch
@@ -60,9 +59,8 @@ from scl_framework.core.types import EvalResult, TaskInfo
 from scl_framework.drivers.model_choice import NEW_PLACE, ModelChoice
 from scl_framework.drivers.outcome import CurveRecorder, RunOutcome, environments_record, matrix_result
 from scl_framework.drivers.run_data import example_source, play_back_to_back, validation_sets
-from scl_framework.drivers.session import Session, fingerprint
+from scl_framework.drivers.session import Session, SessionSpec, fingerprint
 from scl_framework.features.input_summary import input_summary
-from scl_framework.learning.plugin_set import PluginSet
 from scl_framework.learning.boundary import BoundaryDetector, Observation
 from scl_framework.learning.boundary_factory import onset
 from scl_framework.learning.boundary_scores import boundary_scores
@@ -100,33 +98,44 @@ class TaskFreeOutcome(RunOutcome):
     signal: Signal = field(default_factory=Signal)
 
 
+@dataclass(frozen=True)
+class TaskFreeSpec:
+    """How the stream is played, beside what learns (its :class:`RunConfig`) and how the run is kept
+    (its :class:`SessionSpec`)."""
+
+    detector_name: str = ""
+    """The ``--boundaries`` spec the detector was built from, as the run result names it."""
+    adapt_every: float | None = 30.0
+    """Seconds between adaptations without consolidation inside a task (None or 0: only at boundaries)."""
+    tolerance_s: float = 30.0
+    """How late a detection may come and still count as finding a true boundary."""
+    serve: str = "adapted"
+    """``"adapted"`` or ``"best"`` (see module docstring)."""
+
+
 def run_task_free(config: RunConfig, segments: Sequence[TaskSpec], detector: BoundaryDetector,
-                  detector_name: str = "", adapt_every: float | None = 30.0, run_name: str | None = None,
-                  extra_plugins: Sequence[Any] = (), cache: ExampleCache | None = None,
-                  plugin_options: Mapping[str, Any] | None = None, tags: Mapping[str, str] | None = None,
-                  tolerance_s: float = 30.0, checkpoint: str | Path | None = None, resume: bool = False,
-                  plugins: PluginSet | None = None, serve: str = "adapted") -> TaskFreeOutcome:
+                  stream: TaskFreeSpec = TaskFreeSpec(), cache: ExampleCache | None = None,
+                  spec: SessionSpec | None = None) -> TaskFreeOutcome:
     """Learn the environments ``segments`` (one :class:`TaskSpec` each) as one stream whose tasks
-    ``detector`` ends (see module docstring). ``adapt_every``: seconds between adaptations without
-    consolidation inside a task (None or 0: adapt only at boundaries). ``tolerance_s``: how late a
-    detection may come and still count as finding a true boundary. With a ``checkpoint`` path the
-    session (detector included) and the stream position are saved after every window that adapted;
-    with ``resume`` the stream continues after the last saved window, to the uninterrupted result.
-    The outcome's ``signal`` holds what the detector saw. ``serve``: ``"adapted"`` or ``"best"``
-    (see module docstring)."""
-    if adapt_every is not None and adapt_every < 0:
-        raise UserError(f"--adapt-every must be >= 0 seconds, got {adapt_every}")
-    adapt_every = adapt_every or 0.0
+    ``detector`` ends, played as ``stream`` says (see module docstring). ``spec``: how the run is
+    recorded and kept; with its ``checkpoint`` path the session (detector included) and the stream
+    position are saved after every window that adapted; with ``resume`` the stream continues after
+    the last saved window, to the uninterrupted result. The outcome's ``signal`` holds what the
+    detector saw."""
+    if stream.adapt_every is not None and stream.adapt_every < 0:
+        raise UserError(f"--adapt-every must be >= 0 seconds, got {stream.adapt_every}")
+    spec, name, adapt_every = spec or SessionSpec(), stream.detector_name, stream.adapt_every or 0.0
     labels = task_labels(segments)
     recorder = CurveRecorder(labels)
-    session = Session(config, plugin_options, [*extra_plugins, recorder], plugins=plugins)
+    session = Session(config, spec.plugin_options, [*spec.extra_plugins, recorder], plugins=spec.plugins)
     session.parts.register("detector", detector)
-    flat = {**config.flat(), "boundaries": detector_name, "adapt_every": adapt_every}
+    flat = {**config.flat(), "boundaries": name, "adapt_every": adapt_every}
     bounds = [getattr(detector, "min_task_s", None), getattr(detector, "max_task_s", None)]
-    with session.running("task-free", fingerprint(flat, [labels, bounds, tolerance_s]), flat,
-                         run_name or f"{session.default_run_name()} [{detector_name}]",
-                         {**dict(tags or {}), "boundaries": detector_name}, None, checkpoint, resume):
-        player = _Player(session, config, segments, detector, adapt_every, cache, recorder, ModelChoice(serve))
+    with session.running("task-free", fingerprint(flat, [labels, bounds, stream.tolerance_s]), flat,
+                         spec.run_name or f"{session.default_run_name()} [{name}]",
+                         {**dict(spec.tags or {}), "boundaries": name}, spec.parent, spec.checkpoint, spec.resume):
+        player = _Player(session, config, segments, detector, adapt_every, cache, recorder,
+                         ModelChoice(stream.serve))
         player.play()
         true_boundaries = [round(s * DT, 6) for s in player.stream.starts[1:]]
         stream_s = round(player.stream.n_windows * DT, 6)
@@ -137,8 +146,8 @@ def run_task_free(config: RunConfig, segments: Sequence[TaskSpec], detector: Bou
             "boundaries": at["boundaries"],
             "boundary_onsets": at["onsets"],
             "true_boundaries": true_boundaries,
-            "boundary_detector": detector_name,
-            "boundary_scores": boundary_scores(at["boundaries"], true_boundaries, stream_s, tolerance_s),
+            "boundary_detector": name,
+            "boundary_scores": boundary_scores(at["boundaries"], true_boundaries, stream_s, stream.tolerance_s),
             "learned_tasks": at["learned"],
             "adapt_every": adapt_every,
             "stream_s": stream_s,
@@ -146,7 +155,7 @@ def run_task_free(config: RunConfig, segments: Sequence[TaskSpec], detector: Bou
                        "train_s": at["train_s"], "score_s": at["score_s"]},
             "data_stats": player.data_stats,
             "curve": recorder.curve,
-            **({"serving": player.choice.switches} if serve == "best" else {}),
+            **({"serving": player.choice.switches} if stream.serve == "best" else {}),
         })
     return TaskFreeOutcome(result, player.rows, player.before, recorder.curve, session.predictor,
                            player.validation, report, Signal(**at["signal"]))

@@ -58,7 +58,7 @@ from scl_framework.core.config import RunConfig
 from scl_framework.core.frame import DT
 from scl_framework.core.maps import OccupancyMap, load_ros_map, save_ros_map
 from scl_framework.detectors.input_shift import InputShift
-from scl_framework.drivers.task_free import run_task_free
+from scl_framework.drivers.task_free import TaskFreeSpec, run_task_free
 from scl_framework.experiments.boundary_plot import plot_boundaries
 from scl_framework.experiments.bootstrap import cluster_bootstrap_ci
 from scl_framework.experiments.grid import ORDERS
@@ -260,7 +260,7 @@ def run_study(spec: StudySpec, orders: Sequence[Sequence[str]], fixed_length: fl
                         boundary = build_detector("fixed", {"task_length": fixed_length}, None, 0.0, None)
                         name = f"fixed {fixed_length:g} s"
                     started = time.perf_counter()
-                    outcome = run_task_free(config, segments, boundary, name, spec.adapt_every, cache=cache)
+                    outcome = run_task_free(config, segments, boundary, TaskFreeSpec(name, spec.adapt_every), cache)
                     result = outcome.result
                     rows.append({**base, "strategy": strategy, "mode": mode,
                                  "boundaries": result["boundaries"], "boundary_onsets": result["boundary_onsets"],
@@ -307,7 +307,8 @@ def run_false_alarms(spec: StudySpec, envs: Sequence[str], sensors: Sequence[str
             else:
                 config = RunConfig.resolve(predictor=predictor, strategy=strategy, tasks=[env], seed=seed,
                                            budget=spec.budget, plugins=[])
-                outcome = run_task_free(config, segments, boundary, spec.detector, spec.adapt_every, cache=cache)
+                stream = TaskFreeSpec(spec.detector, spec.adapt_every)
+                outcome = run_task_free(config, segments, boundary, stream, cache)
                 found, stream_s = outcome.result["boundaries"], outcome.result["stream_s"]
                 onsets = outcome.result["boundary_onsets"]
                 signal = out / "signals" / f"s{seed}-{env}-{sensor}-{map_mode}-{strategy}.json"

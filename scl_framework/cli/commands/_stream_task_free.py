@@ -10,7 +10,8 @@ from scl_framework.core.config import RunConfig
 
 def run_task_free_stream(args) -> int:
     """Build the detector (one-line error for a bad ``--boundaries``), the environments, run, report."""
-    from scl_framework.drivers.task_free import run_task_free
+    from scl_framework.drivers.session import SessionSpec
+    from scl_framework.drivers.task_free import TaskFreeSpec, run_task_free
     from scl_framework.learning.boundary_factory import DEFAULT_MAX_TASK_S, DEFAULT_MIN_TASK_S, build_detector
 
     config_task_length = args.task_length
@@ -24,8 +25,8 @@ def run_task_free_stream(args) -> int:
     config = stream_config(args, segments, probe.task_length, "{}", "a longer file or --val-fraction")
     adapt_every = 30.0 if args.adapt_every is None else args.adapt_every
     checkpoint = checkpoint_path(args, config, args.boundaries, adapt_every, min_task, max_task)
-    outcome = run_task_free(config, segments, detector, args.boundaries, adapt_every, checkpoint=checkpoint,
-                            resume=args.resume, plugins=command_plugins(args), serve=args.serve)
+    outcome = run_task_free(config, segments, detector, TaskFreeSpec(args.boundaries, adapt_every, serve=args.serve),
+                            spec=SessionSpec(command_plugins(args), checkpoint=checkpoint, resume=args.resume))
     result = with_ingest(outcome.result, ingest)
     write_json(args.json_out, result)
     if args.plot:
