@@ -44,6 +44,7 @@ from __future__ import annotations
 
 import math
 import statistics
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -59,20 +60,36 @@ DEFAULT_CAP = 0.8
 """How far above the task's running mean one block may count (metres): docs/boundaries.md."""
 
 
+@dataclass(frozen=True)
+class DriftOptions:
+    """What ``error-drift`` can be told (``--detector-options '{"error-drift": {...}}'``). ``delta``:
+    PageHinkley's tolerated rise per block (metres; default 0.2), or ADWIN's confidence (default 0.1;
+    smaller: fewer false alarms, later detections; river's default is 0.002); ``threshold``:
+    PageHinkley's alarm level (metres, summed over blocks); ``min_rise``: how much higher (relative) the
+    recent mean must be for an ADWIN change to count; ``grace_blocks``: blocks of a task before any
+    alarm; ``cap``: the most a block may lie above the running mean when it is fed (metres; ``None``: no
+    clipping); ``location``: a block's value, the ``median`` of its predictions' errors or their
+    ``mean``; ``baseline``: ``"cv"`` takes each prediction's error less the constant-velocity
+    prediction's on the same example, where the driver hands them over (``Observation.baseline_errors``;
+    for a predictor that learns), ``None`` the error itself."""
+
+    method: str = "page-hinkley"
+    delta: float | None = None
+    block_s: float = 1.0
+    min_rise: float = 0.2
+    threshold: float = 2.0
+    grace_blocks: int = 5
+    cap: float | None = DEFAULT_CAP
+    location: str = "median"
+    baseline: str | None = "cv"
+
+
 class ErrorDrift:
     """Upward drift of the live prediction error (see module docstring)."""
 
-    def __init__(self, method: str = "page-hinkley", delta: float | None = None, block_s: float = 1.0,
-                 min_rise: float = 0.2, threshold: float = 2.0, grace_blocks: int = 5,
-                 cap: float | None = DEFAULT_CAP, location: str = "median", baseline: str | None = "cv") -> None:
-        """``delta``: PageHinkley's tolerated rise per block (metres; default 0.2), or ADWIN's confidence
-        (default 0.1; smaller: fewer false alarms, later detections; river's default is 0.002); ``threshold``:
-        PageHinkley's alarm level (metres, summed over blocks); ``min_rise``: how much higher (relative) the recent mean
-        must be for an ADWIN change to count; ``grace_blocks``: blocks of a task before any alarm; ``cap``: the most
-        a block may lie above the running mean when it is fed (metres; ``None``: no clipping); ``location``: a block's
-        value, the ``median`` of its predictions' errors or their ``mean``; ``baseline``: ``"cv"`` takes each
-        prediction's error less the constant-velocity prediction's on the same example, where the driver hands them
-        over (``Observation.baseline_errors``; for a predictor that learns), ``None`` the error itself."""
+    def __init__(self, options: DriftOptions = DriftOptions()) -> None:
+        method, delta, block_s, cap = options.method, options.delta, options.block_s, options.cap
+        location, baseline = options.location, options.baseline
         if method not in METHODS:
             raise ValueError(f"method must be one of {', '.join(METHODS)}, got '{method}'")
         if not block_s > 0:
@@ -86,7 +103,8 @@ class ErrorDrift:
         if delta is None:  # PageHinkley's 0.2 m: on 30-min single-place streams 0.1 m alarmed in hall (docs/boundaries.md)
             delta = 0.1 if method == "adwin" else PAGE_HINKLEY_DELTA
         self.method, self.delta, self.block_s = method, float(delta), float(block_s)
-        self.min_rise, self.threshold, self.grace_blocks = float(min_rise), float(threshold), int(grace_blocks)
+        self.min_rise, self.threshold = float(options.min_rise), float(options.threshold)
+        self.grace_blocks = int(options.grace_blocks)
         self.cap, self.location, self.baseline = (None if cap is None else float(cap)), location, baseline
         self.reset()
 

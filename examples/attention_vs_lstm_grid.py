@@ -19,7 +19,7 @@ from scl_framework.learning.plugin_set import PluginSet
 from scl_framework.learning.metrics import evaluate, prediction_loss
 from scl_framework.learning.trainer import Trainer
 from scl_framework.pipeline.examples import aggregate_task
-from scl_framework.predictors.attention import AttentionPredictor
+from scl_framework.predictors.attention import AttentionOptions, AttentionPredictor
 from scl_framework.predictors.cv import ConstantVelocity
 from scl_framework.predictors.lstm_grid import LSTMGrid
 from scl_framework.sources.environment import build_environment
@@ -28,7 +28,7 @@ torch.set_num_threads(1)
 STEPS = int(sys.argv[1]) if len(sys.argv) > 1 else 300
 torch.manual_seed(0)
 encoder = GridEncoder()  # one random frozen encoder for both: the same examples
-models = {"attention": lambda: AttentionPredictor(None, encoder=encoder),
+models = {"attention": lambda: AttentionPredictor(AttentionOptions(None, encoder=encoder)),
           "lstm_grid": lambda: LSTMGrid(None, encoder=encoder)}
 extractors = models["attention"]().feature_extractors()
 t0 = time.perf_counter()

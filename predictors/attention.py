@@ -41,6 +41,7 @@ hold ``options``, the model's ``state_dict``, the frozen grid ``encoder``'s (whe
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -164,18 +165,32 @@ def _read_checkpoint(checkpoint: str | Path) -> dict[str, Any]:
     return data
 
 
-class AttentionPredictor(Predictor):
-    """The attention predictor (see the module docstring).
+@dataclass(frozen=True)
+class AttentionOptions:
+    """What ``attention`` can be told (``predictor_options``). ``checkpoint``: ``"default"`` (the
+    shipped pre-trained model; a one-line ``UserError`` until one is shipped), a path, or None /
+    ``"none"`` for a fresh model (then ``encoder`` gives the frozen grid encoder, else a random one).
+    Every other option left as None takes the checkpoint's value, else its default
+    (:data:`DEFAULTS`): ``history`` (W, steps of ego history), ``neighbours``, ``dim``, ``heads``,
+    ``layers``, ``ff``, ``head`` (sizes), ``grid`` (use the occupancy-grid embedding), ``frame``
+    ("ego"/"world"), ``horizon``."""
 
-    ``checkpoint``: ``"default"`` (the shipped pre-trained model; a one-line
-    ``UserError`` until one is shipped), a path, or None / ``"none"`` for a fresh
-    model (then ``encoder`` gives the frozen grid encoder, else a random one).
-    Every other option left as None takes the checkpoint's value, else its
-    default (:data:`DEFAULTS`): ``history`` (W, steps of ego history),
-    ``neighbours``, ``dim``, ``heads``, ``layers``, ``ff``, ``head`` (sizes),
-    ``grid`` (use the occupancy-grid embedding), ``frame`` ("ego"/"world"),
-    ``horizon``.
-    """
+    checkpoint: str | Path | None = "default"
+    encoder: GridEncoder | None = None
+    history: int | None = None
+    neighbours: int | None = None
+    dim: int | None = None
+    heads: int | None = None
+    layers: int | None = None
+    ff: int | None = None
+    head: int | None = None
+    grid: bool | None = None
+    frame: str | None = None
+    horizon: int | None = None
+
+
+class AttentionPredictor(Predictor):
+    """The attention predictor (see the module docstring), built from its :class:`AttentionOptions`."""
 
     in_keys = [schema.OBS_VEL, SOCIAL, GRID]
     out_keys = [schema.PRED_VEL]
@@ -183,16 +198,12 @@ class AttentionPredictor(Predictor):
     """Online, the paper's coupled L2 shrinks half or more of the pre-trained weights below a tenth within
     one paper-budget run (docs/predictors.md#online-weight-decay): AdamW by default."""
 
-    def __init__(self, checkpoint: str | Path | None = "default", encoder: GridEncoder | None = None, *,
-                 history: int | None = None, neighbours: int | None = None, dim: int | None = None,
-                 heads: int | None = None, layers: int | None = None, ff: int | None = None,
-                 head: int | None = None, grid: bool | None = None, frame: str | None = None,
-                 horizon: int | None = None) -> None:
+    def __init__(self, options: AttentionOptions = AttentionOptions()) -> None:
         super().__init__()
+        checkpoint, encoder = options.checkpoint, options.encoder
         fresh = checkpoint is None or str(checkpoint).lower() == "none"
         data = None if fresh else _read_checkpoint(checkpoint)
-        given = dict(history=history, neighbours=neighbours, dim=dim, heads=heads, layers=layers, ff=ff, head=head,
-                     grid=grid, frame=frame, horizon=horizon)
+        given = {name: getattr(options, name) for name in DEFAULTS}
         self.options = {**DEFAULTS, **(data["options"] if data else {}),
                         **{k: v for k, v in given.items() if v is not None}}
         o = self.options

@@ -96,9 +96,7 @@ def _per_part(name: str, parts: list[str], options: Mapping[str, Any]) -> dict[s
 
 def _listed_options(part: str) -> dict[str, Any]:
     factory = registry.get("strategies", part)
-    import inspect
-
-    missing = [n for n, p in inspect.signature(factory).parameters.items()
+    missing = [n for n, p in registry.parameters(factory).items()
                if p.default is p.empty and n not in RUN_ARGUMENTS and p.kind not in (p.VAR_POSITIONAL, p.VAR_KEYWORD)]
     assert not missing, f"strategy '{part}': options without a default: {', '.join(missing)} (it must build with none)"
     listed = options_of(part)

@@ -45,9 +45,9 @@ def test_warning_only_above_the_threshold():
 
 @pytest.mark.slow
 def test_a_run_whose_model_has_zeroed_weights_says_so(tmp_path, tiny_config, tracking_uri, capsys):
-    from scl_framework.predictors.attention import AttentionPredictor
+    from scl_framework.predictors.attention import AttentionOptions, AttentionPredictor
 
-    model = AttentionPredictor(checkpoint=None)
+    model = AttentionPredictor(AttentionOptions(checkpoint=None))
     with torch.no_grad():
         for p in model.parameters():
             p.zero_()

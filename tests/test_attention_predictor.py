@@ -19,7 +19,7 @@ from scl_framework.core.config import RunConfig
 from scl_framework.learning.trainer import TrainConfig
 from scl_framework.pipeline.aggregation import aggregate
 from scl_framework.predictors import attention
-from scl_framework.predictors.attention import AttentionPredictor
+from scl_framework.predictors.attention import AttentionOptions, AttentionPredictor
 from scl_framework.predictors.cv import ConstantVelocity
 from scl_framework.predictors.lstm_grid import LSTMGrid
 from scl_framework.sources.environment import build_environment
@@ -53,7 +53,7 @@ def step_obs(td: TensorDict, t: int) -> TensorDict:
 
 def test_default_size_is_under_a_million_parameters_and_a_fresh_model_is_near_cv():
     torch.manual_seed(0)
-    model = AttentionPredictor(None)
+    model = AttentionPredictor(AttentionOptions(None))
     assert sum(p.numel() for p in model.parameters()) <= 1_000_000
     assert not any(name.startswith("encoder") for name in model.state_dict())
     td = batch(neighbours=5)
@@ -66,7 +66,7 @@ def test_default_size_is_under_a_million_parameters_and_a_fresh_model_is_near_cv
 def test_every_parameter_gets_a_gradient_on_a_fresh_model_before_and_after_one_step():
     """The lesson of the dead lstm_grid checkpoint: a CV start must not block gradients."""
     torch.manual_seed(1)
-    model = AttentionPredictor(None)
+    model = AttentionPredictor(AttentionOptions(None))
     td = batch(neighbours=5)
     optimizer = torch.optim.Adam(model.parameters(), lr=2e-3, weight_decay=5e-4)
     for _ in range(2):
@@ -81,7 +81,7 @@ def test_every_parameter_gets_a_gradient_on_a_fresh_model_before_and_after_one_s
 @pytest.mark.parametrize("T", [3, 9])  # shorter and longer than the history window (4)
 def test_streaming_steps_equal_the_batch_forward(options, T):
     torch.manual_seed(2)
-    model = perturbed(AttentionPredictor(None, **options)).eval()
+    model = perturbed(AttentionPredictor(AttentionOptions(None, **options))).eval()
     td = batch(B=2, T=T)
     if not options.get("grid", True):
         td = td.exclude(("obs", "grid"))
@@ -97,7 +97,7 @@ def test_live_predictions_equal_the_batch_forward_on_the_aggregated_windows():
     StreamingPredictor per track id, against the forward over the examples aggregated from the same
     frames, at each window's last step (where the window holds the whole history the model sees)."""
     torch.manual_seed(3)
-    model = perturbed(AttentionPredictor(None, **SMALL)).eval()
+    model = perturbed(AttentionPredictor(AttentionOptions(None, **SMALL))).eval()
     frames = list(build_environment("hall", agents=5, seed=1).frames(8.0))
     examples = aggregate(frames, model.feature_extractors(), stride=3)
     assert len(examples) > 5
@@ -116,33 +116,34 @@ def test_live_predictions_equal_the_batch_forward_on_the_aggregated_windows():
 
 def test_checkpoint_round_trip_loads_with_weights_only(tmp_path):
     torch.manual_seed(4)
-    model = perturbed(AttentionPredictor(None, **SMALL))
+    model = perturbed(AttentionPredictor(AttentionOptions(None, **SMALL)))
     path = model.save(tmp_path / "a.pt", seed=4)
     data = torch.load(path, weights_only=True)
     assert set(data) == {"options", "model", "encoder", "meta"} and data["meta"] == {"seed": 4}
-    loaded = AttentionPredictor(path)
+    loaded = AttentionPredictor(AttentionOptions(path))
     assert loaded.options == model.options
     td = batch()
     assert torch.equal(loaded(td.clone()).get(schema.PRED_VEL), model(td.clone()).get(schema.PRED_VEL))
     assert all(torch.equal(a, b) for a, b in zip(loaded.encoder.state_dict().values(),
                                                   model.encoder.state_dict().values()))
-    no_grid = AttentionPredictor(None, **{**SMALL, "grid": False}).save(tmp_path / "g.pt")
+    no_grid = AttentionPredictor(AttentionOptions(None, **{**SMALL, "grid": False})).save(tmp_path / "g.pt")
     assert "encoder" not in torch.load(no_grid, weights_only=True)
-    assert AttentionPredictor(str(no_grid)).in_keys == [schema.OBS_VEL, ("obs", "social")]
+    assert AttentionPredictor(AttentionOptions(str(no_grid))).in_keys == [schema.OBS_VEL, ("obs", "social")]
 
 
 def test_bad_checkpoints_and_options_are_one_line_user_errors(tmp_path, monkeypatch):
     (tmp_path / "bad.pt").write_bytes(b"not a checkpoint")
-    path = AttentionPredictor(None, **SMALL).save(tmp_path / "a.pt")
+    path = AttentionPredictor(AttentionOptions(None, **SMALL)).save(tmp_path / "a.pt")
     lstm_grid = LSTMGrid(None, ego=4, grid=8, social=8, joint=16, head=16).save(tmp_path / "lstm_grid.pt")
     monkeypatch.setattr(attention, "DEFAULT_CHECKPOINT", tmp_path / "missing" / "attention.pt")
-    for make, match in [(lambda: AttentionPredictor(tmp_path / "bad.pt"), "not an attention checkpoint"),
-                        (lambda: AttentionPredictor(tmp_path / "nope.pt"), "not found"),
-                        (lambda: AttentionPredictor(lstm_grid), "not attention's"),
+    bad = tmp_path / "bad.pt"
+    for make, match in [(lambda: AttentionPredictor(AttentionOptions(bad)), "not an attention checkpoint"),
+                        (lambda: AttentionPredictor(AttentionOptions(tmp_path / "nope.pt")), "not found"),
+                        (lambda: AttentionPredictor(AttentionOptions(lstm_grid)), "not attention's"),
                         (lambda: AttentionPredictor(), "no attention checkpoint is shipped yet"),
-                        (lambda: AttentionPredictor(path, dim=32), "does not fit the options"),
-                        (lambda: AttentionPredictor(None, dim=30, heads=4), "multiple of heads"),
-                        (lambda: AttentionPredictor(None, frame="map"), "frame must be one of"),
+                        (lambda: AttentionPredictor(AttentionOptions(path, dim=32)), "does not fit the options"),
+                        (lambda: AttentionPredictor(AttentionOptions(None, dim=30, heads=4)), "multiple of heads"),
+                        (lambda: AttentionPredictor(AttentionOptions(None, frame="map")), "frame must be one of"),
                         (lambda: registry.create("predictors", "attention", {"colour": "red"}), "colour")]:
         with pytest.raises(UserError, match=match) as error:
             make()
@@ -154,7 +155,7 @@ def test_bad_checkpoints_and_options_are_one_line_user_errors(tmp_path, monkeypa
 def test_per_example_gradients_equal_the_loop(method, one_thread, same_statistic):
     """EWC's Fisher and MAS's importances: the fast paths are exact on this model."""
     torch.manual_seed(5)
-    model = perturbed(AttentionPredictor(None, **SMALL))
+    model = perturbed(AttentionPredictor(AttentionOptions(None, **SMALL)))
     assert made_of_linear_maps(model.vmappable())  # "auto" takes the activations path
     data = batch(B=5, T=6)
     fast = mean_gradient_statistic(model, data, prediction_loss, torch.square, method, chunk=2)
@@ -164,7 +165,7 @@ def test_per_example_gradients_equal_the_loop(method, one_thread, same_statistic
 
 def test_it_learns_a_handful_of_examples(one_thread, losses_after_training):
     torch.manual_seed(6)
-    model = AttentionPredictor(None, **SMALL)
+    model = AttentionPredictor(AttentionOptions(None, **SMALL))
     first, last = losses_after_training(model, batch(B=4, T=5, seed=7))
     assert last < 0.5 * first
 
@@ -221,7 +222,8 @@ def test_scl_run_stream_and_evaluate_take_it_by_name(tmp_path, tiny_toml, tracke
     result = json.loads((tmp_path / "stream.json").read_text())
     assert result["predictor"] == "attention" and result["tasks"] == ["a", "b"] and finite_errors(result)
 
-    checkpoint = AttentionPredictor(None, **SMALL).save(tmp_path / "fresh.pt")  # near CV: exact on lines
+    fresh = AttentionPredictor(AttentionOptions(None, **SMALL))
+    checkpoint = fresh.save(tmp_path / "fresh.pt")  # near CV: exact on lines
     assert main(["evaluate", "--predictor", "attention", "--checkpoint", str(checkpoint), "--data",
                  str(straight_scene(tmp_path)), "--scenes", "line", "--json", str(tmp_path / "e.json"),
                  *tracking]) == 0

@@ -14,7 +14,7 @@ from scl_framework.core.errors import UnknownNameError, UserError
 from scl_framework.core.map_change import map_change
 from scl_framework.core.maps import OccupancyMap
 from scl_framework.learning.boundary import BoundaryDetector, Observation
-from scl_framework.detectors.error_drift import ErrorDrift
+from scl_framework.detectors.error_drift import DriftOptions, ErrorDrift
 from scl_framework.learning.boundary_factory import AnyOf, Bounded, build_detector, onset
 from scl_framework.learning.boundary_scores import boundary_scores
 
@@ -119,14 +119,14 @@ def test_error_drift_places_the_onset_where_the_rise_began_not_where_it_was_foun
     rng = np.random.default_rng(4)
     rise = np.r_[0.3 + 0.05 * rng.standard_normal(300), 0.8 + 0.05 * rng.standard_normal(300)]  # at 60 s
     for method, latest in (("page-hinkley", 61.2), ("adwin", 64.0)):
-        detector = ErrorDrift(method=method, baseline=None)
+        detector = ErrorDrift(DriftOptions(method=method, baseline=None))
         assert detector.onset() is None
         found = first_alarm(detector, windows(rise))
         assert found is not None and 59.0 <= detector.onset() <= latest < found, method
-    flat = ErrorDrift(baseline=None)
+    flat = ErrorDrift(DriftOptions(baseline=None))
     assert first_alarm(flat, windows(rise[:300])) is None and flat.onset() is None
-    copy = ErrorDrift(baseline=None)  # a checkpoint keeps where each block began
-    detector = ErrorDrift(baseline=None)
+    copy = ErrorDrift(DriftOptions(baseline=None))  # a checkpoint keeps where each block began
+    detector = ErrorDrift(DriftOptions(baseline=None))
     observations = windows(rise)
     for o in observations[:310]:
         detector.observe(o)

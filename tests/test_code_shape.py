@@ -1,6 +1,8 @@
 """Functions short enough to read and signatures small enough to call (issue 38): no function of
 scl_framework/ (linked folders included) over 80 lines, and no public function with more than 8
-parameters (a constructor is public) but those listed in WIDE, which are not to grow in number."""
+parameters (a constructor is public): group them into a typed spec, as ``SessionSpec`` and
+``TaskFreeSpec`` do, or, for a class built by name, its options into a frozen dataclass
+(``registry.options_type``)."""
 from __future__ import annotations
 
 import ast
@@ -9,8 +11,6 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 MAX_LINES, MAX_PARAMETERS = 80, 8
-WIDE = {# options of a class built by name (predictor_options, --detector-options): keyword options by design
-        "predictors/attention.py:__init__", "detectors/error_drift.py:__init__"}
 
 
 def _functions():
@@ -30,13 +30,12 @@ def test_no_function_is_over_80_lines():
     assert not long, "split these: " + ", ".join(long)
 
 
-def test_no_new_public_function_takes_more_than_8_parameters():
-    wide = set()
+def test_no_public_function_takes_more_than_8_parameters():
+    wide = []
     for where, node in _functions():
         args = node.args
         names = [a.arg for a in (*args.posonlyargs, *args.args, *args.kwonlyargs) if a.arg not in ("self", "cls")]
         public = not node.name.startswith("_") or (node.name.startswith("__") and node.name.endswith("__"))
         if public and len(names) > MAX_PARAMETERS:
-            wide.add(where)
-    assert not wide - WIDE, f"group the parameters of {', '.join(sorted(wide - WIDE))} into a typed spec"
-    assert not WIDE - wide, f"{', '.join(sorted(WIDE - wide))} no longer wide: take it off WIDE"
+            wide.append(f"{where} ({len(names)})")
+    assert not wide, f"group the parameters of {', '.join(sorted(wide))} into a typed spec"

@@ -10,6 +10,7 @@ fast); :func:`get` loads the group's objects on first use.
 """
 from __future__ import annotations
 
+import dataclasses
 import importlib.metadata
 import inspect
 from functools import lru_cache
@@ -87,16 +88,33 @@ def get(kind: str, name: str) -> Any:
     return found[name]
 
 
+def options_type(factory: Any) -> type | None:
+    """The frozen dataclass ``factory`` takes its options as, or None: a class with many options may
+    take them as one (its constructor's one parameter, defaulting to an instance), the others as
+    keyword arguments."""
+    parameters = list(inspect.signature(factory).parameters.values())
+    if len(parameters) == 1 and dataclasses.is_dataclass(parameters[0].default):
+        return type(parameters[0].default)
+    return None
+
+
+def parameters(factory: Any) -> Mapping[str, inspect.Parameter]:
+    """What ``factory`` is told by name: its options dataclass's fields, else its own parameters."""
+    return inspect.signature(options_type(factory) or factory).parameters
+
+
 def construct(kind: str, name: str, factory: Any, options: Mapping[str, Any]) -> Any:
-    """``factory(**options)``, or a one-line error naming the object if the options do not fit."""
+    """``factory(**options)`` (or ``factory(Options(**options))``, :func:`options_type`), or a
+    one-line error naming the object if the options do not fit."""
+    grouped = options_type(factory)
     try:
-        signature = inspect.signature(factory)
+        signature = inspect.signature(grouped or factory)
         signature.bind(**options)
     except TypeError as exc:
         valid = [n for n, p in signature.parameters.items()
                  if p.kind not in (p.VAR_POSITIONAL, p.VAR_KEYWORD) and not (kind == "strategy" and n == "seed")]
         raise UserError(f"bad options for {kind} '{name}': {exc}; its options: {', '.join(valid) or 'none'}") from None
-    return factory(**options)
+    return factory(grouped(**options)) if grouped else factory(**options)
 
 
 def create(kind: str, name: str, options: Mapping[str, Any] | None = None) -> Any:

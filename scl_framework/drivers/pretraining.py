@@ -27,7 +27,6 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import hashlib
-import inspect
 import json
 import math
 import time
@@ -235,7 +234,7 @@ def fresh_predictor(name: str, seed: int = 0, encoder_steps: int = 300, options:
     """A randomly initialised registered predictor (seeded; ``options`` for its constructor); one whose
     constructor takes a grid ``encoder`` gets a freshly trained frozen one (returns its loss, else None)."""
     factory = registry.get("predictors", name)
-    parameters = inspect.signature(factory).parameters
+    parameters = registry.parameters(factory)
     options = {**({"checkpoint": None} if "checkpoint" in parameters else {}), **(options or {})}
     encoder_loss = None
     if "encoder" in parameters:

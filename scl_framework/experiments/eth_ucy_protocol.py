@@ -35,7 +35,6 @@ the mean row's resamples the pedestrians of each fold independently and averages
 from __future__ import annotations
 
 import dataclasses
-import inspect
 import json
 import sys
 from pathlib import Path
@@ -241,7 +240,7 @@ def mean_row(predictor: str, samples: int, folds: Sequence[dict], reps: Sequence
 def learned(name: str) -> bool:
     """Pre-trainable: the constructor takes a ``checkpoint`` and the class can ``save`` one."""
     factory = registry.get("predictors", name)
-    return "checkpoint" in inspect.signature(factory).parameters and callable(getattr(factory, "save", None))
+    return "checkpoint" in registry.parameters(factory) and callable(getattr(factory, "save", None))
 
 
 def run_eth_ucy(predictors: Sequence[str], data: str | Path, spec: ProtocolSpec, samples: int = 1,

@@ -17,7 +17,6 @@ relative); the mean of the scenes gets both from the folds' averaged replicates,
 """
 from __future__ import annotations
 
-import inspect
 import json
 from pathlib import Path
 from typing import Any, Sequence
@@ -28,7 +27,7 @@ import torch
 from scl_framework.core.atomic import write_atomic
 from scl_framework.core import registry, schema
 from scl_framework.drivers.pretraining import pretrain_tracked, save_pretrained
-from scl_framework.experiments.eth_ucy_protocol import averaged_replicates, interval, mean_row, summarise
+from scl_framework.experiments.eth_ucy_protocol import averaged_replicates, interval, learned, mean_row, summarise
 from scl_framework.experiments.recipe import ProtocolSpec, fold_spec, recipe_of
 from scl_framework.learning.metrics import evaluate
 from scl_framework.pipeline.scenes import scene_examples
@@ -61,7 +60,7 @@ def run_loo(predictors: Sequence[str], data: str, spec: ProtocolSpec, eval_strid
     for fold in folds:
         cv_clusters = None  # the windows' (scene, pedestrian) keys of the fold's CV row, for the paired change
         for name in predictors:
-            if _learned(name):
+            if learned(name):
                 fold_recipe = fold_spec(name, data, fold_scenes(fold), VALIDATION, spec.recipe, seed,
                                         spec.encoder_steps)
                 model, outcome = pretrain_tracked(fold_recipe, spec.fold_run(
@@ -121,12 +120,6 @@ def mean_rows(rows: Sequence[dict], replicates: dict[tuple[str, str], tuple[np.n
                                                     if r["predictor"] == name and r["fold"] in folds):
             row |= _versus(row, means["cv"], averaged[name], averaged["cv"])
     return [{**row, "fold": "mean of scenes"} for row in means.values()]
-
-
-def _learned(name: str) -> bool:
-    """Pre-trainable: the constructor takes a ``checkpoint`` and the class can ``save`` one."""
-    factory = registry.get("predictors", name)
-    return "checkpoint" in inspect.signature(factory).parameters and callable(getattr(factory, "save", None))
 
 
 def _figure(row: dict) -> str:

@@ -10,7 +10,6 @@ third-party detector is used by name exactly like a built-in.
 """
 from __future__ import annotations
 
-import inspect
 from typing import Any, Mapping, Sequence
 
 from scl_framework.core import registry
@@ -148,7 +147,7 @@ def build_detector(spec: str, context: Mapping[str, Any] | None = None,
             known = ", ".join([FILES, *registry.names("detectors")])
             raise UnknownNameError(f"--boundaries: unknown boundary detector '{name}' in '{spec}'; known: {known}, "
                                    "or any NAME|NAME") from None
-        accepted = inspect.signature(factory).parameters
+        accepted = registry.parameters(factory)
         wanted = {k: v for k, v in context.items() if k in accepted}
         parts.append(registry.construct("boundary detector", name, factory, {**wanted, **options.get(name, {})}))
     return Bounded(parts[0] if len(parts) == 1 else AnyOf(parts), min_task_s, max_task_s)

@@ -63,7 +63,7 @@ def build_strategies(name: str, options: Mapping[str, Mapping[str, Any]] | None 
     for part in strategy_parts(name):
         cls = registry.get("strategies", part)
         part_options = dict(options.get(part, {}))
-        if "seed" in inspect.signature(cls).parameters:
+        if "seed" in registry.parameters(cls):
             part_options.setdefault("seed", seed)
         strategy = registry.construct("strategy", part, cls, part_options)
         if not isinstance(strategy, Strategy):

@@ -28,7 +28,7 @@ RUN_ARGUMENTS = ("seed",)
 def own_options(factory: Any) -> dict[str, Any]:
     """``{option: default}`` of a strategy class (None where an option has no default)."""
     options = {}
-    for name, parameter in inspect.signature(factory).parameters.items():
+    for name, parameter in registry.parameters(factory).items():
         if name in RUN_ARGUMENTS or parameter.kind in (parameter.VAR_POSITIONAL, parameter.VAR_KEYWORD):
             continue
         options[name] = None if parameter.default is parameter.empty else parameter.default
