@@ -32,8 +32,10 @@ def test_the_session_resolves_the_default_before_anything_records_the_configurat
     from scl_framework.drivers.session import Session
 
     config = RunConfig(predictor="cv", tasks=["synthetic"])
-    Session(config, {"tracking_uri": tracking_uri})
-    assert config.flat()["train.decoupled_weight_decay"] is False
+    session = Session(config, {"tracking_uri": tracking_uri})
+    assert session.config.flat()["train.decoupled_weight_decay"] is False
+    assert session.tracked_config(config.flat())["train.decoupled_weight_decay"] is False
+    assert config.train.decoupled_weight_decay is None  # the caller's configuration is left as it was
 
 
 def test_warning_only_above_the_threshold():

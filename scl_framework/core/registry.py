@@ -89,9 +89,8 @@ def get(kind: str, name: str) -> Any:
 
 
 def options_type(factory: Any) -> type | None:
-    """The frozen dataclass ``factory`` takes its options as, or None: a class with many options may
-    take them as one (its constructor's one parameter, defaulting to an instance), the others as
-    keyword arguments."""
+    """The frozen dataclass a class with many options takes them as (its constructor's one parameter,
+    defaulting to an instance), or None: the options are the constructor's keyword arguments."""
     parameters = list(inspect.signature(factory).parameters.values())
     if len(parameters) == 1 and dataclasses.is_dataclass(parameters[0].default):
         return type(parameters[0].default)
@@ -104,8 +103,8 @@ def parameters(factory: Any) -> Mapping[str, inspect.Parameter]:
 
 
 def construct(kind: str, name: str, factory: Any, options: Mapping[str, Any]) -> Any:
-    """``factory(**options)`` (or ``factory(Options(**options))``, :func:`options_type`), or a
-    one-line error naming the object if the options do not fit."""
+    """``factory(**options)`` (``factory(Options(**options))``: :func:`options_type`), or a one-line
+    error naming the object if the options do not fit."""
     grouped = options_type(factory)
     try:
         signature = inspect.signature(grouped or factory)

@@ -293,8 +293,8 @@ def pretraining(spec: PretrainSpec, where: TrackedSpec) -> Iterator[Pretrained]:
     session = Lifecycle(where.plugin_set([]), [progress, *([average] if average else [])], MODEL_KEY, where.device,
                         where.precision)
     name = where.run_name or f"pretrain {spec.predictor} e{spec.epochs} s{spec.seed}"
-    with session.running("pretrain", spec.fingerprint(), where.config or spec.flat(), name, where.tags,
-                         where.parent, state, resuming):
+    kept = dataclasses.replace(where, run_name=name, checkpoint=state, resume=resuming)
+    with session.running("pretrain", spec.fingerprint(), where.config or spec.flat(), kept):
         model, encoder_loss = fresh_predictor(spec.predictor, spec.seed, spec.encoder_steps, dict(spec.options))
         model = model.to(where.device)
         if average is not None:
@@ -361,7 +361,8 @@ def evaluate_tracked(model: torch.nn.Module, data: str | Path, scenes: Sequence[
     the run result (summary, window counts, parameters and what the plugins add)."""
     result, counts = evaluate_scenes(model, data, scenes, stride, where.precision)
     session = Lifecycle(where.plugin_set([]), [], "evaluate", where.device, where.precision)
-    with session.running("evaluate", None, dict(where.config or {}), where.run_name, where.tags):
+    named = SessionSpec(run_name=where.run_name, tags=where.tags)  # no parent, no checkpoint
+    with session.running("evaluate", None, dict(where.config or {}), named):
         session.hooks.scl_evaluation(task=TaskInfo(0, "eth_ucy"), step=0, results={"eth_ucy": result})
         final, _ = session.end({**result.summary(), "counts": counts, **(where.config or {})})
     return result, final

@@ -10,7 +10,8 @@ from __future__ import annotations
 
 import dataclasses
 import time
-from typing import Any, Sequence
+from dataclasses import dataclass, field
+from typing import Any, Mapping, Sequence
 
 from scl_framework.core import checkpoint_io
 from scl_framework.core.config import RunConfig
@@ -42,13 +43,13 @@ def run_sequence(config: RunConfig, tasks: Sequence[TaskSpec] | None = None, cac
     labels = task_labels(tasks)
     recorder = CurveRecorder(labels)
     session = Session(config, spec.plugin_options, [*spec.extra_plugins, recorder], plugins=spec.plugins)
+    config = session.config  # with the weight decay the session resolved
     environments = [task.environment for task in tasks]
-    flat = config.flat()  # with the weight decay the session resolved
+    flat = config.flat()
     stamp = fingerprint(flat, [labels, environments] if any(environments) else labels)
     predictor, hooks, trainer = session.predictor, session.hooks, session.trainer
     start_weights = checkpoint_io.float_weights(predictor.state_dict())
-    with session.running("sequence", stamp, flat, spec.run_name, spec.tags, spec.parent, spec.checkpoint,
-                         spec.resume):
+    with session.running("sequence", stamp, flat, spec):
         extractors = predictor.feature_extractors()
         examples, window = example_source(config, cache)
         validation, data_stats = validation_sets(config, tasks, labels, extractors, examples, window)
@@ -59,44 +60,61 @@ def run_sequence(config: RunConfig, tasks: Sequence[TaskSpec] | None = None, cac
         recorder.record(0, -1, before_results)
 
         steps = config.train.steps if predictor.trainable else 0
-        position = session.restore() or {"after_task": [], "adapt_s": [], "n_train": [], "eval_s": 0.0,
-                                         "train_s": 0.0, "data_stats": {}, "curve": recorder.curve}
-        after_task = [[EvalResult(r["ade"], r["fde"]) for r in row] for row in position["after_task"]]
-        adapt_s, n_train, train_s = position["adapt_s"], position["n_train"], position["train_s"]
-        trainer.eval_s += position["eval_s"]
-        data_stats.update(position["data_stats"])
-        recorder.curve = position["curve"]
+        at = _Position.restored(session.restore(), recorder.curve)
+        trainer.eval_s += at.eval_s
+        recorder.curve = at.curve
         for index, (label, task) in enumerate(zip(labels, tasks)):
-            if index < len(after_task):
+            if index < len(at.after_task):
                 continue  # learned before the run was interrupted
-            task_data, data_stats[f"{label}/train"] = examples(task, f"train|stride={config.stride}", index, (
+            task_data, stats = examples(task, f"train|stride={config.stride}", index, (
                 lambda task=task, index=index: aggregate_task(
                     task.train_frames(), extractors, index, stride=config.stride, **window)))
-            n_train.append(len(task_data))
-            stats = data_stats[f"{label}/train"]
+            at.n_train.append(len(task_data))
+            at.data_stats[f"{label}/train"] = stats
             hooks.scl_log_metrics(metrics={f"data/{label}/{k}": float(v) for k, v in stats.items()}
                                   | {f"data/{label}/examples": float(len(task_data))}, step=trainer.step)
             info = TaskInfo(index=index, name=label, n_tasks=len(tasks), steps=steps)
             started, eval_started = time.perf_counter(), trainer.eval_s
             results = trainer.adapt(info, task_data.to(session.device), validation)
-            adapt_s.append(time.perf_counter() - started)
+            at.adapt_s.append(time.perf_counter() - started)
             hooks.scl_stream_frames(task=info, frames=played_frames(task), model=predictor)
-            train_s += adapt_s[-1] - (trainer.eval_s - eval_started)  # the adaptation less its evaluations
-            after_task.append([results[label_j] for label_j in labels])
-            session.checkpoint(index + 1, {
-                "after_task": [[{"ade": r.ade, "fde": r.fde} for r in row] for row in after_task],
-                "adapt_s": adapt_s, "n_train": n_train, "curve": recorder.curve,
-                "eval_s": trainer.eval_s, "train_s": train_s,
-                "data_stats": {k: v for k, v in data_stats.items() if k.endswith("/train")}})
+            at.train_s += at.adapt_s[-1] - (trainer.eval_s - eval_started)  # the adaptation less its evaluations
+            at.after_task.append([results[label_j] for label_j in labels])
+            at.eval_s = trainer.eval_s
+            session.checkpoint(index + 1, dataclasses.asdict(at))
 
         result, report = session.end({
-            **matrix_result(config, labels, after_task, before, n_train, sizes),
+            **matrix_result(config, labels, at.after_task, before, at.n_train, sizes),
             "environments": environments_record(labels, tasks),
-            "timing": {"adapt_s": adapt_s, "task_s": config.task_length, "eval_s": trainer.eval_s,
-                       "train_s": train_s, "aggregate_s": examples.seconds},
-            "data_stats": data_stats,
+            "timing": {"adapt_s": at.adapt_s, "task_s": config.task_length, "eval_s": trainer.eval_s,
+                       "train_s": at.train_s, "aggregate_s": examples.seconds},
+            "data_stats": {**data_stats, **at.data_stats},
             "curve": recorder.curve,
             "dead_share": checkpoint_io.dead_share(predictor.state_dict()),
             "shrunk_share": checkpoint_io.shrunk_share(start_weights, predictor.state_dict()),
         })
-    return RunOutcome(result, after_task, before, recorder.curve, predictor, validation, report)
+    return RunOutcome(result, at.after_task, before, recorder.curve, predictor, validation, report)
+
+
+@dataclass
+class _Position:
+    """How far a run is and what it measured of the tasks learned so far: what a checkpoint holds
+    beside the stateful parts (``progress``)."""
+
+    curve: dict[str, Any]
+    after_task: list[list[EvalResult]] = field(default_factory=list)
+    adapt_s: list[float] = field(default_factory=list)
+    n_train: list[int] = field(default_factory=list)
+    eval_s: float = 0.0
+    train_s: float = 0.0
+    data_stats: dict[str, Any] = field(default_factory=dict)
+    """The learned tasks' training data statistics (``LABEL/train``)."""
+
+    @classmethod
+    def restored(cls, saved: Mapping[str, Any] | None, curve: dict[str, Any]) -> _Position:
+        """The position :meth:`Session.restore` gave, or a fresh run's (None)."""
+        if saved is None:
+            return cls(curve)
+        at = cls(**{f.name: saved[f.name] for f in dataclasses.fields(cls)})
+        at.after_task = [[EvalResult(r["ade"], r["fde"]) for r in row] for row in at.after_task]
+        return at

@@ -26,6 +26,7 @@ result. The checkpoint format is :mod:`scl_framework.drivers.checkpoint`.
 """
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 from contextlib import contextmanager
@@ -124,14 +125,14 @@ class Lifecycle:
 
     @contextmanager
     def running(self, driver: str, fingerprint_: str | None, config: Mapping[str, Any],
-                run_name: Any = None, tags: Mapping[str, str] | None = None,
-                parent: Mapping[str, Any] | None = None, checkpoint: str | Path | None = None,
-                resume: bool = False) -> Iterator[Any]:
-        """The run's body: :meth:`begin`, subnormals flushed, a failure reported (``scl_run_failed``);
-        the run's own hook objects leave the plugin set at its end (:meth:`close`)."""
+                spec: SessionSpec = SessionSpec()) -> Iterator[Any]:
+        """The run's body: :meth:`begin` as ``spec`` says (its name, tags, parent and checkpoint),
+        subnormals flushed, a failure reported (``scl_run_failed``); the run's own hook objects leave
+        the plugin set at its end (:meth:`close`)."""
         try:
             with numerics.subnormals_flushed():
-                self.begin(driver, fingerprint_, config, run_name, tags, parent, checkpoint, resume)
+                self.begin(driver, fingerprint_, config, spec.run_name, spec.tags, spec.parent, spec.checkpoint,
+                           spec.resume)
                 with self.run.failing():
                     yield self
         finally:
@@ -187,11 +188,12 @@ class Session(Lifecycle):
         key = model_key(config)
         self.device, self.precision = numerics.prepare(config.device, config.precision)
         torch.manual_seed(config.seed)
-        self.config = config
         self.predictor = (predictor if predictor is not None
                           else factories.build_predictor(config.predictor, config.predictor_options))
         self.predictor = self.predictor.to(self.device)
-        config.train = resolve_decay(config.train, self.predictor)  # the predictor's default weight decay
+        self.config = config = dataclasses.replace(config, train=resolve_decay(config.train, self.predictor))
+        """The run's configuration, with the predictor's default weight decay resolved (the caller's is
+        left as it was)."""
         self.strategies = factories.build_strategies(config.strategy, config.strategy_options, config.seed)
         plugin_set = PluginSet.given(plugins, config.plugins, plugin_options)
         super().__init__(plugin_set, [*self.strategies, *extra_plugins], key, self.device, self.precision)
@@ -225,8 +227,11 @@ class Session(Lifecycle):
     def tracked_config(self, config: Mapping[str, Any]) -> dict[str, Any]:
         """``config`` (flat) as trackers record it: the options of the strategies that run, every one
         with its effective value (defaults included, ``strategy_options.PART.OPTION``), and none of a
-        strategy that does not run (a profile's ``ewc`` options in a cell without EWC; a ``cv`` cell)."""
+        strategy that does not run (a profile's ``ewc`` options in a cell without EWC; a ``cv`` cell),
+        and the weight decay as the session resolved it (:attr:`config`)."""
         kept = {k: v for k, v in config.items() if not k.startswith("strategy_options")}
+        if "train.decoupled_weight_decay" in kept:
+            kept["train.decoupled_weight_decay"] = self.config.train.decoupled_weight_decay
         if self.predictor.trainable:
             for part, values in factories.effective_options(self.config.strategy, self.config.strategy_options).items():
                 kept.update({f"strategy_options.{part}.{option}": value for option, value in values.items()})

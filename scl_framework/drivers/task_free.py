@@ -43,6 +43,7 @@ the last digit as with the default ``serve="adapted"``.
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from dataclasses import dataclass, field
@@ -101,16 +102,16 @@ class TaskFreeOutcome(RunOutcome):
 @dataclass(frozen=True)
 class TaskFreeSpec:
     """How the stream is played, beside what learns (its :class:`RunConfig`) and how the run is kept
-    (its :class:`SessionSpec`)."""
+    (its :class:`SessionSpec`). ``detector_name``: the ``--boundaries`` spec the detector was built
+    from, as the run result names it; ``adapt_every``: seconds between adaptations without
+    consolidation inside a task (None or 0: only at boundaries); ``tolerance_s``: how late a detection
+    may come and still count as finding a true boundary; ``serve``: ``"adapted"`` or ``"best"`` (see
+    module docstring)."""
 
     detector_name: str = ""
-    """The ``--boundaries`` spec the detector was built from, as the run result names it."""
     adapt_every: float | None = 30.0
-    """Seconds between adaptations without consolidation inside a task (None or 0: only at boundaries)."""
     tolerance_s: float = 30.0
-    """How late a detection may come and still count as finding a true boundary."""
     serve: str = "adapted"
-    """``"adapted"`` or ``"best"`` (see module docstring)."""
 
 
 def run_task_free(config: RunConfig, segments: Sequence[TaskSpec], detector: BoundaryDetector,
@@ -129,11 +130,12 @@ def run_task_free(config: RunConfig, segments: Sequence[TaskSpec], detector: Bou
     recorder = CurveRecorder(labels)
     session = Session(config, spec.plugin_options, [*spec.extra_plugins, recorder], plugins=spec.plugins)
     session.parts.register("detector", detector)
+    config = session.config  # with the weight decay the session resolved
     flat = {**config.flat(), "boundaries": name, "adapt_every": adapt_every}
     bounds = [getattr(detector, "min_task_s", None), getattr(detector, "max_task_s", None)]
-    with session.running("task-free", fingerprint(flat, [labels, bounds, stream.tolerance_s]), flat,
-                         spec.run_name or f"{session.default_run_name()} [{name}]",
-                         {**dict(spec.tags or {}), "boundaries": name}, spec.parent, spec.checkpoint, spec.resume):
+    spec = dataclasses.replace(spec, run_name=spec.run_name or f"{session.default_run_name()} [{name}]",
+                               tags={**dict(spec.tags or {}), "boundaries": name})
+    with session.running("task-free", fingerprint(flat, [labels, bounds, stream.tolerance_s]), flat, spec):
         player = _Player(session, config, segments, detector, adapt_every, cache, recorder,
                          ModelChoice(stream.serve))
         player.play()
