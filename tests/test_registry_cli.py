@@ -35,6 +35,27 @@ def test_unknown_names_list_the_known_ones():
         strategy_parts("vanilla+nope")
 
 
+def test_a_class_with_many_options_takes_them_as_one_frozen_dataclass():
+    from dataclasses import dataclass
+
+    from scl_framework.core.errors import UserError
+
+    @dataclass(frozen=True)
+    class Options:
+        lam: float = 1.0
+        seed: int = 0
+
+    class Grouped:
+        def __init__(self, options: Options = Options()) -> None:
+            self.options = options
+
+    assert registry.options_type(Grouped) is Options and list(registry.parameters(Grouped)) == ["lam", "seed"]
+    assert registry.construct("strategy", "grouped", Grouped, {"lam": 2.0, "seed": 3}).options == Options(2.0, 3)
+    with pytest.raises(UserError, match="unexpected keyword argument 'lamb'; its options: lam$"):
+        registry.construct("strategy", "grouped", Grouped, {"lamb": 2.0})
+    assert registry.options_type(type("Plain", (), {"__init__": lambda self, lam=1.0: None})) is None
+
+
 def test_combination_parts_are_deduplicated_in_order():
     assert strategy_parts("vanilla+vanilla") == ["vanilla"]
     assert len(build_strategies("vanilla")) == 1
