@@ -526,7 +526,7 @@ class OnlineLearner:
         session.parts.register("learner", Part(lambda: {"stats": dict(self.stats), "adapt_s": list(self.adapt_s),
                                                         "serving": [dict(s) for s in self.serving]},
                                                self._load_learner), own=True)
-        session.begin("online", None, {"mode": "online", **config.flat(), "predictor": name},
+        session.begin("online", None, {"mode": "online", **session.config.flat(), "predictor": name},
                       f"online {session.method} s{config.seed} {name}", {"mode": "online", "tasks": ""},
                       checkpoint=self._checkpoint, resume=self._checkpoint is not None)
         if self._record is not None:

@@ -227,11 +227,8 @@ class Session(Lifecycle):
     def tracked_config(self, config: Mapping[str, Any]) -> dict[str, Any]:
         """``config`` (flat) as trackers record it: the options of the strategies that run, every one
         with its effective value (defaults included, ``strategy_options.PART.OPTION``), and none of a
-        strategy that does not run (a profile's ``ewc`` options in a cell without EWC; a ``cv`` cell),
-        and the weight decay as the session resolved it (:attr:`config`)."""
+        strategy that does not run (a profile's ``ewc`` options in a cell without EWC; a ``cv`` cell)."""
         kept = {k: v for k, v in config.items() if not k.startswith("strategy_options")}
-        if "train.decoupled_weight_decay" in kept:
-            kept["train.decoupled_weight_decay"] = self.config.train.decoupled_weight_decay
         if self.predictor.trainable:
             for part, values in factories.effective_options(self.config.strategy, self.config.strategy_options).items():
                 kept.update({f"strategy_options.{part}.{option}": value for option, value in values.items()})
