@@ -144,3 +144,6 @@ def test_the_agreement_count_takes_the_tolerance_or_the_interval():
     assert agreement([scl, vanilla, cv], agents=6) == (2, 4)  # SCL's two agree, Vanilla's two do not
     assert agreement([scl], agents=10) == (0, 0)
     assert "2 of the 4 ADE figures" in comparison_markdown([scl, vanilla, cv], agents=6)
+    variant = {**vanilla, "method": "ewc[fisher=task-gradient]", "forgotten_ade": 0.11}  # the paper's EWC: +0.10
+    assert agreement([variant], agents=6) == (1, 2)  # a method with options is set beside its strategy's row
+    assert "| obstacle → hall → square | ewc[fisher=task-gradient] |" in comparison_markdown([variant], agents=6)

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from typing import Any, Sequence
 
+from scl_framework.core.method_spec import parse_method
 from scl_framework.experiments.tables import LABELS, figure, predictors_of
 
 ORDER_KEYS = ("square,obstacle,hall", "obstacle,square,hall", "hall,obstacle,square", "obstacle,hall,square")
@@ -44,6 +45,12 @@ PAPER_ROWS: dict[tuple[str, str, int | None], dict[str, float]] = {
 ``PAPER_ROWS[(order, "scl", 10)]`` for its dense rows (SCL-10, SCL-20)."""
 
 
+def paper_row(row: dict[str, Any], dense: int | None = None) -> dict[str, float] | None:
+    """The paper's figures for ``row``'s order and method; a method with options is its strategy's
+    (``ewc[fisher=task-gradient]`` is set beside the paper's EWC), or None where the paper has none."""
+    return PAPER_ROWS.get((row["order"], parse_method(row["method"]).strategy, dense))
+
+
 def comparison_markdown(rows: Sequence[dict[str, Any]], agents: int, dense: int | None = None) -> str:
     """Our row beside the paper's for every (order, method) both have (ours with its 95 % interval,
     where the row has one; ``†``: the paper's figure is outside it): rows of ``agents`` pedestrians, the
@@ -54,7 +61,7 @@ def comparison_markdown(rows: Sequence[dict[str, Any]], agents: int, dense: int 
     several = len(predictors_of(rows)) > 1
     outside_any = False
     for row in rows:
-        paper = PAPER_ROWS.get((row["order"], row["method"], dense))
+        paper = paper_row(row, dense)
         if paper is None or row["agents"] != agents:
             continue
         values = []
@@ -86,7 +93,7 @@ def agreement(rows: Sequence[dict[str, Any]], agents: int, dense: int | None = N
     the paper's or with the paper's inside its 95 % interval."""
     agree = total = 0
     for row in rows:
-        paper = PAPER_ROWS.get((row["order"], row["method"], dense))
+        paper = paper_row(row, dense)
         if paper is None or row["agents"] != agents or row["method"] == "cv":
             continue
         for key in KEYS[:2]:
