@@ -270,8 +270,8 @@ class OnlineLearner:
         self._other_candidates(cleaned, obs)
         self.session.hooks.scl_stream_frames(task=TaskInfo(index=self.tasks_learned, name=f"task-{self.tasks_learned}",
                                                            n_tasks=0, steps=0), frames=(cleaned,), model=self.model)
-        served = {"served": self._predictions} if self._pretrained is not None else {}
-        self._hindsight.add(frame.time, seen, {**self._candidates, **served})
+        as_served = {"served": self._predictions} if self._pretrained is not None else {}
+        self._hindsight.add(frame.time, seen, {**self._candidates, **as_served})
 
     def _boundary(self, frame: Frame, scores: Mapping[str, np.ndarray]) -> bool:
         """Ask the detector about this frame: live error (the adapted model's, scored in hindsight),
