@@ -34,7 +34,7 @@ def test_the_session_resolves_the_default_before_anything_records_the_configurat
     config = RunConfig(predictor="cv", tasks=["synthetic"])
     session = Session(config, {"tracking_uri": tracking_uri})
     assert session.config.flat()["train.decoupled_weight_decay"] is False
-    assert session.tracked_config(config.flat())["train.decoupled_weight_decay"] is False
+    assert session.tracked_config(session.config.flat())["train.decoupled_weight_decay"] is False  # what drivers record
     assert config.train.decoupled_weight_decay is None  # the caller's configuration is left as it was
 
 
